@@ -1,0 +1,78 @@
+"""YAML reading that remembers where each value came from.
+
+PyYAML's ``safe_load`` forgets line numbers and silently keeps the last of duplicate keys. Here the
+document is composed into nodes, converted to plain Python values by hand, and every key path
+(``envelope.v_at_max_m_s``, ``waypoints[2][1]``) is mapped to its 1-based line so that validation
+errors can point at the line. Duplicate keys are an error.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from companion.config.errors import ConfigError, Problem
+
+LineMap = dict[str, int]
+
+
+def join_path(parent: str, key: str | int) -> str:
+    """Key path notation used in every error message."""
+    if isinstance(key, int):
+        return f"{parent}[{key}]"
+    return f"{parent}.{key}" if parent else str(key)
+
+
+def _convert(node: yaml.Node, path: str, lines: LineMap, constructor: yaml.constructor.SafeConstructor,
+             source: str) -> Any:
+    lines[path] = node.start_mark.line + 1
+    if isinstance(node, yaml.MappingNode):
+        result: dict[str, Any] = {}
+        for key_node, value_node in node.value:
+            key = constructor.construct_object(key_node, deep=True)
+            if not isinstance(key, str):
+                raise ConfigError.single(source, path, f"keys must be strings, got {key!r}", key_node.start_mark.line + 1)
+            if key in result:
+                raise ConfigError.single(source, join_path(path, key), "duplicate key", key_node.start_mark.line + 1)
+            result[key] = _convert(value_node, join_path(path, key), lines, constructor, source)
+        return result
+    if isinstance(node, yaml.SequenceNode):
+        return [_convert(item, join_path(path, i), lines, constructor, source) for i, item in enumerate(node.value)]
+    return constructor.construct_object(node, deep=True)
+
+
+def load_yaml_text(text: str, source: str) -> tuple[Any, LineMap]:
+    """Parse YAML text; return (plain data, key path -> line). Raises ConfigError naming the line."""
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line = mark.line + 1 if mark is not None else None
+        raise ConfigError(source, [Problem("", f"not valid YAML: {exc.problem or exc}", line)]) from exc
+    except yaml.YAMLError as exc:
+        raise ConfigError(source, [Problem("", f"not valid YAML: {exc}")]) from exc
+    if node is None:
+        raise ConfigError(source, [Problem("", "the file is empty")])
+    lines: LineMap = {}
+    constructor = yaml.constructor.SafeConstructor()
+    try:
+        data = _convert(node, "", lines, constructor, source)
+    except yaml.constructor.ConstructorError as exc:
+        mark = exc.problem_mark
+        raise ConfigError(source, [Problem("", f"not valid YAML: {exc.problem}",
+                                           mark.line + 1 if mark else None)]) from exc
+    return data, lines
+
+
+def load_yaml_file(path: str | Path) -> tuple[Any, LineMap]:
+    """Read and parse a YAML file; errors name the file."""
+    file_path = Path(path)
+    try:
+        text = file_path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(str(file_path), [Problem("", f"cannot read file: {exc.strerror or exc}")]) from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(file_path), [Problem("", f"not UTF-8 text: {exc}")]) from exc
+    return load_yaml_text(text, str(file_path))

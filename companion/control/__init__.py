@@ -1,0 +1,1 @@
+"""Mid-level controller: PID, filters and the position/speed/yaw/altitude cascade (pure)."""

@@ -1,0 +1,196 @@
+"""The mid-level cascade controller (paper section 4.2, Fig. 5; original-code-notes section 2). Pure.
+
+Frames: world NED on the left of the cascade (position and speed loops), body FRD on the right.
+
+1. Position loop (world): PID per axis -> speed reference. In TRAJECTORY mode the PID part is
+   saturated to v_ct_max (cross-track) and the feed-forward to v_at_max (along-track), so
+   v_at + v_ct <= v_xy_max; in POSITION mode the PID gets the whole v_xy_max; in SPEED mode the
+   reference is the commanded velocity. The sum is saturated to v_xy_max (and to the setpoint's
+   ``speed_limit_m_s``, the odometry envelope, when given).
+2. Speed loop (world): PID per axis -> world tilt demand (rad, positive = accelerate that way),
+   saturated to max_tilt as a vector.
+3. Yaw decoupling (Eq. 3): rotate the demand into the body frame, pitch = -forward, roll = right.
+4. Optional friction linearisation (NLF): tilt = asin(k u)/k inverts v = v_sat sin(k tilt), so the
+   steady-state speed becomes linear in the demand u.
+5. Tilt feed-forward from the planner is added; each axis is clamped to +-max_tilt, then optionally
+   low-pass filtered.
+6. Yaw loop on the wrapped heading error -> yaw rate; altitude loop -> vertical speed (down positive).
+7. Optional thrust stage: hover thrust + PI on the vertical-speed error, divided by cos(roll) cos(pitch).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.control.filters import LowPassState, low_pass_step
+from companion.control.pid import Gains, PidState, pid_step
+from companion.geometry import saturate_norm, world_to_body_xy, wrap_pi
+from companion.messages import AttitudeTarget, ControlMode, Setpoint, StateEstimate
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ThrustConfig:
+    hover_thrust_norm: float
+    gains: Gains
+    thrust_min_norm: float
+    thrust_max_norm: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ControllerConfig:
+    """Controller parameters in SI units; build from a profile with :meth:`from_profile`."""
+
+    v_xy_max_m_s: float
+    v_at_max_m_s: float
+    v_ct_max_m_s: float
+    v_z_max_m_s: float
+    v_at_z_max_m_s: float
+    v_ct_z_max_m_s: float
+    max_tilt_rad: float
+    yaw_rate_max_rad_s: float
+    position_xy: Gains
+    position_z: Gains
+    velocity_xy: Gains
+    yaw: Gains
+    nlf_x: tuple[float, float] | None = None  # (v_sat_m_s, k_per_rad) of the forward friction curve
+    nlf_y: tuple[float, float] | None = None
+    output_tilt_filter_tr_s: float | None = None
+    thrust: ThrustConfig | None = None
+
+    @classmethod
+    def from_profile(cls, profile) -> "ControllerConfig":
+        env, ctl = profile.envelope, profile.control
+        gains = lambda g: Gains(g.kp, g.ki, g.kd)  # noqa: E731
+        nlf = ctl.friction_linearisation
+        thrust = None
+        if ctl.thrust is not None:
+            t = ctl.thrust
+            thrust = ThrustConfig(hover_thrust_norm=t.hover_thrust_norm, gains=Gains(t.kp_per_m_s, t.ki_per_m, 0.0),
+                                  thrust_min_norm=t.thrust_min_norm, thrust_max_norm=t.thrust_max_norm)
+        return cls(v_xy_max_m_s=env.v_xy_max_m_s, v_at_max_m_s=env.v_at_max_m_s, v_ct_max_m_s=env.v_ct_max_m_s,
+                   v_z_max_m_s=env.v_z_max_m_s, v_at_z_max_m_s=env.v_at_z_max_m_s, v_ct_z_max_m_s=env.v_ct_z_max_m_s,
+                   max_tilt_rad=ctl.max_tilt_rad, yaw_rate_max_rad_s=ctl.yaw_rate_max_rad_s,
+                   position_xy=gains(ctl.position_xy), position_z=gains(ctl.position_z),
+                   velocity_xy=gains(ctl.velocity_xy), yaw=gains(ctl.yaw),
+                   nlf_x=(nlf.v_sat_x_m_s, nlf.k_x_per_rad) if nlf else None,
+                   nlf_y=(nlf.v_sat_y_m_s, nlf.k_y_per_rad) if nlf else None,
+                   output_tilt_filter_tr_s=ctl.output_tilt_filter_tr_s, thrust=thrust)
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerState:
+    x: PidState = PidState()
+    y: PidState = PidState()
+    z: PidState = PidState()
+    vx: PidState = PidState()
+    vy: PidState = PidState()
+    yaw: PidState = PidState()
+    climb: PidState = PidState()
+    pitch_filter: LowPassState = LowPassState()
+    roll_filter: LowPassState = LowPassState()
+    mode: ControlMode | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ControlDebug:
+    """Intermediate signals, for logs and plots."""
+
+    velocity_reference_ned_m_s: tuple[float, float, float]
+    tilt_demand_world_rad: tuple[float, float]
+
+
+def decouple_yaw(tilt_north_rad: float, tilt_east_rad: float, yaw_rad: float) -> tuple[float, float]:
+    """Eq. 3: a world tilt demand (positive = accelerate north / east) -> body (pitch, roll) in rad.
+
+    Accelerating forward needs nose down (negative pitch), accelerating right needs positive roll.
+    """
+    forward, right = world_to_body_xy(tilt_north_rad, tilt_east_rad, yaw_rad)
+    return -forward, right
+
+
+def linearise_friction(demand_rad: float, curve: tuple[float, float] | None) -> float:
+    """NLF: tilt = asin(k u)/k, the inverse of v = v_sat sin(k tilt) scaled to unit slope at the origin."""
+    if curve is None:
+        return demand_rad
+    _, k = curve
+    return math.asin(max(-1.0, min(1.0, k * demand_rad))) / k
+
+
+def _clamp(value: float, limit: float) -> float:
+    return max(-limit, min(limit, value))
+
+
+def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint, estimate: StateEstimate,
+            dt_s: float) -> tuple[ControllerState, AttitudeTarget, ControlDebug]:
+    """One controller cycle: setpoint + estimate -> attitude target. Integrators reset on mode changes."""
+    if state.mode is not setpoint.mode:
+        state = ControllerState(pitch_filter=state.pitch_filter, roll_filter=state.roll_filter, mode=setpoint.mode)
+    cfg = config
+    mode = setpoint.mode
+    pos = estimate.position_ned_m
+    vel = estimate.velocity_ned_m_s
+    ref = setpoint.position_ned_m
+    ff = setpoint.velocity_ff_ned_m_s
+    trajectory = mode is ControlMode.TRAJECTORY
+
+    # 1. Position loop -> world speed reference.
+    if mode is ControlMode.SPEED:
+        state_x, state_y = state.x, state.y
+        v_ref_xy = np.array([ff[0], ff[1]])
+    else:
+        xy_limit = cfg.v_ct_max_m_s if trajectory else cfg.v_xy_max_m_s
+        state_x, ux = pid_step(cfg.position_xy, xy_limit, state.x, ref[0] - pos[0], dt_s)
+        state_y, uy = pid_step(cfg.position_xy, xy_limit, state.y, ref[1] - pos[1], dt_s)
+        v_ref_xy = saturate_norm(np.array([ux, uy]), xy_limit)
+        if trajectory:
+            v_ref_xy = v_ref_xy + saturate_norm(np.array([ff[0], ff[1]]), cfg.v_at_max_m_s)
+    speed_cap = cfg.v_xy_max_m_s
+    if setpoint.speed_limit_m_s is not None:
+        speed_cap = min(speed_cap, max(0.0, setpoint.speed_limit_m_s))
+    v_ref_xy = saturate_norm(v_ref_xy, speed_cap)
+
+    # 2. Speed loop -> world tilt demand.
+    state_vx, tx = pid_step(cfg.velocity_xy, cfg.max_tilt_rad, state.vx, float(v_ref_xy[0]) - vel[0], dt_s)
+    state_vy, ty = pid_step(cfg.velocity_xy, cfg.max_tilt_rad, state.vy, float(v_ref_xy[1]) - vel[1], dt_s)
+    tilt_world = saturate_norm(np.array([tx, ty]), cfg.max_tilt_rad)
+
+    # 3-5. Yaw decoupling, NLF, feed-forward, saturation, output filter.
+    pitch, roll = decouple_yaw(float(tilt_world[0]), float(tilt_world[1]), estimate.yaw_rad)
+    pitch = -linearise_friction(-pitch, cfg.nlf_x)
+    roll = linearise_friction(roll, cfg.nlf_y)
+    pitch = _clamp(pitch + setpoint.tilt_ff_pitch_rad, cfg.max_tilt_rad)
+    roll = _clamp(roll + setpoint.tilt_ff_roll_rad, cfg.max_tilt_rad)
+    pitch_filter, roll_filter = state.pitch_filter, state.roll_filter
+    if cfg.output_tilt_filter_tr_s is not None:
+        pitch_filter = low_pass_step(pitch_filter, pitch, dt_s, cfg.output_tilt_filter_tr_s)
+        roll_filter = low_pass_step(roll_filter, roll, dt_s, cfg.output_tilt_filter_tr_s)
+        pitch, roll = pitch_filter.output, roll_filter.output
+
+    # 6. Yaw and altitude loops.
+    state_yaw, yaw_rate = pid_step(cfg.yaw, cfg.yaw_rate_max_rad_s, state.yaw, wrap_pi(setpoint.yaw_rad - estimate.yaw_rad), dt_s)
+    z_limit = cfg.v_ct_z_max_m_s if trajectory else cfg.v_z_max_m_s
+    state_z, vd = pid_step(cfg.position_z, z_limit, state.z, ref[2] - pos[2], dt_s)
+    if trajectory:
+        vd += _clamp(ff[2], cfg.v_at_z_max_m_s)
+    vd = _clamp(vd, cfg.v_z_max_m_s)
+
+    # 7. Thrust stage for vehicles that take thrust.
+    thrust = None
+    state_climb = state.climb
+    if cfg.thrust is not None:
+        t = cfg.thrust
+        delta_limit = max(t.thrust_max_norm - t.hover_thrust_norm, t.hover_thrust_norm - t.thrust_min_norm)
+        # Descending too slowly (vel[2] < vd) needs less thrust: error = measured - commanded down speed.
+        state_climb, delta = pid_step(t.gains, delta_limit, state.climb, vel[2] - vd, dt_s)
+        tilt_cos = max(math.cos(roll) * math.cos(pitch), 0.5)
+        thrust = max(t.thrust_min_norm, min(t.thrust_max_norm, (t.hover_thrust_norm + delta) / tilt_cos))
+
+    new_state = ControllerState(state_x, state_y, state_z, state_vx, state_vy, state_yaw, state_climb,
+                                pitch_filter, roll_filter, mode)
+    target = AttitudeTarget(stamp_s=setpoint.stamp_s, roll_rad=roll, pitch_rad=pitch, yaw_rate_rad_s=yaw_rate,
+                            velocity_down_m_s=vd, thrust_norm=thrust)
+    debug = ControlDebug((float(v_ref_xy[0]), float(v_ref_xy[1]), vd), (float(tilt_world[0]), float(tilt_world[1])))
+    return new_state, target, debug

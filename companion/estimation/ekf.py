@@ -1,0 +1,171 @@
+"""Extended Kalman filter, functional core (filterpy's ``predict``/``update`` do the covariance algebra).
+
+State (``companion.estimation.state``): world NED position and velocity, roll, pitch, yaw.
+
+Prediction (paper Eqs. 4-5, original EKF_model_Parrot): the horizontal velocity is driven by the
+*estimated* attitude through the point-mass model with the profile's friction constants::
+
+    d v_xy / dt = G g Rz(yaw) [-sin(pitch), sin(roll)] - (k_lin + k_quad |v_xy|) v_xy
+
+(G = ``tilt_accel_gain``); vertical velocity and yaw are random walks, the yaw advancing with the
+measured yaw rate when one is given. Roll and pitch are random walks or, with
+``attitude_reversion_tau_s``, first-order processes relaxing to level between attitude measurements:
+the original's identified attitude model with zero input, which makes a measurement gap predict a
+level vehicle (friction-only deceleration) instead of extrapolating a biased tilt. Integration is explicit Euler in steps of at most
+``predict_step_max_s``; the covariance uses the analytic Jacobian.
+
+Update: innovations are gated with the squared Mahalanobis distance nu^T S^-1 nu against the
+chi-square quantile of the profile's gate probability (the original computed nu^T S nu, and had
+the gate effectively off). Non-finite or out-of-range measurements are rejected before that.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from statistics import NormalDist
+
+import numpy as np
+from filterpy.kalman import predict as kf_predict
+from filterpy.kalman import update as kf_update
+
+from companion.estimation.models.base import MeasurementModel, Rejection
+from companion.estimation.state import D, DIM, E, N, PITCH, ROLL, VD, VE, VN, YAW
+from companion.geometry import wrap_pi
+from companion.units import GRAVITY_M_S2
+
+_SPEED_EPS_M_S = 1e-6  # Jacobian guard at v = 0 (the original used the same epsilon)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ProcessModel:
+    tilt_accel_gain: float
+    drag_linear_per_s: float
+    drag_quadratic_per_m: float
+    accel_noise_m_s2: float
+    vertical_accel_noise_m_s2: float
+    attitude_rate_noise_rad_s: float
+    yaw_rate_noise_rad_s: float
+    attitude_reversion_tau_s: float | None = None
+    step_max_s: float = 0.02
+
+    @classmethod
+    def from_profile(cls, profile) -> "ProcessModel":
+        e = profile.estimation
+        return cls(tilt_accel_gain=e.tilt_accel_gain, drag_linear_per_s=e.drag_linear_per_s,
+                   drag_quadratic_per_m=e.drag_quadratic_per_m, accel_noise_m_s2=e.accel_noise_m_s2,
+                   vertical_accel_noise_m_s2=e.vertical_accel_noise_m_s2,
+                   attitude_rate_noise_rad_s=e.attitude_rate_noise_rad_s, yaw_rate_noise_rad_s=e.yaw_rate_noise_rad_s,
+                   attitude_reversion_tau_s=e.attitude_reversion_tau_s, step_max_s=e.predict_step_max_s)
+
+
+@dataclass(frozen=True, slots=True)
+class UpdateResult:
+    x: np.ndarray
+    P: np.ndarray
+    rejection: Rejection | None
+    mahalanobis_sq: float
+
+
+def chi2_threshold(probability: float, dof: int) -> float:
+    """Chi-square quantile for 1 or 2 degrees of freedom (closed forms; no SciPy needed)."""
+    if dof == 1:
+        z = NormalDist().inv_cdf(0.5 + probability / 2.0)
+        return z * z
+    if dof == 2:
+        return -2.0 * math.log(1.0 - probability)
+    raise ValueError(f"no closed-form chi-square quantile for {dof} degrees of freedom")
+
+
+def horizontal_acceleration(x: np.ndarray, model: ProcessModel) -> np.ndarray:
+    """World (north, east) acceleration of the point-mass model at state x."""
+    g = model.tilt_accel_gain * GRAVITY_M_S2
+    forward, right = -g * math.sin(x[PITCH]), g * math.sin(x[ROLL])
+    c, s = math.cos(x[YAW]), math.sin(x[YAW])
+    v = x[VN:VE + 1]
+    drag = (model.drag_linear_per_s + model.drag_quadratic_per_m * float(np.hypot(v[0], v[1]))) * v
+    return np.array([c * forward - s * right, s * forward + c * right]) - drag
+
+
+def transition_jacobian(x: np.ndarray, model: ProcessModel, dt_s: float) -> np.ndarray:
+    """F = I + A dt, with A = d(x_dot)/dx of the continuous model."""
+    a = np.zeros((DIM, DIM))
+    a[N, VN] = a[E, VE] = a[D, VD] = 1.0
+    g = model.tilt_accel_gain * GRAVITY_M_S2
+    c, s = math.cos(x[YAW]), math.sin(x[YAW])
+    forward, right = -g * math.sin(x[PITCH]), g * math.sin(x[ROLL])
+    d_forward_d_pitch, d_right_d_roll = -g * math.cos(x[PITCH]), g * math.cos(x[ROLL])
+    a[VN, PITCH], a[VE, PITCH] = c * d_forward_d_pitch, s * d_forward_d_pitch
+    a[VN, ROLL], a[VE, ROLL] = -s * d_right_d_roll, c * d_right_d_roll
+    a[VN, YAW], a[VE, YAW] = -s * forward - c * right, c * forward - s * right
+    vn, ve = x[VN], x[VE]
+    speed = max(math.hypot(vn, ve), _SPEED_EPS_M_S)
+    k = model.drag_linear_per_s + model.drag_quadratic_per_m * speed
+    kq = model.drag_quadratic_per_m
+    a[VN, VN] = -k - kq * vn * vn / speed
+    a[VN, VE] = -kq * vn * ve / speed
+    a[VE, VN] = -kq * ve * vn / speed
+    a[VE, VE] = -k - kq * ve * ve / speed
+    if model.attitude_reversion_tau_s is not None:
+        a[ROLL, ROLL] = a[PITCH, PITCH] = -1.0 / model.attitude_reversion_tau_s
+    return np.eye(DIM) + a * dt_s
+
+
+def process_noise(model: ProcessModel, dt_s: float) -> np.ndarray:
+    """Discrete white-noise acceleration for position/velocity, random-walk noise for the angles."""
+    q = np.zeros((DIM, DIM))
+    for pos, vel, sigma in ((N, VN, model.accel_noise_m_s2), (E, VE, model.accel_noise_m_s2),
+                            (D, VD, model.vertical_accel_noise_m_s2)):
+        var = sigma * sigma
+        q[pos, pos] = var * dt_s ** 3 / 3.0
+        q[pos, vel] = q[vel, pos] = var * dt_s ** 2 / 2.0
+        q[vel, vel] = var * dt_s
+    q[ROLL, ROLL] = q[PITCH, PITCH] = model.attitude_rate_noise_rad_s ** 2 * dt_s
+    q[YAW, YAW] = model.yaw_rate_noise_rad_s ** 2 * dt_s
+    return q
+
+
+def predict(x: np.ndarray, P: np.ndarray, dt_s: float, model: ProcessModel,
+            yaw_rate_rad_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Propagate (x, P) by ``dt_s`` seconds; returns new arrays (inputs are not modified)."""
+    if dt_s <= 0.0:
+        return x, P
+    steps = max(1, math.ceil(dt_s / model.step_max_s - 1e-9))
+    h = dt_s / steps
+    x = np.array(x, dtype=float)
+    for _ in range(steps):
+        F = transition_jacobian(x, model, h)
+        _, P = kf_predict(x, P, F, process_noise(model, h))
+        accel = horizontal_acceleration(x, model)
+        x = x.copy()
+        x[N:D + 1] += x[VN:VD + 1] * h
+        x[VN:VE + 1] += accel * h
+        if model.attitude_reversion_tau_s is not None:
+            decay = math.exp(-h / model.attitude_reversion_tau_s)
+            x[ROLL] *= decay
+            x[PITCH] *= decay
+        if yaw_rate_rad_s is not None:
+            x[YAW] += yaw_rate_rad_s * h
+        x[YAW] = wrap_pi(x[YAW])
+    return x, 0.5 * (P + P.T)
+
+
+def update(x: np.ndarray, P: np.ndarray, model: MeasurementModel, z: np.ndarray, R: np.ndarray,
+           gate_chi2: float | None) -> UpdateResult:
+    """Fuse one measurement, or reject it (state unchanged) with the reason."""
+    z = np.asarray(z, dtype=float)
+    rejection = model.check(z)
+    if rejection is not None:
+        return UpdateResult(x, P, rejection, math.nan)
+    H = model.jacobian(x)
+    nu = model.residual(z, model.h(x))
+    S = H @ P @ H.T + R
+    mahalanobis_sq = float(nu @ np.linalg.solve(S, nu))
+    if gate_chi2 is not None and mahalanobis_sq > gate_chi2:
+        return UpdateResult(x, P, Rejection.GATED, mahalanobis_sq)
+    # filterpy's update forms the residual as z - H x; hand it H x + nu so that the (wrapped,
+    # nonlinear) EKF innovation is the one used. It applies the Joseph-form covariance update.
+    x_new, P_new = kf_update(x, P, H @ x + nu, R, H)
+    x_new = np.asarray(x_new, dtype=float)
+    x_new[YAW] = wrap_pi(float(x_new[YAW]))
+    return UpdateResult(x_new, 0.5 * (P_new + P_new.T), None, mahalanobis_sq)

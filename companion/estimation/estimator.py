@@ -1,0 +1,106 @@
+"""The estimator stage: EKF state + measurement models built from a profile. Thin and clock-free.
+
+Time is passed in (``stamp_s``); each ``fuse_*`` call first predicts to the measurement's stamp.
+Rejections are counted per model and returned, so the node can log them and the failsafe logic can
+see a sensor that keeps being rejected.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.estimation import ekf
+from companion.estimation.models.base import Rejection
+from companion.estimation.models.mm_altitude import AltitudeModel
+from companion.estimation.models.mm_attitude import AttitudeModel
+from companion.estimation.models.mm_body_velocity import BodyVelocityModel
+from companion.estimation.models.mm_yaw import YawModel
+from companion.estimation.state import D, DIM, E, N, PITCH, ROLL, VD, VE, VN, YAW
+from companion.messages import StateEstimate
+
+
+@dataclass
+class Estimator:
+    """Stateful wrapper around the pure EKF functions."""
+
+    process: ekf.ProcessModel
+    body_velocity: BodyVelocityModel
+    altitude: AltitudeModel
+    yaw: YawModel
+    attitude: AttitudeModel
+    noise_std: dict[str, float]
+    gate_probability: float | None
+    x: np.ndarray
+    P: np.ndarray
+    stamp_s: float
+    gate_reset_s: float = 0.5
+    rejections: Counter = field(default_factory=Counter)
+    _gated_since_s: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_profile(cls, profile, stamp_s: float, position_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0) -> "Estimator":
+        e = profile.estimation
+        x = np.zeros(DIM)
+        x[N:D + 1] = position_ned_m
+        x[YAW] = yaw_rad
+        P = np.diag([e.initial_position_std_m ** 2] * 3 + [e.initial_velocity_std_m_s ** 2] * 3
+                    + [e.attitude_std_rad ** 2] * 2 + [e.initial_yaw_std_rad ** 2])
+        return cls(process=ekf.ProcessModel.from_profile(profile),
+                   body_velocity=BodyVelocityModel(e.max_body_speed_m_s),
+                   altitude=AltitudeModel(e.altitude_min_m, e.altitude_max_m), yaw=YawModel(), attitude=AttitudeModel(),
+                   noise_std={"body_velocity": e.body_velocity_std_m_s, "altitude": e.altitude_std_m,
+                              "yaw": e.yaw_std_rad, "attitude": e.attitude_std_rad},
+                   gate_probability=e.gate_probability, x=x, P=P, stamp_s=stamp_s)
+
+    def predict_to(self, stamp_s: float, yaw_rate_rad_s: float | None = None) -> None:
+        if stamp_s > self.stamp_s:
+            self.x, self.P = ekf.predict(self.x, self.P, stamp_s - self.stamp_s, self.process, yaw_rate_rad_s)
+            self.stamp_s = stamp_s
+
+    def _fuse(self, model, z, stamp_s: float, std_scale: float = 1.0) -> Rejection | None:
+        self.predict_to(stamp_s)
+        z = np.atleast_1d(np.asarray(z, dtype=float))
+        sigma = self.noise_std[model.name] * std_scale
+        R = np.eye(len(z)) * sigma * sigma
+        gate = ekf.chi2_threshold(self.gate_probability, len(z)) if self.gate_probability is not None else None
+        result = ekf.update(self.x, self.P, model, z, R, gate)
+        if result.rejection is Rejection.GATED:
+            # A sensor rejected by the gate for longer than gate_reset_s means the state has diverged,
+            # not that the sensor is wrong: fuse it ungated instead of locking it out for ever.
+            since = self._gated_since_s.setdefault(model.name, stamp_s)
+            if stamp_s - since >= self.gate_reset_s:
+                result = ekf.update(self.x, self.P, model, z, R, None)
+                self.rejections[(model.name, "gate reset")] += 1
+                del self._gated_since_s[model.name]
+        elif result.rejection is None:
+            self._gated_since_s.pop(model.name, None)
+        if result.rejection is not None:
+            self.rejections[(model.name, result.rejection)] += 1
+        self.x, self.P = result.x, result.P
+        return result.rejection
+
+    def fuse_body_velocity(self, forward_m_s: float, right_m_s: float, stamp_s: float,
+                           std_scale: float = 1.0) -> Rejection | None:
+        """Yaw-aligned body velocity; ``std_scale`` > 1 widens the noise for a low-quality sample."""
+        return self._fuse(self.body_velocity, (forward_m_s, right_m_s), stamp_s, std_scale)
+
+    def fuse_altitude(self, altitude_m: float, stamp_s: float) -> Rejection | None:
+        return self._fuse(self.altitude, (altitude_m,), stamp_s)
+
+    def fuse_yaw(self, yaw_rad: float, stamp_s: float) -> Rejection | None:
+        return self._fuse(self.yaw, (yaw_rad,), stamp_s)
+
+    def fuse_attitude(self, roll_rad: float, pitch_rad: float, stamp_s: float) -> Rejection | None:
+        return self._fuse(self.attitude, (roll_rad, pitch_rad), stamp_s)
+
+    def estimate(self) -> StateEstimate:
+        x, P = self.x, self.P
+        return StateEstimate(stamp_s=self.stamp_s, position_ned_m=(float(x[N]), float(x[E]), float(x[D])),
+                             velocity_ned_m_s=(float(x[VN]), float(x[VE]), float(x[VD])),
+                             roll_rad=float(x[ROLL]), pitch_rad=float(x[PITCH]), yaw_rad=float(x[YAW]),
+                             position_std_m=math.sqrt(max(P[N, N] + P[E, E], 0.0)),
+                             velocity_std_m_s=math.sqrt(max(P[VN, VN] + P[VE, VE], 0.0)))

@@ -1,0 +1,59 @@
+"""Small geometry helpers shared by planner, controller and estimator.
+
+Frames: world NED (z down), body FRD. Yaw psi rotates the body about the world z axis, positive
+clockwise seen from above, so a world vector v has body components ``world_to_body_xy(v, psi)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+Vec3 = tuple[float, float, float]
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    wrapped = math.fmod(angle_rad + math.pi, 2.0 * math.pi)
+    if wrapped < 0.0:
+        wrapped += 2.0 * math.pi
+    return wrapped - math.pi
+
+
+def angle_near(angle_rad: float, reference_rad: float) -> float:
+    """Return ``angle_rad`` shifted by multiples of 2 pi to lie within pi of ``reference_rad``."""
+    return reference_rad + wrap_pi(angle_rad - reference_rad)
+
+
+def world_to_body_xy(vx_world: float, vy_world: float, yaw_rad: float) -> tuple[float, float]:
+    """Rotate a horizontal world (north, east) vector into the yaw-aligned body frame (forward, right)."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return c * vx_world + s * vy_world, -s * vx_world + c * vy_world
+
+
+def body_to_world_xy(vx_body: float, vy_body: float, yaw_rad: float) -> tuple[float, float]:
+    """Rotate a yaw-aligned body (forward, right) vector into the world (north, east) frame."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return c * vx_body - s * vy_body, s * vx_body + c * vy_body
+
+
+def saturate_norm(vector: np.ndarray, limit: float) -> np.ndarray:
+    """Scale ``vector`` down so its Euclidean norm is at most ``limit`` (direction kept)."""
+    norm = float(np.linalg.norm(vector))
+    if norm > limit and norm > 0.0:
+        return vector * (limit / norm)
+    return vector
+
+
+def unit(vector: np.ndarray) -> np.ndarray:
+    """Unit vector of ``vector``; the zero vector stays zero."""
+    norm = float(np.linalg.norm(vector))
+    if norm == 0.0:
+        return np.zeros_like(vector)
+    return vector / norm
+
+
+def as_vec3(vector: np.ndarray) -> Vec3:
+    """Convert a length-3 array to the plain float tuple used in messages."""
+    return (float(vector[0]), float(vector[1]), float(vector[2]))

@@ -1,0 +1,107 @@
+"""Every message that crosses a stage boundary: the project's contract.
+
+Frozen dataclasses; every message carries ``stamp_s`` (the injected clock, seconds) and ``source``.
+Frames and units are in the field names: world NED (``_ned``), body FRD (``_frd``), SI units.
+"Not controlled" is an explicit mode or ``None``, never NaN; constructors reject non-finite values.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, fields
+
+from companion.geometry import Vec3
+
+
+def _check_finite(message: object) -> None:
+    for field in fields(message):  # type: ignore[arg-type]
+        value = getattr(message, field.name)
+        values = value if isinstance(value, tuple) else (value,)
+        for item in values:
+            if isinstance(item, float) and not math.isfinite(item):
+                raise ValueError(f"{type(message).__name__}.{field.name} must be finite, got {value!r}")
+
+
+class ControlMode(enum.Enum):
+    """Mid-level controller mode (original: TRAJECTORY_CONTROL, POSITION_CONTROL, SPEED_CONTROL)."""
+
+    TRAJECTORY = "trajectory"
+    POSITION = "position"
+    SPEED = "speed"
+
+
+class FsmState(enum.Enum):
+    """High-level state machine state (original log names: tc_straight, tc_turn, tc_position, position, speed)."""
+
+    STRAIGHT = "straight"
+    TURN = "turn"
+    HOVER = "hover"
+    POSITION = "position"
+    SPEED = "speed"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class StateEstimate:
+    """Output of the estimator: where the vehicle is, in the local NED frame of the odometry origin."""
+
+    stamp_s: float
+    position_ned_m: Vec3
+    velocity_ned_m_s: Vec3
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    position_std_m: float = 0.0
+    velocity_std_m_s: float = 0.0
+    source: str = "ekf"
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Setpoint:
+    """Output of the planner: references for the mid-level controller.
+
+    ``position_ned_m`` is the position reference (in SPEED mode only its altitude is used);
+    ``velocity_ff_ned_m_s`` the along-track feed-forward (TRAJECTORY) or the commanded velocity (SPEED);
+    ``tilt_ff_pitch_rad``/``tilt_ff_roll_rad`` the body-frame tilt feed-forward; ``speed_limit_m_s`` an
+    extra horizontal speed cap (the odometry envelope), ``None`` when only the profile limits apply.
+    """
+
+    stamp_s: float
+    mode: ControlMode
+    fsm_state: FsmState
+    position_ned_m: Vec3
+    velocity_ff_ned_m_s: Vec3
+    yaw_rad: float
+    tilt_ff_pitch_rad: float = 0.0
+    tilt_ff_roll_rad: float = 0.0
+    planned_speed_m_s: float = 0.0
+    target_waypoint: int | None = None
+    speed_limit_m_s: float | None = None
+    source: str = "planner"
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class AttitudeTarget:
+    """Output of the mid-level controller: what the vehicle's attitude loop should track.
+
+    Roll and pitch are absolute body angles (FRD, roll right-wing-down positive, pitch nose-up positive),
+    ``velocity_down_m_s`` the vertical speed command (positive = descend), and ``thrust_norm`` (0..1) the
+    collective thrust for vehicles that take thrust, else ``None``.
+    """
+
+    stamp_s: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rate_rad_s: float
+    velocity_down_m_s: float
+    thrust_norm: float | None = None
+    source: str = "controller"
+
+    def __post_init__(self) -> None:
+        _check_finite(self)

@@ -1,0 +1,1 @@
+"""High-level controller: trajectory planning, the speed planner and the state machine (pure)."""

@@ -1,0 +1,227 @@
+"""The high-level state machine (paper section 4.3; original-code-notes section 1.4). Pure.
+
+States: STRAIGHT (reference = the vehicle's projection on the segment, feed-forward = v_plan along
+it), TURN (reference = closest point on the arc, feed-forward = V_turn tangent), HOVER (hold a point),
+plus the POSITION and SPEED modes. Frame: world NED, metres.
+
+Checkpoints are counted with unwrapped integers (``target_k``): waypoint = k mod N on a periodic
+route, so laps never confuse "reached" flags. ``true_next_k`` is the next waypoint the vehicle must
+physically come within ``checkpoint_clearance_m`` of; a stall turn continues only once its waypoint
+was really reached, otherwise the vehicle hovers onto it first.
+
+Safety zones (too far cross-track, behind the segment start, off the arc) fall back to HOVER.
+A non-periodic route ends in HOVER on its last waypoint, with ``finished`` set.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from companion.geometry import Vec3, as_vec3, unit
+from companion.messages import ControlMode, FsmState
+from companion.planning.trajectory import TrajectoryPlan, TurnKind, planned_speed_m_s
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SafetyZones:
+    """Thresholds of the safety zones; build from a profile's ``planner`` section with :meth:`from_profile`."""
+
+    straight_cross_track_m: float = 1.0
+    straight_behind_start_m: float = 1.0
+    turn_radius_error_m: float = 1.0
+    turn_altitude_error_m: float = 1.0
+    turn_angle_back_rad: float = math.radians(5.0)
+
+    @classmethod
+    def from_profile(cls, profile) -> "SafetyZones":
+        p = profile.planner
+        return cls(straight_cross_track_m=p.straight_safety_cross_track_m,
+                   straight_behind_start_m=p.straight_safety_behind_start_m,
+                   turn_radius_error_m=p.turn_safety_radius_error_m,
+                   turn_altitude_error_m=p.turn_safety_altitude_error_m,
+                   turn_angle_back_rad=p.turn_safety_angle_back_rad)
+
+
+@dataclass(frozen=True, slots=True)
+class FsmMemory:
+    """State carried between cycles."""
+
+    state: FsmState
+    target_k: int = 0
+    true_next_k: int = 0
+    hold_point_ned_m: Vec3 = (0.0, 0.0, 0.0)
+    speed_command_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
+    finished: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class FsmOutput:
+    """References for this cycle (before tilt feed-forward), plus what happened."""
+
+    mode: ControlMode
+    state: FsmState
+    position_ned_m: Vec3
+    velocity_ff_ned_m_s: Vec3
+    planned_speed_m_s: float
+    target_waypoint: int | None
+    event: str | None = None
+
+
+_ZERO: Vec3 = (0.0, 0.0, 0.0)
+
+
+def start_trajectory(plan: TrajectoryPlan, position_ned_m: Vec3) -> FsmMemory:
+    """Enter trajectory mode (original: ``activateTrajectoryControl``/``initSM``).
+
+    The first segment is waypoint 0 -> 1. If the vehicle is not within the checkpoint clearance of
+    waypoint 0 it first hovers onto it. A one-waypoint route hovers on it; an empty one holds position.
+    """
+    n = len(plan)
+    if n == 0:
+        return FsmMemory(FsmState.POSITION, hold_point_ned_m=tuple(position_ned_m))
+    first = plan.waypoints[0].position_ned_m
+    if n == 1:
+        return FsmMemory(FsmState.HOVER, target_k=0, true_next_k=0, hold_point_ned_m=first)
+    near = _distance(position_ned_m, first) <= plan.config.checkpoint_clearance_m
+    if near:
+        return FsmMemory(FsmState.STRAIGHT, target_k=1, true_next_k=1)
+    return FsmMemory(FsmState.HOVER, target_k=1, true_next_k=0, hold_point_ned_m=first)
+
+
+def position_mode(point_ned_m: Vec3) -> FsmMemory:
+    """POSITION mode: hold ``point_ned_m`` with the full v_xy_max available to the position loop."""
+    return FsmMemory(FsmState.POSITION, hold_point_ned_m=tuple(point_ned_m))
+
+
+def speed_mode(velocity_ned_m_s: Vec3, altitude_hold_down_m: float) -> FsmMemory:
+    """SPEED mode: track a horizontal velocity, hold the given altitude (NED down)."""
+    return FsmMemory(FsmState.SPEED, hold_point_ned_m=(0.0, 0.0, altitude_hold_down_m),
+                     speed_command_ned_m_s=(velocity_ned_m_s[0], velocity_ned_m_s[1], 0.0))
+
+
+def _distance(a, b) -> float:
+    return float(np.linalg.norm(np.asarray(a, dtype=float) - np.asarray(b, dtype=float)))
+
+
+def _update_true_checkpoint(plan: TrajectoryPlan, memory: FsmMemory, position: np.ndarray) -> FsmMemory:
+    """Advance ``true_next_k`` past every waypoint up to the current target that the vehicle is within clearance of."""
+    clearance = plan.config.checkpoint_clearance_m
+    reached = memory.true_next_k
+    for k in range(memory.true_next_k, memory.target_k + 1):
+        if _distance(position, plan.at(k).position_ned_m) <= clearance:
+            reached = k + 1
+    if not plan.periodic:
+        reached = min(reached, len(plan))
+    if reached != memory.true_next_k:
+        return replace(memory, true_next_k=reached)
+    return memory
+
+
+def _hover(memory: FsmMemory, point: Vec3, event: str | None = None) -> tuple[FsmMemory, str | None]:
+    return replace(memory, state=FsmState.HOVER, hold_point_ned_m=tuple(float(c) for c in point)), event
+
+
+def _turn_geometry(plan: TrajectoryPlan, turn_k: int):
+    wp = plan.at(turn_k)
+    p0 = np.asarray(plan.at(turn_k - 1).position_ned_m)
+    r_in = np.asarray(wp.direction_in)
+    normal = np.asarray(wp.turn_normal)
+    start = p0 + wp.straight_end_m * r_in
+    centre = start + wp.turn_radius_m * np.cross(normal, r_in)
+    return wp, start, centre, normal
+
+
+def step(plan: TrajectoryPlan, memory: FsmMemory, position_ned_m: Vec3, velocity_ned_m_s: Vec3,
+         zones: SafetyZones = SafetyZones()) -> tuple[FsmMemory, FsmOutput]:
+    """One cycle of the state machine: transitions first, then the references of the resulting state."""
+    position = np.asarray(position_ned_m, dtype=float)
+    speed = float(np.linalg.norm(velocity_ned_m_s))
+    event: str | None = None
+    if memory.state in (FsmState.STRAIGHT, FsmState.TURN, FsmState.HOVER) and len(plan) > 0:
+        memory = _update_true_checkpoint(plan, memory, position)
+
+    for _ in range(4):  # at most a few transitions per cycle; each branch either outputs or changes state
+        state = memory.state
+        if state is FsmState.POSITION:
+            return memory, FsmOutput(ControlMode.POSITION, state, memory.hold_point_ned_m, _ZERO, 0.0, None, event)
+        if state is FsmState.SPEED:
+            ref = (float(position[0]), float(position[1]), memory.hold_point_ned_m[2])
+            return memory, FsmOutput(ControlMode.SPEED, state, ref, memory.speed_command_ned_m_s, 0.0, None, event)
+
+        n = len(plan)
+        if state is FsmState.HOVER:
+            hold = memory.hold_point_ned_m
+            if _distance(position, hold) <= plan.config.checkpoint_clearance_m:
+                if not plan.periodic and memory.true_next_k >= n:
+                    memory = replace(memory, finished=True)
+                elif n > 1 and not memory.finished:
+                    memory = replace(memory, state=FsmState.STRAIGHT)
+                    continue
+            return memory, FsmOutput(ControlMode.TRAJECTORY, state, hold, _ZERO, 0.0, plan.index(memory.target_k), event)
+
+        if state is FsmState.STRAIGHT:
+            target = plan.at(memory.target_k)
+            p0 = np.asarray(plan.at(memory.target_k - 1).position_ned_m)
+            r = np.asarray(target.direction_in)
+            along = float(np.dot(position - p0, r))
+            foot = p0 + along * r
+            cross = float(np.linalg.norm(position - foot))
+            if cross > zones.straight_cross_track_m:
+                memory, event = _hover(memory, as_vec3(foot), f"safety: cross-track error {cross:.2f} m")
+                continue
+            if along < -zones.straight_behind_start_m:
+                memory, event = _hover(memory, as_vec3(p0), f"safety: {-along:.2f} m behind the segment start")
+                continue
+            if along > target.straight_end_m:
+                index = plan.index(memory.target_k)
+                if not plan.periodic and index == n - 1:
+                    memory, event = _hover(memory, target.position_ned_m, "route end: holding the last waypoint")
+                    continue
+                previous_k = memory.target_k
+                memory = replace(memory, target_k=memory.target_k + 1)
+                if target.kind is TurnKind.ARC:
+                    memory = replace(memory, state=FsmState.TURN)
+                    continue
+                if memory.true_next_k > previous_k:
+                    continue  # stays STRAIGHT on the next segment
+                memory, event = _hover(memory, target.position_ned_m,
+                                       f"waypoint {index} not reached yet: hovering onto it")
+                continue
+            v_plan = planned_speed_m_s(plan, memory.target_k, foot, speed)
+            return memory, FsmOutput(ControlMode.TRAJECTORY, state, as_vec3(foot), as_vec3(v_plan * r), v_plan,
+                                     plan.index(memory.target_k), event)
+
+        if state is FsmState.TURN:
+            turn_k = memory.target_k - 1
+            wp, start, centre, normal = _turn_geometry(plan, turn_k)
+            rel = position - centre
+            out_of_plane = float(np.dot(rel, normal))
+            in_plane = rel - out_of_plane * normal
+            radius = float(np.linalg.norm(in_plane))
+            start_vec = start - centre
+            radial = in_plane / radius if radius > 1e-9 else unit(start_vec)
+            swept = math.atan2(float(np.dot(np.cross(start_vec, radial), normal)), float(np.dot(start_vec, radial)))
+            if swept < -zones.turn_angle_back_rad:
+                memory, event = _hover(memory, wp.position_ned_m, "safety: behind the turn start")
+                continue
+            if abs(radius - wp.turn_radius_m) > zones.turn_radius_error_m:
+                memory, event = _hover(memory, wp.position_ned_m, f"safety: {abs(radius - wp.turn_radius_m):.2f} m off the arc")
+                continue
+            if abs(out_of_plane) > zones.turn_altitude_error_m:
+                memory, event = _hover(memory, wp.position_ned_m, f"safety: {abs(out_of_plane):.2f} m off the turn plane")
+                continue
+            if swept > wp.turn_angle_rad:
+                memory = replace(memory, state=FsmState.STRAIGHT)
+                continue
+            reference = centre + wp.turn_radius_m * radial
+            tangent = unit(np.cross(normal, radial))
+            return memory, FsmOutput(ControlMode.TRAJECTORY, state, as_vec3(reference),
+                                     as_vec3(wp.turn_speed_m_s * tangent), wp.turn_speed_m_s,
+                                     plan.index(memory.target_k), event)
+    # Transitions did not settle (not expected): the safe answer is to hover where the vehicle is.
+    memory, event = _hover(memory, as_vec3(position), "state machine did not settle: hovering in place")
+    return memory, FsmOutput(ControlMode.TRAJECTORY, FsmState.HOVER, memory.hold_point_ned_m, _ZERO, 0.0,
+                             plan.index(memory.target_k) if len(plan) else None, event)

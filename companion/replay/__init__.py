@@ -1,0 +1,1 @@
+"""Readers for recorded flight logs (replay tests and ``companion`` analysis commands)."""

@@ -1,0 +1,36 @@
+"""Vehicle profiles shipped with companion (``ardrone2``, ``ardrone1``, ``pelican``, ``sitl-quad``) and their loader."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from companion.config import ConfigError, Problem, from_mapping, load_yaml_file
+from profiles.schema import Profile
+
+PROFILE_DIR = Path(__file__).resolve().parent
+
+
+def shipped_profiles() -> list[str]:
+    """Names of the profiles shipped with the package."""
+    return sorted(p.stem for p in PROFILE_DIR.glob("*.yaml"))
+
+
+def resolve_profile_path(name_or_path: str | Path) -> Path:
+    """A shipped profile name (``ardrone2``) or a path to a YAML file."""
+    candidate = Path(name_or_path)
+    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
+        return candidate
+    shipped = PROFILE_DIR / f"{name_or_path}.yaml"
+    if shipped.exists():
+        return shipped
+    raise ConfigError(str(name_or_path), [Problem("", f"no such profile; shipped profiles: {', '.join(shipped_profiles())}")])
+
+
+def load_profile(name_or_path: str | Path) -> Profile:
+    """Load and validate a profile; raises ConfigError naming the file, key and line of every problem."""
+    path = resolve_profile_path(name_or_path)
+    data, lines = load_yaml_file(path)
+    return from_mapping(Profile, data, str(path), lines)
+
+
+__all__ = ["Profile", "load_profile", "shipped_profiles", "resolve_profile_path", "PROFILE_DIR"]

@@ -1,0 +1,215 @@
+"""The one typed vehicle profile: the paper's configurable parameter set plus gains, limits and models.
+
+Every key carries its unit in its name; angles are written in degrees in the YAML file
+(``max_tilt_deg``) and held in radians here (``max_tilt_rad``), see ``companion.config.schema``.
+Ranges are enforced at load; cross-field rules live in each section's ``problems()``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from companion.config.schema import spec
+from companion.units import GRAVITY_M_S2, deg_to_rad, rad_to_deg
+
+PROFILE_VERSION = 1
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Envelope:
+    """The speed envelope of the paper (section 4.5): where the odometry stays trustworthy."""
+
+    v_xy_max_m_s: float = spec(unit="m/s", minimum=0.0, maximum=20.0, exclusive_minimum=True,
+                               doc="maximum horizontal speed reference sent to the speed loop")
+    v_at_max_m_s: float = spec(unit="m/s", minimum=0.0, maximum=20.0, exclusive_minimum=True,
+                               doc="along-track (feed-forward) speed saturation, v_at_max")
+    v_ct_max_m_s: float = spec(unit="m/s", minimum=0.0, maximum=20.0, exclusive_minimum=True,
+                               doc="cross-track (position loop) speed saturation in trajectory mode, v_ct_max")
+    v_z_max_m_s: float = spec(unit="m/s", minimum=0.0, maximum=10.0, exclusive_minimum=True,
+                              doc="maximum vertical speed command")
+    v_at_z_max_m_s: float = spec(unit="m/s", minimum=0.0, maximum=10.0, exclusive_minimum=True,
+                                 doc="along-track vertical speed saturation, v_at_z_max")
+    v_ct_z_max_m_s: float = spec(unit="m/s", minimum=0.0, maximum=10.0, exclusive_minimum=True,
+                                 doc="cross-track vertical speed saturation, v_ct_z_max")
+    r_conf_m: float = spec(unit="m", minimum=0.01, maximum=10.0,
+                           doc="R_conf: turns pass R_conf/2 from the waypoint; closer waypoints are merged")
+    v_stall_turn_m_s: float = spec(unit="m/s", minimum=0.0, maximum=5.0, exclusive_minimum=True,
+                                   doc="speed at a stall turn (the vehicle stops at the waypoint)")
+    t_rv_max_s: float = spec(unit="s", minimum=0.0, maximum=10.0,
+                             doc="response time of the speed loop, braking margin of the speed planner")
+    a_xy_max_m_s2: float = spec(unit="m/s^2", minimum=0.0, maximum=20.0, exclusive_minimum=True,
+                                doc="along-track acceleration and braking limit of the speed planner")
+    a_turn_max_m_s2: float | None = spec(None, unit="m/s^2", minimum=0.0, maximum=20.0, exclusive_minimum=True,
+                                         doc="centripetal acceleration limit in turns; defaults to a_xy_max")
+
+    @property
+    def a_turn_m_s2(self) -> float:
+        """Effective centripetal limit (the paper's conclusions ask for it separately from a_xy_max)."""
+        return self.a_turn_max_m_s2 if self.a_turn_max_m_s2 is not None else self.a_xy_max_m_s2
+
+    def problems(self) -> list[tuple[str, str]]:
+        out = []
+        if self.v_at_max_m_s + self.v_ct_max_m_s > self.v_xy_max_m_s + 1e-9:
+            out.append(("v_at_max_m_s", f"v_at_max_m_s + v_ct_max_m_s = {self.v_at_max_m_s + self.v_ct_max_m_s:g} "
+                                        f"exceeds v_xy_max_m_s = {self.v_xy_max_m_s:g} (paper section 4.2)"))
+        if self.v_at_z_max_m_s + self.v_ct_z_max_m_s > self.v_z_max_m_s + 1e-9:
+            out.append(("v_at_z_max_m_s", f"v_at_z_max_m_s + v_ct_z_max_m_s = {self.v_at_z_max_m_s + self.v_ct_z_max_m_s:g} "
+                                          f"exceeds v_z_max_m_s = {self.v_z_max_m_s:g}"))
+        if self.v_stall_turn_m_s > self.v_at_max_m_s:
+            out.append(("v_stall_turn_m_s", "must not exceed v_at_max_m_s"))
+        return out
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PlannerSettings:
+    """Trajectory state machine settings (original code: Controller_SM_Trajectory_v2)."""
+
+    checkpoint_clearance_m: float = spec(0.5, unit="m", minimum=0.01, maximum=10.0,
+                                         doc="a waypoint counts as physically reached within this distance")
+    turn_alpha_min_rad: float = spec(deg_to_rad(75.0), unit="deg", minimum=1.0, maximum=179.0,
+                                     doc="inner angles below this are flown as stall turns (stop at the waypoint)")
+    turn_alpha_max_rad: float = spec(deg_to_rad(171.0), unit="deg", minimum=1.0, maximum=179.99,
+                                     doc="inner angles above this are flown straight through (no arc)")
+    lookahead_waypoints: int = spec(5, minimum=1, maximum=50,
+                                    doc="waypoints considered by each pass of the speed planner")
+    straight_safety_cross_track_m: float = spec(1.0, unit="m", minimum=0.05, maximum=50.0,
+                                                doc="cross-track error beyond which STRAIGHT falls back to HOVER")
+    straight_safety_behind_start_m: float = spec(1.0, unit="m", minimum=0.05, maximum=50.0,
+                                                 doc="distance behind the segment start beyond which STRAIGHT falls back to HOVER")
+    turn_safety_radius_error_m: float = spec(1.0, unit="m", minimum=0.05, maximum=50.0,
+                                             doc="radial error beyond which TURN falls back to HOVER")
+    turn_safety_altitude_error_m: float = spec(1.0, unit="m", minimum=0.05, maximum=50.0,
+                                               doc="error out of the turn plane beyond which TURN falls back to HOVER")
+    turn_safety_angle_back_rad: float = spec(deg_to_rad(5.0), unit="deg", minimum=0.0, maximum=90.0,
+                                             doc="swept angle below minus this falls back to HOVER")
+    tilt_feedforward: bool = spec(False, doc="add the tilt feed-forward from the derivative of the along-track speed")
+    tilt_feedforward_tr_s: float = spec(0.3, unit="s", minimum=0.01, maximum=5.0,
+                                        doc="95 % response time of the filtered derivative for the tilt feed-forward")
+
+    def problems(self) -> list[tuple[str, str]]:
+        if self.turn_alpha_min_rad >= self.turn_alpha_max_rad:
+            return [("turn_alpha_min_deg", "must be smaller than turn_alpha_max_deg")]
+        return []
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PidGains:
+    """PID gains. Units per loop: output unit per unit of error (kp), per error*s (ki), per error/s (kd)."""
+
+    kp: float = spec(unit="out/err", minimum=0.0, maximum=1000.0, doc="proportional gain")
+    ki: float = spec(0.0, unit="out/(err*s)", minimum=0.0, maximum=1000.0, doc="integral gain")
+    kd: float = spec(0.0, unit="out*s/err", minimum=0.0, maximum=1000.0, doc="derivative gain (filtered, 5 samples)")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FrictionCurve:
+    """Identified steady-state speed against tilt, v = v_sat sin(k tilt); the NLF inverts it."""
+
+    v_sat_x_m_s: float = spec(unit="m/s", minimum=0.1, maximum=30.0, doc="forward asymptotic speed")
+    k_x_per_rad: float = spec(unit="1/rad", minimum=0.1, maximum=100.0, doc="forward curve slope factor")
+    v_sat_y_m_s: float = spec(unit="m/s", minimum=0.1, maximum=30.0, doc="lateral asymptotic speed")
+    k_y_per_rad: float = spec(unit="1/rad", minimum=0.1, maximum=100.0, doc="lateral curve slope factor")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ThrustStage:
+    """Climb-rate to normalised thrust, for vehicles that take thrust (PX4 SET_ATTITUDE_TARGET, Pelican)."""
+
+    hover_thrust_norm: float = spec(unit="0..1", minimum=0.05, maximum=0.95, doc="thrust that holds altitude level")
+    kp_per_m_s: float = spec(unit="1/(m/s)", minimum=0.0, maximum=10.0, doc="thrust per climb-rate error")
+    ki_per_m: float = spec(0.0, unit="1/m", minimum=0.0, maximum=10.0, doc="thrust per integrated climb-rate error")
+    thrust_min_norm: float = spec(0.05, unit="0..1", minimum=0.0, maximum=1.0, doc="lowest thrust commanded in flight")
+    thrust_max_norm: float = spec(0.9, unit="0..1", minimum=0.0, maximum=1.0, doc="highest thrust commanded")
+
+    def problems(self) -> list[tuple[str, str]]:
+        if not self.thrust_min_norm < self.hover_thrust_norm < self.thrust_max_norm:
+            return [("hover_thrust_norm", "must lie strictly between thrust_min_norm and thrust_max_norm")]
+        return []
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ControlSettings:
+    """Mid-level cascade controller (original: Controller_MidLevelCnt + SpeedLoop)."""
+
+    rate_hz: float = spec(30.0, unit="Hz", minimum=5.0, maximum=500.0, doc="control loop rate")
+    max_tilt_rad: float = spec(unit="deg", minimum=1.0, maximum=45.0, doc="largest roll or pitch command")
+    yaw_rate_max_rad_s: float = spec(unit="deg/s", minimum=1.0, maximum=720.0, doc="largest yaw-rate command")
+    position_xy: PidGains = spec(doc="position loop, world frame: m/s per m")
+    position_z: PidGains = spec(doc="altitude loop: m/s (down) per m (down)")
+    velocity_xy: PidGains = spec(doc="speed loop, world frame: rad of tilt per m/s")
+    yaw: PidGains = spec(doc="heading loop: rad/s per rad")
+    friction_linearisation: FrictionCurve | None = spec(None, doc="NLF: inverse of the identified friction curve; null = off")
+    output_tilt_filter_tr_s: float | None = spec(None, unit="s", minimum=0.01, maximum=5.0,
+                                                 doc="95 % response time of the roll/pitch output filter; null = off")
+    thrust: ThrustStage | None = spec(None, doc="climb-rate to thrust stage; null for vehicles that take climb rate")
+
+    def problems(self) -> list[tuple[str, str]]:
+        return []
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EstimationSettings:
+    """EKF: point-mass prediction from the measured attitude (Eqs. 4-5) and measurement noise."""
+
+    tilt_accel_gain: float = spec(1.0, unit="1", minimum=0.1, maximum=10.0,
+                                  doc="gain on g*tilt in the horizontal model (original ktr)")
+    drag_linear_per_s: float = spec(0.5, unit="1/s", minimum=0.0, maximum=20.0, doc="linear friction, a = -k v")
+    drag_quadratic_per_m: float = spec(0.1, unit="1/m", minimum=0.0, maximum=20.0, doc="quadratic friction, a = -k |v| v")
+    attitude_reversion_tau_s: float | None = spec(None, unit="s", minimum=0.001, maximum=10.0,
+                                                  doc="roll/pitch relax to level with this time constant between "
+                                                      "measurements; null = random walk")
+    predict_step_max_s: float = spec(0.02, unit="s", minimum=0.001, maximum=0.2, doc="longest single prediction step")
+    accel_noise_m_s2: float = spec(0.5, unit="m/s^2", minimum=1e-4, maximum=50.0,
+                                   doc="horizontal acceleration process noise (model error, wind)")
+    vertical_accel_noise_m_s2: float = spec(1.0, unit="m/s^2", minimum=1e-4, maximum=50.0,
+                                            doc="vertical acceleration process noise")
+    attitude_rate_noise_rad_s: float = spec(deg_to_rad(30.0), unit="deg/s", minimum=1e-3, maximum=1000.0,
+                                            doc="roll/pitch random-walk rate noise")
+    yaw_rate_noise_rad_s: float = spec(deg_to_rad(10.0), unit="deg/s", minimum=1e-3, maximum=1000.0,
+                                       doc="yaw random-walk rate noise")
+    body_velocity_std_m_s: float = spec(0.07, unit="m/s", minimum=1e-4, maximum=10.0,
+                                        doc="body-frame horizontal velocity measurement noise")
+    altitude_std_m: float = spec(0.07, unit="m", minimum=1e-4, maximum=10.0, doc="altitude measurement noise")
+    yaw_std_rad: float = spec(deg_to_rad(2.0), unit="deg", minimum=1e-3, maximum=90.0, doc="yaw measurement noise")
+    attitude_std_rad: float = spec(deg_to_rad(0.33), unit="deg", minimum=1e-3, maximum=30.0, doc="roll/pitch measurement noise")
+    gate_probability: float | None = spec(0.9999, unit="0..1", minimum=0.5, maximum=0.999999,
+                                          doc="chi-square innovation gate (Mahalanobis); null = no gating")
+    max_body_speed_m_s: float = spec(3.0, unit="m/s", minimum=0.1, maximum=30.0,
+                                     doc="body-velocity measurements faster than this are rejected")
+    altitude_min_m: float = spec(0.0, unit="m", minimum=-1000.0, maximum=1000.0, doc="lowest valid altitude reading")
+    altitude_max_m: float = spec(10.0, unit="m", minimum=0.1, maximum=10000.0, doc="highest valid altitude reading")
+    initial_position_std_m: float = spec(0.1, unit="m", minimum=1e-4, maximum=1000.0, doc="initial position uncertainty")
+    initial_velocity_std_m_s: float = spec(0.3, unit="m/s", minimum=1e-4, maximum=100.0, doc="initial velocity uncertainty")
+    initial_yaw_std_rad: float = spec(deg_to_rad(10.0), unit="deg", minimum=1e-3, maximum=360.0, doc="initial yaw uncertainty")
+
+    def problems(self) -> list[tuple[str, str]]:
+        if self.altitude_min_m >= self.altitude_max_m:
+            return [("altitude_min_m", "must be smaller than altitude_max_m")]
+        return []
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Profile:
+    """Everything vehicle-specific. Load with ``profiles.load_profile``."""
+
+    profile_version: int = spec(minimum=1, maximum=PROFILE_VERSION, doc="schema version of this file")
+    name: str = spec(doc="short vehicle name")
+    description: str = spec("", doc="free text")
+    driver_uri: str = spec("", doc="default connection, e.g. mavlink:udpin:0.0.0.0:14540")
+    envelope: Envelope = spec(doc="the paper's configurable parameter set")
+    planner: PlannerSettings = spec(PlannerSettings(), doc="trajectory state machine")
+    control: ControlSettings = spec(doc="mid-level controller")
+    estimation: EstimationSettings = spec(EstimationSettings(), doc="state estimator")
+
+    def problems(self) -> list[tuple[str, str]]:
+        out = []
+        max_accel = GRAVITY_M_S2 * math.tan(self.control.max_tilt_rad)
+        for key, value in (("a_xy_max_m_s2", self.envelope.a_xy_max_m_s2), ("a_turn_max_m_s2", self.envelope.a_turn_m_s2)):
+            if value > max_accel:
+                out.append((f"envelope.{key}", f"{value:g} m/s^2 is more than the tilt limit allows "
+                                               f"(g tan({rad_to_deg(self.control.max_tilt_rad):g} deg) = {max_accel:.3g})"))
+        if self.planner.checkpoint_clearance_m < self.envelope.r_conf_m / 2.0:
+            out.append(("planner.checkpoint_clearance_m", "must be at least envelope.r_conf_m / 2, or turns never reach "
+                                                          "their waypoint"))
+        return out
