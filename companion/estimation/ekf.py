@@ -106,9 +106,10 @@ def transition_jacobian(x: np.ndarray, model: ProcessModel, dt_s: float) -> np.n
     a[VN, VE] = -kq * vn * ve / speed
     a[VE, VN] = -kq * ve * vn / speed
     a[VE, VE] = -k - kq * ve * ve / speed
-    if model.attitude_reversion_tau_s is not None:
-        a[ROLL, ROLL] = a[PITCH, PITCH] = -1.0 / model.attitude_reversion_tau_s
-    return np.eye(DIM) + a * dt_s
+    F = np.eye(DIM) + a * dt_s
+    if model.attitude_reversion_tau_s is not None:  # exact, as in predict()
+        F[ROLL, ROLL] = F[PITCH, PITCH] = math.exp(-dt_s / model.attitude_reversion_tau_s)
+    return F
 
 
 def process_noise(model: ProcessModel, dt_s: float) -> np.ndarray:

@@ -1,0 +1,149 @@
+"""The ``companion`` command line. Every sub-command's ``--help`` explains what it does and its inputs."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+from pathlib import Path
+
+from companion.config import ConfigError
+from companion.units import rad_to_deg
+
+log = logging.getLogger("companion")
+
+EXIT_OK, EXIT_BAD_INPUT = 0, 2
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from companion.mission.mission_file import load_mission
+    from companion.planning.speed_profile import speed_profile
+    from companion.planning.trajectory import PlannerConfig, TurnKind, plan_trajectory
+    from profiles import load_profile
+
+    profile = load_profile(args.profile)
+    mission = load_mission(args.mission)
+    points, periodic = mission.route()
+    plan = plan_trajectory(points, periodic, PlannerConfig.from_profile(profile))
+    prof = speed_profile(plan, args.step_m)
+    out = sys.stdout
+    env = profile.envelope
+    print(f"mission {mission.name or args.mission}: {len(mission.waypoints_ned_m)} waypoints, "
+          f"{'periodic' if mission.periodic else 'open'} route"
+          + (f", {mission.laps} laps" if mission.laps else ""), file=out)
+    print(f"profile {profile.name}: v_at_max {env.v_at_max_m_s} m/s, v_ct_max {env.v_ct_max_m_s} m/s, "
+          f"R_conf {env.r_conf_m} m, a_xy_max {env.a_xy_max_m_s2} m/s^2, a_turn_max {env.a_turn_m_s2} m/s^2, "
+          f"t_rv_max {env.t_rv_max_s} s, v_stall_turn {env.v_stall_turn_m_s} m/s", file=out)
+    if plan.removed_indices:
+        print(f"merged waypoints closer than R_conf: {', '.join(map(str, plan.removed_indices))}", file=out)
+    shown = plan.waypoints if not args.unique else plan.waypoints[: len(mission.waypoints_ned_m) + 1]
+    print(f"\n{'#':>3} {'north':>8} {'east':>8} {'alt':>6} {'L_in[m]':>8} {'alpha[deg]':>10} {'kind':>8} "
+          f"{'R[m]':>8} {'V_turn':>7} {'s_end[m]':>8}", file=out)
+    for i, wp in enumerate(shown):
+        n, e, d = wp.position_ned_m
+        radius = f"{wp.turn_radius_m:8.4f}" if wp.turn_radius_m is not None else f"{'-':>8}"
+        alpha = f"{rad_to_deg(wp.inner_angle_rad):10.1f}" if wp.kind not in (TurnKind.END, TurnKind.SINGLE) else f"{'-':>10}"
+        print(f"{i:>3} {n:8.3f} {e:8.3f} {-d:6.2f} {wp.segment_length_m:8.3f} {alpha} {wp.kind.value:>8} {radius} "
+              f"{wp.turn_speed_m_s:7.4f} {wp.straight_end_m:8.3f}", file=out)
+    print(f"\nplanned speed along the route (every {args.table_step_m:g} m):", file=out)
+    print(f"{'s[m]':>8} {'v_plan[m/s]':>11} {'phase':>9}", file=out)
+    next_s = 0.0
+    for s, v, phase in zip(prof.distance_m, prof.speed_m_s, prof.phase):
+        if s >= next_s - 1e-9:
+            print(f"{s:8.2f} {v:11.3f} {phase:>9}", file=out)
+            next_s += args.table_step_m
+    mean_v = prof.distance_m[-1] / prof.duration_s if prof.duration_s > 0 else math.nan
+    print(f"\npath length {prof.distance_m[-1]:.2f} m, time at plan {prof.duration_s:.1f} s, "
+          f"mean speed {mean_v:.2f} m/s, max {max(prof.speed_m_s):.2f} m/s", file=out)
+    if args.plot:
+        from companion.plotting import plot_plan
+        plot_plan(plan, prof, f"{mission.name or args.mission} with profile {profile.name}", args.plot)
+        print(f"plot written to {args.plot}", file=out)
+    return EXIT_OK
+
+
+def _cmd_profile(args: argparse.Namespace) -> int:
+    from companion.config.schema import describe, to_mapping
+    from profiles import load_profile, shipped_profiles
+    from profiles.schema import Profile
+
+    if args.action == "list":
+        for name in shipped_profiles():
+            p = load_profile(name)
+            print(f"{name:12} {p.description}")
+        return EXIT_OK
+    if args.action == "keys":
+        for key, unit, bounds, default, doc in describe(Profile):
+            print(f"{key:48} {unit:12} {bounds:22} {default:10} {doc}")
+        return EXIT_OK
+    if not args.name:
+        raise ConfigError("companion profile", [])
+    profile = load_profile(args.name)
+    if args.action == "check":
+        print(f"{args.name}: ok ({profile.name})")
+        return EXIT_OK
+    import yaml
+    print(yaml.safe_dump(to_mapping(profile), sort_keys=False), end="")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="companion",
+        description="GPS-denied waypoint navigation for multirotors on odometry alone (Pestana et al. 2013). "
+                    "Run 'companion COMMAND --help' for each command.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n"
+               "  companion plan square --profile ardrone2 --plot square.png\n"
+               "  companion profile keys            # every profile key with unit, range and meaning\n"
+               "  companion profile check my.yaml   # validate a profile file\n")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    plan = sub.add_parser(
+        "plan", help="plan a mission with a profile: turns, turn speeds and the speed profile",
+        description="Plan a mission: for every waypoint the inner angle alpha, the turn radius "
+                    "R = (R_conf/2) sin(alpha/2)/(1 - sin(alpha/2)), how it is flown (arc, stall turn, straight "
+                    "through, end point), the turn speed V_turn = min(sqrt(R a_turn_max), segment limits) and where the "
+                    "straight ends; then the planned speed v_plan along the route as if flown exactly. "
+                    "Nothing is flown.")
+    plan.add_argument("mission", help="mission YAML file (docs/missions.md), or a shipped mission: square, hexagon, "
+                                      "octagon, pretest01-square")
+    plan.add_argument("--profile", default="ardrone2", help="shipped profile name or YAML file (default: ardrone2)")
+    plan.add_argument("--plot", metavar="PNG", help="also draw the path (top view) and the speed profile to this PNG")
+    plan.add_argument("--step-m", type=float, default=0.05, help="path sampling step in metres (default 0.05)")
+    plan.add_argument("--table-step-m", type=float, default=1.0, help="spacing of the printed speed table (default 1 m)")
+    plan.add_argument("--unique", action="store_true", help="for missions with laps, list only the first lap's waypoints")
+    plan.set_defaults(func=_cmd_plan)
+
+    prof = sub.add_parser("profile", help="list, show, check or document vehicle profiles",
+                          description="Vehicle profiles hold the paper's parameter set, gains, limits and models. "
+                                      "'list' the shipped ones, 'show NAME' prints one fully resolved (defaults "
+                                      "filled in), 'check FILE' validates a file, 'keys' documents every key.")
+    prof.add_argument("action", choices=["list", "show", "check", "keys"])
+    prof.add_argument("name", nargs="?", help="profile name or file (for show and check)")
+    prof.set_defaults(func=_cmd_profile)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("matplotlib").setLevel(logging.WARNING)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"companion {args.command}: rejected input:\n{exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BrokenPipeError:  # output piped into head or less and closed early
+        return EXIT_OK
+    except OSError as exc:
+        print(f"companion {args.command}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

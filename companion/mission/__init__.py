@@ -1,0 +1,1 @@
+"""Missions: the validated mission file model."""

@@ -1,0 +1,77 @@
+"""The planned path and speed along a whole route, as if flown exactly ("ideal flight"). Pure.
+
+Used by ``companion plan`` to print and plot the plan, and by benchmarks as the reference path. The
+speed on each straight is :func:`planned_speed_m_s` evaluated with the vehicle flying at the planned
+speed itself; arcs are flown at V_turn. Periodic routes give one lap from waypoint 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.planning.trajectory import TrajectoryPlan, TurnKind, planned_speed_m_s
+
+
+@dataclass(frozen=True, slots=True)
+class SpeedProfile:
+    distance_m: np.ndarray        # along the path, from the start
+    speed_m_s: np.ndarray         # planned speed at each sample
+    position_ned_m: np.ndarray    # (k, 3) path samples
+    phase: tuple[str, ...]        # "straight" or "turn" per sample
+    duration_s: float             # time to fly it at the planned speed
+
+
+def _rotate(vector: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues rotation of ``vector`` about the unit ``axis``."""
+    c, s = math.cos(angle), math.sin(angle)
+    return vector * c + np.cross(axis, vector) * s + axis * float(np.dot(axis, vector)) * (1.0 - c)
+
+
+def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
+    """Sample the planned path every ``step_m`` metres with its planned speed."""
+    n = len(plan)
+    if n < 2:
+        point = np.array([plan.waypoints[0].position_ned_m]) if n else np.zeros((0, 3))
+        return SpeedProfile(np.zeros(len(point)), np.zeros(len(point)), point, ("straight",) * len(point), 0.0)
+    positions: list[np.ndarray] = []
+    speeds: list[float] = []
+    phases: list[str] = []
+    speed = plan.waypoints[0].turn_speed_m_s
+    last_k = n if plan.periodic else n - 1
+    for k in range(1, last_k + 1):
+        wp, prev = plan.at(k), plan.at(k - 1)
+        p0 = np.asarray(prev.position_ned_m)
+        r = np.asarray(wp.direction_in)
+        start = prev.turn_start_m if (prev.kind is TurnKind.ARC and (plan.periodic or k > 1)) else 0.0
+        stop = wp.straight_end_m if wp.kind is TurnKind.ARC and (plan.periodic or k < n - 1) else wp.segment_length_m
+        for s in np.arange(start, stop, step_m):
+            point = p0 + s * r
+            speed = planned_speed_m_s(plan, k, point, speed)
+            positions.append(point)
+            speeds.append(speed)
+            phases.append("straight")
+        if wp.kind is TurnKind.ARC and (plan.periodic or k < n - 1):
+            arc_start = p0 + wp.straight_end_m * r
+            normal = np.asarray(wp.turn_normal)
+            centre = arc_start + wp.turn_radius_m * np.cross(normal, r)
+            radius_vec = arc_start - centre
+            sweep = wp.turn_angle_rad
+            count = max(2, int(math.ceil(wp.turn_radius_m * sweep / step_m)))
+            for angle in np.linspace(0.0, sweep, count, endpoint=False):
+                positions.append(centre + _rotate(radius_vec, normal, angle))
+                speeds.append(wp.turn_speed_m_s)
+                phases.append("turn")
+            speed = wp.turn_speed_m_s
+    if not plan.periodic:
+        positions.append(np.asarray(plan.waypoints[-1].position_ned_m))
+        speeds.append(0.0)
+        phases.append("straight")
+    path = np.array(positions)
+    steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    distance = np.concatenate([[0.0], np.cumsum(steps)])
+    v = np.array(speeds)
+    mean_speed = np.maximum(0.5 * (v[:-1] + v[1:]), 1e-3)
+    return SpeedProfile(distance, v, path, tuple(phases), float(np.sum(steps / mean_speed)))

@@ -1,0 +1,25 @@
+"""Shared test fixtures. Real data comes from ../shared/fixtures (a copy lies beside every clone)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("COMPANION_SHARED_DIR", REPO.parent / "shared"))
+
+
+@pytest.fixture(scope="session")
+def pretest01_path() -> Path:
+    path = SHARED / "fixtures" / "mavwork-flight-2013-01-04" / "PreTest01.txt"
+    if not path.exists():
+        pytest.fail(f"fixture missing: {path} (set COMPANION_SHARED_DIR to the shared/ folder)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def pretest01_records(pretest01_path):
+    from companion.replay.mavwork_log import read_mavwork_log
+    return read_mavwork_log(pretest01_path)

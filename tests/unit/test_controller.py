@@ -1,0 +1,101 @@
+import math
+
+import pytest
+
+from companion.control.cascade import ControllerConfig, ControllerState, control, decouple_yaw, linearise_friction
+from companion.messages import ControlMode, FsmState, Setpoint, StateEstimate
+from companion.units import GRAVITY_M_S2
+from profiles import load_profile
+
+
+def world_accel_from_attitude(pitch: float, roll: float, yaw: float) -> tuple[float, float]:
+    """Paper Eq. 2 (small angles): x'' = (-theta cos psi - phi sin psi) g, y'' = (-theta sin psi + phi cos psi) g."""
+    return ((-pitch * math.cos(yaw) - roll * math.sin(yaw)) * GRAVITY_M_S2,
+            (-pitch * math.sin(yaw) + roll * math.cos(yaw)) * GRAVITY_M_S2)
+
+
+@pytest.mark.parametrize("yaw_deg", [0, 45, 90, 180, -90, -135, 30])
+@pytest.mark.parametrize("demand", [(0.1, 0.0), (0.0, 0.1), (-0.05, 0.08)])
+def test_eq3_yaw_decoupling_produces_the_demanded_world_acceleration(yaw_deg, demand):
+    # Given a world tilt demand (accelerate north/east), at any heading the body attitude from Eq. 3
+    # must accelerate the vehicle in that world direction (Eq. 2).
+    yaw = math.radians(yaw_deg)
+    pitch, roll = decouple_yaw(demand[0], demand[1], yaw)
+    ax, ay = world_accel_from_attitude(pitch, roll, yaw)
+    assert (ax, ay) == pytest.approx((demand[0] * GRAVITY_M_S2, demand[1] * GRAVITY_M_S2), abs=1e-12)
+
+
+def test_eq3_facing_east_north_demand_is_a_left_roll():
+    pitch, roll = decouple_yaw(0.1, 0.0, math.pi / 2)
+    assert pitch == pytest.approx(0.0, abs=1e-12)
+    assert roll == pytest.approx(-0.1)
+
+
+def test_friction_linearisation_inverts_the_identified_curve():
+    curve = (2.625, 15.487)
+    for demand in (0.0, 0.01, 0.03, -0.05):
+        tilt = linearise_friction(demand, curve)
+        # steady-state speed of the identified curve at that tilt == linear model at the origin slope
+        assert curve[0] * math.sin(curve[1] * tilt) == pytest.approx(curve[0] * curve[1] * demand)
+    assert linearise_friction(0.3, None) == 0.3
+    assert abs(linearise_friction(10.0, curve)) == pytest.approx(math.pi / 2 / curve[1])
+
+
+def _estimate(**kw):
+    base = dict(stamp_s=0.0, position_ned_m=(0.0, 0.0, -2.0), velocity_ned_m_s=(0.0, 0.0, 0.0),
+                roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0)
+    base.update(kw)
+    return StateEstimate(**base)
+
+
+def _setpoint(mode=ControlMode.TRAJECTORY, **kw):
+    base = dict(stamp_s=0.0, mode=mode, fsm_state=FsmState.STRAIGHT, position_ned_m=(0.0, 0.0, -2.0),
+                velocity_ff_ned_m_s=(0.0, 0.0, 0.0), yaw_rad=0.0)
+    base.update(kw)
+    return Setpoint(**base)
+
+
+def test_trajectory_mode_splits_cross_and_along_track_saturations():
+    profile = load_profile("ardrone2")
+    cfg = ControllerConfig.from_profile(profile)
+    # Given a 10 m cross-track error and a 5 m/s along-track feed-forward,
+    sp = _setpoint(position_ned_m=(0.0, 10.0, -2.0), velocity_ff_ned_m_s=(5.0, 0.0, 0.0))
+    _, _, debug = control(cfg, ControllerState(), sp, _estimate(), 1 / 30)
+    vx, vy, _ = debug.velocity_reference_ned_m_s
+    # then the feed-forward is cut to v_at_max and the position loop to v_ct_max.
+    assert vx == pytest.approx(cfg.v_at_max_m_s)
+    assert vy == pytest.approx(cfg.v_ct_max_m_s)
+    # In POSITION mode the position loop may use the whole v_xy_max.
+    _, _, debug = control(cfg, ControllerState(), _setpoint(ControlMode.POSITION, position_ned_m=(0.0, 100.0, -2.0)),
+                          _estimate(), 1 / 30)
+    assert math.hypot(*debug.velocity_reference_ned_m_s[:2]) == pytest.approx(cfg.v_xy_max_m_s)
+
+
+def test_envelope_speed_limit_caps_the_speed_reference():
+    cfg = ControllerConfig.from_profile(load_profile("ardrone2"))
+    sp = _setpoint(ControlMode.SPEED, velocity_ff_ned_m_s=(2.0, 1.0, 0.0), speed_limit_m_s=0.8)
+    _, _, debug = control(cfg, ControllerState(), sp, _estimate(), 1 / 30)
+    assert math.hypot(*debug.velocity_reference_ned_m_s[:2]) == pytest.approx(0.8)
+
+
+def test_yaw_error_is_wrapped_and_altitude_sign_is_ned():
+    cfg = ControllerConfig.from_profile(load_profile("ardrone2"))
+    # Reference 179 deg, heading -179 deg: the short way is -2 deg (turn left, negative rate).
+    sp = _setpoint(ControlMode.POSITION, yaw_rad=math.radians(179.0), position_ned_m=(0.0, 0.0, -3.0))
+    _, target, _ = control(cfg, ControllerState(), sp, _estimate(yaw_rad=math.radians(-179.0)), 1 / 30)
+    assert target.yaw_rate_rad_s < 0.0
+    # The reference is 1 m higher (more negative down): command a climb, i.e. negative down speed.
+    assert target.velocity_down_m_s < 0.0
+
+
+def test_thrust_stage_hover_and_tilt_compensation():
+    cfg = ControllerConfig.from_profile(load_profile("sitl-quad"))
+    _, level, _ = control(cfg, ControllerState(), _setpoint(ControlMode.POSITION), _estimate(), 0.02)
+    assert level.thrust_norm == pytest.approx(cfg.thrust.hover_thrust_norm, abs=1e-9)
+    # A large position error tilts the vehicle; thrust grows by 1 / (cos roll cos pitch).
+    _, tilted, _ = control(cfg, ControllerState(), _setpoint(ControlMode.SPEED, velocity_ff_ned_m_s=(3.0, 0.0, 0.0)),
+                           _estimate(velocity_ned_m_s=(-3.0, 0.0, 0.0)), 0.02)
+    expected = cfg.thrust.hover_thrust_norm / (math.cos(tilted.roll_rad) * math.cos(tilted.pitch_rad))
+    assert tilted.thrust_norm == pytest.approx(expected, rel=1e-6)
+    assert tilted.pitch_rad < 0.0  # nose down to accelerate north
+    assert load_profile("ardrone2").control.thrust is None

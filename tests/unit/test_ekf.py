@@ -1,0 +1,134 @@
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from companion.estimation import ekf
+from companion.estimation.estimator import Estimator
+from companion.estimation.models.base import Rejection
+from companion.estimation.models.mm_altitude import AltitudeModel, altitude_from_range
+from companion.estimation.models.mm_attitude import AttitudeModel
+from companion.estimation.models.mm_body_velocity import BodyVelocityModel
+from companion.estimation.models.mm_yaw import YawModel
+from companion.estimation.state import DIM, VE, VN, YAW
+from profiles import load_profile
+
+MODEL = ekf.ProcessModel(tilt_accel_gain=2.0, drag_linear_per_s=0.97, drag_quadratic_per_m=0.24, accel_noise_m_s2=0.5,
+                         vertical_accel_noise_m_s2=1.0, attitude_rate_noise_rad_s=0.5, yaw_rate_noise_rad_s=0.2,
+                         attitude_reversion_tau_s=0.05)
+
+
+def random_state(rng):
+    x = rng.normal(size=DIM)
+    x[6:8] *= 0.2
+    x[YAW] = rng.uniform(-math.pi, math.pi)
+    return x
+
+
+def finite_difference(fn, x, eps=1e-6):
+    base = fn(x)
+    jac = np.zeros((len(base), len(x)))
+    for i in range(len(x)):
+        dx = np.zeros_like(x)
+        dx[i] = eps
+        jac[:, i] = (fn(x + dx) - fn(x - dx)) / (2 * eps)
+    return jac
+
+
+@pytest.mark.parametrize("model", [BodyVelocityModel(3.0), AltitudeModel(0.0, 10.0), YawModel(), AttitudeModel()],
+                         ids=lambda m: m.name)
+def test_measurement_jacobians_match_finite_differences(model):
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        x = random_state(rng)
+        assert model.jacobian(x) == pytest.approx(finite_difference(model.h, x), abs=1e-6)
+
+
+def test_transition_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(2)
+    dt = 0.01
+    for _ in range(5):
+        x = random_state(rng)
+
+        def one_step(state):
+            return ekf.predict(state, np.eye(DIM), dt, MODEL)[0]
+        numeric = finite_difference(one_step, x)
+        numeric[YAW, YAW] = 1.0  # wrap_pi makes yaw's own derivative exactly 1 away from +-pi
+        assert ekf.transition_jacobian(x, MODEL, dt) == pytest.approx(numeric, abs=1e-6)
+
+
+def test_predict_is_the_point_mass_model():
+    # Given a level vehicle at 1 m/s north, friction decelerates it: dv/dt = -(k_lin + k_quad |v|) v.
+    x = np.zeros(DIM)
+    x[VN] = 1.0
+    x1, _ = ekf.predict(x, np.eye(DIM) * 0.01, 0.001, MODEL)
+    assert (x1[VN] - 1.0) / 0.001 == pytest.approx(-(0.97 + 0.24), rel=1e-6)
+    # Nose down 5 deg facing east accelerates east.
+    x = np.zeros(DIM)
+    x[7], x[YAW] = math.radians(-5.0), math.pi / 2
+    x1, _ = ekf.predict(x, np.eye(DIM), 0.001, MODEL)
+    assert x1[VE] > 0.0 and abs(x1[VN]) < 1e-9
+
+
+def test_chi_square_thresholds():
+    assert ekf.chi2_threshold(0.99, 1) == pytest.approx(6.6349, abs=1e-3)
+    assert ekf.chi2_threshold(0.99, 2) == pytest.approx(9.2103, abs=1e-3)
+    assert ekf.chi2_threshold(0.95, 1) == pytest.approx(3.8415, abs=1e-3)
+
+
+def test_gate_uses_the_inverse_innovation_covariance():
+    x, P = np.zeros(DIM), np.eye(DIM) * 0.01
+    model = YawModel()
+    R = np.array([[0.01]])
+    result = ekf.update(x, P, model, np.array([0.3]), R, gate_chi2=None)
+    # nu^2 / S with S = 0.02; the original's nu S nu would be 0.0018
+    assert result.mahalanobis_sq == pytest.approx(0.3 ** 2 / 0.02)
+    gated = ekf.update(x, P, model, np.array([0.3]), R, gate_chi2=3.84)
+    assert gated.rejection is Rejection.GATED and gated.x is x
+
+
+def test_rejects_non_finite_and_out_of_range_measurements():
+    x, P = np.zeros(DIM), np.eye(DIM)
+    assert ekf.update(x, P, BodyVelocityModel(2.0), np.array([np.nan, 0.0]), np.eye(2), None).rejection is Rejection.NON_FINITE
+    assert ekf.update(x, P, BodyVelocityModel(2.0), np.array([2.5, 0.0]), np.eye(2), None).rejection is Rejection.OUT_OF_RANGE
+    assert ekf.update(x, P, AltitudeModel(0.0, 5.0), np.array([7.0]), np.eye(1), None).rejection is Rejection.OUT_OF_RANGE
+    assert ekf.update(x, P, AttitudeModel(), np.array([2.0, 0.0]), np.eye(2), None).rejection is Rejection.OUT_OF_RANGE
+
+
+def test_yaw_residual_wraps():
+    x = np.zeros(DIM)
+    x[YAW] = math.radians(179.0)
+    result = ekf.update(x, np.eye(DIM), YawModel(), np.array([math.radians(-179.0)]), np.eye(1) * 1e-4, None)
+    assert result.x[YAW] == pytest.approx(math.radians(-179.0), abs=math.radians(0.5))
+
+
+def test_body_velocity_fusion_recovers_world_velocity_at_any_heading():
+    profile = load_profile("ardrone2")
+    est = Estimator.from_profile(profile, 0.0, yaw_rad=math.radians(120.0))
+    est.P[YAW, YAW] = 1e-6
+    for k in range(1, 60):
+        t = k * 0.03
+        est.fuse_attitude(0.0, 0.0, t)
+        est.fuse_yaw(math.radians(120.0), t)
+        # moving 1 m/s forward, heading 120 deg: world velocity (cos 120, sin 120)
+        est.fuse_body_velocity(1.0, 0.0, t)
+    assert est.x[VN] == pytest.approx(math.cos(math.radians(120.0)), abs=0.05)
+    assert est.x[VE] == pytest.approx(math.sin(math.radians(120.0)), abs=0.05)
+
+
+def test_persistent_gating_resets_instead_of_locking_out():
+    profile = load_profile("ardrone2")
+    est = Estimator.from_profile(profile, 0.0)
+    # Overconfident and with almost no process noise, a real 1.5 m/s would be gated for ever.
+    est.process = dataclasses.replace(est.process, accel_noise_m_s2=1e-4, attitude_rate_noise_rad_s=1e-4)
+    est.P[VN, VN] = est.P[VE, VE] = 1e-6
+    for k in range(1, 40):
+        est.fuse_body_velocity(1.5, 0.0, k * 0.03)
+    assert est.rejections[("body_velocity", Rejection.GATED)] >= 1
+    assert est.rejections[("body_velocity", "gate reset")] >= 1
+    assert est.x[VN] > 1.0
+
+
+def test_altitude_from_range_corrects_tilt():
+    assert altitude_from_range(2.0, math.radians(10), 0.0) == pytest.approx(2.0 * math.cos(math.radians(10)))

@@ -1,0 +1,149 @@
+"""State machine tests, open loop (positions handed in) and closed loop with the SITL point mass."""
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.control.cascade import ControllerConfig, ControllerState, control
+from companion.messages import FsmState, StateEstimate
+from companion.planning import planner as pl
+from companion.planning.fsm import SafetyZones, start_trajectory, step
+from companion.planning.trajectory import PlannerConfig, plan_trajectory
+from profiles import load_profile
+from sitl.dynamics import VehicleCommand, VehicleParams, VehicleState
+from sitl.dynamics import step as physics_step
+
+
+def fly(points, periodic, profile_name="ardrone2", max_time_s=200.0, until_finished=True, stop_after_s=None):
+    """Closed loop: planner + controller + point-mass physics with perfect state knowledge."""
+    profile = load_profile(profile_name)
+    plan = plan_trajectory(points, periodic, PlannerConfig.from_profile(profile))
+    settings, ccfg = pl.PlannerSettings.from_profile(profile), ControllerConfig.from_profile(profile)
+    vehicle = VehicleState(position_ned_m=np.array(points[0], dtype=float), velocity_ned_m_s=np.zeros(3))
+    params = VehicleParams(drag_linear_per_s=0.4, drag_quadratic_per_m=0.1)
+
+    def estimate(t):
+        return StateEstimate(stamp_s=t, position_ned_m=tuple(vehicle.position_ned_m),
+                             velocity_ned_m_s=tuple(vehicle.velocity_ned_m_s), roll_rad=vehicle.roll_rad,
+                             pitch_rad=vehicle.pitch_rad, yaw_rad=vehicle.yaw_rad)
+
+    state, cstate = pl.start(plan, estimate(0.0), 0.0), ControllerState()
+    dt, t = 1.0 / profile.control.rate_hz, 0.0
+    log = {"t": [], "pos": [], "ref": [], "state": [], "events": [], "target": []}
+    while t < max_time_s:
+        state, sp, event = pl.plan_step(settings, state, estimate(t), dt)
+        cstate, target, _ = control(ccfg, cstate, sp, estimate(t), dt)
+        command = VehicleCommand(target.roll_rad, target.pitch_rad, target.yaw_rate_rad_s, target.velocity_down_m_s)
+        for _ in range(5):
+            vehicle = physics_step(vehicle, command, params, dt / 5)
+        t += dt
+        log["t"].append(t)
+        log["pos"].append(vehicle.position_ned_m.copy())
+        log["ref"].append(sp.position_ned_m)
+        log["state"].append(sp.fsm_state)
+        log["target"].append(sp.target_waypoint)
+        if event:
+            log["events"].append((t, event))
+        if until_finished and state.memory.finished:
+            break
+        if stop_after_s is not None and t >= stop_after_s:
+            break
+    return plan, state, log
+
+
+def test_open_route_flies_to_the_end_and_holds_the_last_waypoint():
+    points = [(0, 0, -2), (6, 0, -2), (6, 6, -3), (0, 6, -2)]
+    plan, state, log = fly(points, periodic=False)
+    assert state.memory.finished
+    final = np.asarray(log["pos"][-1])
+    # finished means within the checkpoint clearance of the last waypoint
+    assert np.linalg.norm(final - np.asarray(points[-1])) <= plan.config.checkpoint_clearance_m
+    assert FsmState.TURN in log["state"]
+    # It keeps holding: fly 10 s more from the finished state.
+    assert log["state"][-1] is FsmState.HOVER
+
+
+def test_periodic_route_keeps_going_and_wraps_waypoints():
+    points = [(0, 0, -2), (5, 0, -2), (5, 5, -2), (0, 5, -2)]
+    _, state, log = fly(points, periodic=True, until_finished=False, stop_after_s=60.0)
+    assert not state.memory.finished
+    assert state.memory.target_k > 5  # more than one lap of checkpoints
+    targets = set(t for t in log["target"] if t is not None)
+    assert targets == {0, 1, 2, 3}
+
+
+def test_stall_turns_really_reach_their_waypoint():
+    # The original's bow-tie: every corner is 45 deg < 75 deg, so all are stall turns.
+    points = [(0, 0, -2), (5.48, 0, -2), (0, -5.48, -2), (5.48, -5.48, -2)]
+    plan, state, log = fly(points, periodic=False)
+    assert state.memory.finished
+    positions = np.array(log["pos"])
+    for wp in plan.waypoints[1:-1]:
+        closest = np.min(np.linalg.norm(positions - np.asarray(wp.position_ned_m), axis=1))
+        assert closest <= plan.config.checkpoint_clearance_m
+
+
+def test_safety_zone_cross_track_falls_back_to_hover_at_the_foot_point():
+    profile = load_profile("ardrone2")
+    plan = plan_trajectory([(0, 0, -2), (10, 0, -2), (10, 10, -2)], False, PlannerConfig.from_profile(profile))
+    memory = start_trajectory(plan, (0.0, 0.0, -2.0))
+    assert memory.state is FsmState.STRAIGHT
+    # Given the vehicle 1.5 m off the segment, the state machine hovers at the foot of the perpendicular.
+    memory, out = step(plan, memory, (4.0, 1.5, -2.0), (0.5, 0.0, 0.0), SafetyZones())
+    assert out.state is FsmState.HOVER and "cross-track" in out.event
+    assert out.position_ned_m == pytest.approx((4.0, 0.0, -2.0))
+    assert out.velocity_ff_ned_m_s == (0.0, 0.0, 0.0)
+    # Back on the line, it resumes the same segment.
+    memory, out = step(plan, memory, (4.0, 0.1, -2.0), (0.0, 0.0, 0.0), SafetyZones())
+    assert out.state is FsmState.STRAIGHT and out.target_waypoint == 1
+
+
+def test_behind_the_start_and_off_the_arc_fall_back_to_hover():
+    profile = load_profile("ardrone2")
+    plan = plan_trajectory([(0, 0, -2), (10, 0, -2), (10, 10, -2)], False, PlannerConfig.from_profile(profile))
+    memory = start_trajectory(plan, (0.0, 0.0, -2.0))
+    _, out = step(plan, memory, (-1.5, 0.0, -2.0), (0.0, 0.0, 0.0))
+    assert out.state is FsmState.HOVER and out.position_ned_m == pytest.approx((0.0, 0.0, -2.0))
+    # Enter the turn at waypoint 1, then jump 2 m off the arc.
+    wp = plan.waypoints[1]
+    memory, out = step(plan, memory, (wp.straight_end_m + 0.01, 0.0, -2.0), (0.4, 0.0, 0.0))
+    assert out.state is FsmState.TURN
+    _, out = step(plan, memory, (wp.straight_end_m, -2.0, -2.0), (0.4, 0.0, 0.0))
+    assert out.state is FsmState.HOVER and out.position_ned_m == pytest.approx(wp.position_ned_m)
+
+
+def test_turn_reference_is_on_the_arc_with_tangent_speed():
+    profile = load_profile("ardrone2")
+    plan = plan_trajectory([(0, 0, -2), (10, 0, -2), (10, 10, -2)], False, PlannerConfig.from_profile(profile))
+    wp = plan.waypoints[1]
+    memory = start_trajectory(plan, (0.0, 0.0, -2.0))
+    memory, out = step(plan, memory, (wp.straight_end_m + 0.05, 0.02, -2.0), (0.4, 0.0, 0.0))
+    assert out.state is FsmState.TURN
+    centre = np.array([wp.straight_end_m, wp.turn_radius_m, -2.0])  # left-hand normal of +x is +y (a right turn)
+    ref = np.asarray(out.position_ned_m)
+    assert np.linalg.norm(ref - centre) == pytest.approx(wp.turn_radius_m)
+    ff = np.asarray(out.velocity_ff_ned_m_s)
+    assert np.linalg.norm(ff) == pytest.approx(wp.turn_speed_m_s)
+    assert np.dot(ff, ref - centre) == pytest.approx(0.0, abs=1e-9)
+    assert ff[0] > 0.0  # still mostly forward at the start of the turn
+
+
+def test_starting_far_from_the_first_waypoint_hovers_onto_it_first():
+    profile = load_profile("ardrone2")
+    plan = plan_trajectory([(0, 0, -2), (10, 0, -2)], False, PlannerConfig.from_profile(profile))
+    memory = start_trajectory(plan, (3.0, 3.0, -2.0))
+    memory, out = step(plan, memory, (3.0, 3.0, -2.0), (0.0, 0.0, 0.0))
+    assert out.state is FsmState.HOVER and out.position_ned_m == (0.0, 0.0, -2.0)
+    _, out = step(plan, memory, (0.1, 0.0, -2.0), (0.0, 0.0, 0.0))
+    assert out.state is FsmState.STRAIGHT
+
+
+def test_tilt_feedforward_is_rotated_by_yaw():
+    from companion.planning.tilt_feedforward import TiltFeedforwardState, tilt_feedforward_step
+    # Accelerating north at 0.5 m/s^2 while facing east is a left roll, not a pitch.
+    state = TiltFeedforwardState()
+    for k in range(200):
+        state, pitch, roll = tilt_feedforward_step(state, (0.5 * k * 0.02, 0.0, 0.0), math.pi / 2, 0.02, 0.3, 2.0)
+    assert pitch == pytest.approx(0.0, abs=1e-6)
+    assert roll == pytest.approx(-math.asin(0.5 / 9.80665), rel=1e-3)

@@ -1,0 +1,91 @@
+import math
+
+import numpy as np
+import pytest
+
+from companion.planning.trajectory import (PlannerConfig, TurnKind, plan_trajectory, planned_speed_m_s,
+                                           segment_speed_limit_m_s, turn_radius_m)
+
+
+def config(**kw):
+    base = dict(r_conf_m=0.25, checkpoint_clearance_m=0.35, turn_radius_min_m=turn_radius_m(math.radians(75), 0.25),
+                turn_radius_max_m=turn_radius_m(math.radians(171), 0.25), v_at_max_m_s=2.0, v_at_z_max_m_s=0.75,
+                v_stall_turn_m_s=0.25, a_xy_max_m_s2=0.5, a_turn_max_m_s2=0.5, t_rv_max_s=1.2)
+    base.update(kw)
+    return PlannerConfig(**base)
+
+
+def corner(angle_deg: float, length: float = 5.0):
+    """Three waypoints whose middle one has the given inner angle."""
+    a = math.radians(180.0 - angle_deg)
+    return [(0.0, 0.0, -1.0), (length, 0.0, -1.0), (length + length * math.cos(a), length * math.sin(a), -1.0)]
+
+
+# Worked examples of original-code-notes section 1.2 (amax = 0.5).
+@pytest.mark.parametrize("r_conf, alpha_deg, radius, speed", [(0.25, 90, 0.3018, 0.388), (0.5, 90, 0.6036, 0.5493),
+                                                              (0.5, 120, 1.616, 0.899)])
+def test_turn_radius_and_speed_match_the_notes(r_conf, alpha_deg, radius, speed):
+    plan = plan_trajectory(corner(alpha_deg), False, config(r_conf_m=r_conf))
+    wp = plan.waypoints[1]
+    assert wp.kind is TurnKind.ARC
+    assert wp.inner_angle_rad == pytest.approx(math.radians(alpha_deg))
+    assert wp.turn_radius_m == pytest.approx(radius, abs=5e-4)
+    assert wp.turn_speed_m_s == pytest.approx(speed, abs=5e-4)
+
+
+def test_arc_passes_r_conf_over_two_from_the_waypoint():
+    plan = plan_trajectory(corner(100.0), False, config())
+    wp = plan.waypoints[1]
+    alpha = wp.inner_angle_rad
+    # centre lies on the bisector at R + d from the waypoint: closest arc point at distance d.
+    centre_distance = wp.turn_start_m / math.cos(alpha / 2.0)
+    assert centre_distance - wp.turn_radius_m == pytest.approx(0.125)
+    assert wp.straight_end_m == pytest.approx(5.0 - wp.turn_start_m)
+
+
+def test_sharp_turn_is_a_stall_turn_and_shallow_turn_has_no_arc():
+    stall = plan_trajectory(corner(60.0), False, config()).waypoints[1]
+    assert stall.kind is TurnKind.STALL and stall.turn_radius_m is None
+    assert stall.turn_speed_m_s == 0.25 and stall.straight_end_m == pytest.approx(5.0 - 0.25)
+    straight = plan_trajectory(corner(175.0), False, config()).waypoints[1]
+    assert straight.kind is TurnKind.STRAIGHT and straight.turn_radius_m is None
+    assert straight.turn_speed_m_s == pytest.approx(2.0)
+
+
+def test_a_turn_max_limits_turn_speed_separately():
+    slow = plan_trajectory(corner(150.0), False, config(a_turn_max_m_s2=0.1)).waypoints[1]
+    assert slow.turn_speed_m_s == pytest.approx(math.sqrt(slow.turn_radius_m * 0.1))
+
+
+def test_waypoints_closer_than_r_conf_are_merged_keeping_start_and_end():
+    points = [(0, 0, -1), (0.1, 0, -1), (4, 0, -1), (4, 4, -1), (4, 4.1, -1)]
+    plan = plan_trajectory(points, False, config())
+    assert [wp.source_index for wp in plan.waypoints] == [0, 2, 4]
+    assert plan.removed_indices == (1, 3)
+    periodic = plan_trajectory([(0, 0, -1), (4, 0, -1), (4, 4, -1), (0.05, 0.0, -1)], True, config())
+    assert [wp.source_index for wp in periodic.waypoints] == [0, 1, 2]
+
+
+def test_segment_speed_limit_in_3d():
+    assert segment_speed_limit_m_s((1.0, 0.0, 0.0), 2.0, 0.75) == 2.0
+    assert segment_speed_limit_m_s((0.0, 0.0, 1.0), 2.0, 0.75) == 0.75
+    u = np.array([3.0, 0.0, 1.0]) / math.sqrt(10.0)
+    limit = segment_speed_limit_m_s(u, 2.0, 0.75)
+    assert limit == pytest.approx(min(2.0 / u[0], 0.75 / u[2]))
+
+
+def test_open_route_ends_are_stop_points_and_speed_brakes_onto_the_end():
+    plan = plan_trajectory([(0, 0, -1), (10, 0, -1)], False, config())
+    first, last = plan.waypoints
+    assert first.kind is TurnKind.END and last.kind is TurnKind.END
+    near_end = planned_speed_m_s(plan, 1, (9.9, 0.0, -1.0), 0.2)
+    assert near_end == pytest.approx(0.25)
+    middle = planned_speed_m_s(plan, 1, (5.0, 0.0, -1.0), 1.0)
+    assert 0.25 < middle <= 2.0
+
+
+def test_single_and_empty_routes():
+    assert plan_trajectory([(1, 2, -3)], False, config()).waypoints[0].kind is TurnKind.SINGLE
+    assert len(plan_trajectory([], False, config())) == 0
+    with pytest.raises(ValueError, match="waypoint 1"):
+        plan_trajectory([(0, 0, -1), (1, float("nan"), -1)], False, config())

@@ -1,0 +1,95 @@
+import math
+import textwrap
+
+import pytest
+
+from companion.config import ConfigError
+from profiles import load_profile, shipped_profiles
+
+ALL = ["ardrone1", "ardrone2", "pelican", "sitl-quad"]
+
+
+def test_every_shipped_profile_loads():
+    assert shipped_profiles() == sorted(ALL)
+    for name in ALL:
+        profile = load_profile(name)
+        env = profile.envelope
+        assert env.v_at_max_m_s + env.v_ct_max_m_s <= env.v_xy_max_m_s + 1e-9
+
+
+def test_ardrone2_has_the_papers_section5_values():
+    env = load_profile("ardrone2").envelope
+    assert (env.v_xy_max_m_s, env.v_at_max_m_s, env.v_ct_max_m_s) == (2.75, 2.0, 0.75)
+    assert (env.r_conf_m, env.v_stall_turn_m_s, env.t_rv_max_s, env.a_xy_max_m_s2) == (0.25, 0.25, 1.20, 0.70)
+    assert env.a_turn_m_s2 == env.a_xy_max_m_s2  # a_turn_max defaults to a_xy_max
+
+
+def test_degrees_in_files_become_radians():
+    profile = load_profile("ardrone2")
+    assert profile.control.max_tilt_rad == pytest.approx(math.radians(15.0))
+    assert profile.planner.turn_alpha_min_rad == pytest.approx(math.radians(75.0))
+
+
+def write(tmp_path, text, name="p.yaml"):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+BASE = (load_profile.__globals__["PROFILE_DIR"] / "ardrone2.yaml").read_text()
+
+
+def variant(tmp_path, old, new):
+    assert old in BASE
+    return write(tmp_path, BASE.replace(old, new, 1))
+
+
+def test_out_of_range_names_file_key_and_line(tmp_path):
+    path = variant(tmp_path, "a_xy_max_m_s2: 0.70", "a_xy_max_m_s2: -1")
+    with pytest.raises(ConfigError) as err:
+        load_profile(path)
+    line = BASE.splitlines().index("  a_xy_max_m_s2: 0.70") + 1
+    assert f"{path}:{line}: envelope.a_xy_max_m_s2: must be > 0.0" in str(err.value)
+
+
+def test_unknown_key_is_rejected_with_a_suggestion(tmp_path):
+    path = variant(tmp_path, "r_conf_m: 0.25", "r_conf: 0.25")
+    with pytest.raises(ConfigError, match=r"envelope.r_conf: unknown key; did you mean 'r_conf_m'"):
+        load_profile(path)
+
+
+def test_cross_field_rule_at_vs_ct(tmp_path):
+    path = variant(tmp_path, "v_ct_max_m_s: 0.75", "v_ct_max_m_s: 1.0")
+    with pytest.raises(ConfigError, match=r"envelope.v_at_max_m_s: v_at_max_m_s \+ v_ct_max_m_s = 3 exceeds v_xy_max_m_s"):
+        load_profile(path)
+
+
+def test_acceleration_beyond_the_tilt_limit_is_rejected(tmp_path):
+    path = variant(tmp_path, "max_tilt_deg: 15", "max_tilt_deg: 2")
+    with pytest.raises(ConfigError, match=r"envelope.a_xy_max_m_s2: 0.7 m/s\^2 is more than the tilt limit allows"):
+        load_profile(path)
+
+
+def test_wrong_type_missing_key_duplicate_and_syntax(tmp_path):
+    with pytest.raises(ConfigError, match="envelope.r_conf_m: expected a number, got 'wide'"):
+        load_profile(variant(tmp_path, "r_conf_m: 0.25", "r_conf_m: wide"))
+    with pytest.raises(ConfigError, match="envelope.v_xy_max_m_s: missing required key"):
+        load_profile(variant(tmp_path, "  v_xy_max_m_s: 2.75\n", ""))
+    with pytest.raises(ConfigError, match="envelope.r_conf_m: duplicate key"):
+        load_profile(variant(tmp_path, "r_conf_m: 0.25", "r_conf_m: 0.25\n  r_conf_m: 0.3"))
+    with pytest.raises(ConfigError, match=r"p.yaml:3: not valid YAML"):
+        load_profile(write(tmp_path, "a: 1\nb: [1, 2\nc: 3\n"))
+    with pytest.raises(ConfigError, match="no such profile"):
+        load_profile("no-such-vehicle")
+
+
+def test_every_problem_is_reported_at_once(tmp_path):
+    text = BASE.replace("r_conf_m: 0.25", "r_conf_m: -3").replace("rate_hz: 30", "rate_hz: 1")
+    with pytest.raises(ConfigError) as err:
+        load_profile(write(tmp_path, text))
+    assert len(err.value.problems) == 2
+
+
+def test_non_finite_numbers_are_rejected(tmp_path):
+    with pytest.raises(ConfigError, match="must be finite"):
+        load_profile(variant(tmp_path, "r_conf_m: 0.25", "r_conf_m: .nan"))
