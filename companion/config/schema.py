@@ -195,7 +195,7 @@ def _plain(value: Any, angle: bool) -> Any:
     if isinstance(value, enum.Enum):
         return value.value
     if isinstance(value, float) and angle:
-        return rad_to_deg(value)
+        return round(rad_to_deg(value), 9)  # 75.00000000000001 -> 75.0 in written files
     return value
 
 

@@ -1,0 +1,43 @@
+"""The command line, run as a user would: a subprocess of the installed console script's module."""
+
+import subprocess
+import sys
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=120)
+
+
+def test_plan_prints_turns_and_speed_profile_and_plots(tmp_path):
+    png = tmp_path / "plan.png"
+    result = run("plan", "pretest01-square", "--profile", "ardrone1", "--plot", str(png))
+    assert result.returncode == 0, result.stderr
+    out = result.stdout
+    assert "arc" in out and "V_turn" in out and "planned speed along the route" in out
+    # ardrone1 has R_conf 0.25: a 90 deg turn has R = 0.3018 m and V_turn = sqrt(0.3018 * 0.5) = 0.388 m/s
+    assert "0.3018" in out and "0.3884" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plan_rejects_a_bad_mission_with_file_key_and_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("mission_version: 1\nwaypoints:\n  - [0, 0, -1]\n  - [3, 0, 2]\n")
+    result = run("plan", str(bad))
+    assert result.returncode == 2
+    assert f"{bad}:4: waypoints[1]: altitude must be above the ground" in result.stderr
+
+
+def test_profile_commands():
+    listed = run("profile", "list")
+    assert listed.returncode == 0 and "ardrone2" in listed.stdout
+    keys = run("profile", "keys")
+    assert "envelope.v_at_max_m_s" in keys.stdout and "control.max_tilt_deg" in keys.stdout
+    shown = run("profile", "show", "ardrone2")
+    assert "max_tilt_deg: 15.0" in shown.stdout and "turn_alpha_min_deg: 75.0\n" in shown.stdout
+    assert run("profile", "check", "no-such").returncode == 2
+
+
+def test_help_teaches():
+    result = run("plan", "--help")
+    assert result.returncode == 0 and "R = (R_conf/2)" in " ".join(result.stdout.split())
