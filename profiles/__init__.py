@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from companion.config import ConfigError, Problem, from_mapping, load_yaml_file
+from companion.config import from_mapping, load_yaml_file
+from companion.config.yamlio import resolve_named_file
 from profiles.schema import Profile
 
 PROFILE_DIR = Path(__file__).resolve().parent
@@ -17,13 +18,7 @@ def shipped_profiles() -> list[str]:
 
 def resolve_profile_path(name_or_path: str | Path) -> Path:
     """A shipped profile name (``ardrone2``) or a path to a YAML file."""
-    candidate = Path(name_or_path)
-    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
-        return candidate
-    shipped = PROFILE_DIR / f"{name_or_path}.yaml"
-    if shipped.exists():
-        return shipped
-    raise ConfigError(str(name_or_path), [Problem("", f"no such profile; shipped profiles: {', '.join(shipped_profiles())}")])
+    return resolve_named_file(name_or_path, PROFILE_DIR, "profile")
 
 
 def load_profile(name_or_path: str | Path) -> Profile:

@@ -76,3 +76,15 @@ def load_yaml_file(path: str | Path) -> tuple[Any, LineMap]:
     except UnicodeDecodeError as exc:
         raise ConfigError(str(file_path), [Problem("", f"not UTF-8 text: {exc}")]) from exc
     return load_yaml_text(text, str(file_path))
+
+
+def resolve_named_file(name_or_path: str | Path, directory: Path, kind: str) -> Path:
+    """A path to a YAML file, or the name of one shipped in ``directory`` (profiles, missions)."""
+    candidate = Path(name_or_path)
+    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
+        return candidate
+    shipped = directory / f"{name_or_path}.yaml"
+    if shipped.exists():
+        return shipped
+    names = ", ".join(sorted(p.stem for p in directory.glob("*.yaml")))
+    raise ConfigError(str(name_or_path), [Problem("", f"no such {kind}; shipped: {names}")])

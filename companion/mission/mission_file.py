@@ -14,7 +14,8 @@ import enum
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.config import ConfigError, Problem, from_mapping, load_yaml_file
+from companion.config import from_mapping, load_yaml_file
+from companion.config.yamlio import resolve_named_file
 from companion.config.schema import spec
 from companion.geometry import Vec3
 
@@ -104,13 +105,7 @@ def shipped_missions() -> list[str]:
 
 
 def resolve_mission_path(name_or_path: str | Path) -> Path:
-    candidate = Path(name_or_path)
-    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
-        return candidate
-    shipped = MISSION_DIR / f"{name_or_path}.yaml"
-    if shipped.exists():
-        return shipped
-    raise ConfigError(str(name_or_path), [Problem("", f"no such mission file; shipped missions: {', '.join(shipped_missions())}")])
+    return resolve_named_file(name_or_path, MISSION_DIR, "mission file")
 
 
 def load_mission(name_or_path: str | Path) -> Mission:
