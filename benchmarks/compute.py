@@ -42,7 +42,7 @@ def main() -> int:
     cfg = PlannerConfig.from_profile(profile)
     plan_cost = timed(lambda i: plan_trajectory(points, periodic, cfg), 200)
     plan = plan_trajectory(points, periodic, cfg)
-    settings = pl.PlannerSettings.from_profile(profile)
+    settings = pl.PlannerStageConfig.from_profile(profile)
     rng = np.random.default_rng(0)
     path = np.array([wp.position_ned_m for wp in plan.waypoints])
     estimates = []

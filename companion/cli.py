@@ -8,7 +8,7 @@ import math
 import sys
 from pathlib import Path
 
-from companion.config import ConfigError
+from companion.config import ConfigError, Problem
 from companion.units import rad_to_deg
 
 log = logging.getLogger("companion")
@@ -78,7 +78,7 @@ def _cmd_profile(args: argparse.Namespace) -> int:
             print(f"{key:48} {unit:12} {bounds:22} {default:10} {doc}")
         return EXIT_OK
     if not args.name:
-        raise ConfigError("companion profile", [])
+        raise ConfigError("companion profile", [Problem("", f"'{args.action}' needs a profile name or file")])
     profile = load_profile(args.name)
     if args.action == "check":
         print(f"{args.name}: ok ({profile.name})")

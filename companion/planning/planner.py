@@ -16,14 +16,14 @@ from companion.planning.trajectory import TrajectoryPlan
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class PlannerSettings:
+class PlannerStageConfig:
     zones: SafetyZones
     tilt_feedforward: bool
     tilt_feedforward_tr_s: float
     accel_limit_m_s2: float
 
     @classmethod
-    def from_profile(cls, profile) -> "PlannerSettings":
+    def from_profile(cls, profile) -> "PlannerStageConfig":
         env = profile.envelope
         return cls(zones=SafetyZones.from_profile(profile), tilt_feedforward=profile.planner.tilt_feedforward,
                    tilt_feedforward_tr_s=profile.planner.tilt_feedforward_tr_s,
@@ -48,7 +48,7 @@ def hold(plan: TrajectoryPlan, estimate: StateEstimate, yaw_reference_rad: float
     return PlannerState(plan, position_mode(estimate.position_ned_m), yaw_reference_rad)
 
 
-def plan_step(settings: PlannerSettings, state: PlannerState, estimate: StateEstimate,
+def plan_step(settings: PlannerStageConfig, state: PlannerState, estimate: StateEstimate,
               dt_s: float, speed_limit_m_s: float | None = None) -> tuple[PlannerState, Setpoint, str | None]:
     """One planner cycle; returns the new state, the setpoint and an event message (or None)."""
     memory, out = step(state.plan, state.memory, estimate.position_ned_m, estimate.velocity_ned_m_s, settings.zones)

@@ -19,7 +19,7 @@ def fly(points, periodic, profile_name="ardrone2", max_time_s=200.0, until_finis
     """Closed loop: planner + controller + point-mass physics with perfect state knowledge."""
     profile = load_profile(profile_name)
     plan = plan_trajectory(points, periodic, PlannerConfig.from_profile(profile))
-    settings, ccfg = pl.PlannerSettings.from_profile(profile), ControllerConfig.from_profile(profile)
+    settings, ccfg = pl.PlannerStageConfig.from_profile(profile), ControllerConfig.from_profile(profile)
     vehicle = VehicleState(position_ned_m=np.array(points[0], dtype=float), velocity_ned_m_s=np.zeros(3))
     params = VehicleParams(drag_linear_per_s=0.4, drag_quadratic_per_m=0.1)
 
