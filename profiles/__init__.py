@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from companion.config import from_mapping, load_yaml_file
-from companion.config.yamlio import resolve_named_file
+from companion.config.yamlio import resolve_named_file, shipped_names
 from profiles.schema import Profile
 
 PROFILE_DIR = Path(__file__).resolve().parent
@@ -13,7 +13,7 @@ PROFILE_DIR = Path(__file__).resolve().parent
 
 def shipped_profiles() -> list[str]:
     """Names of the profiles shipped with the package."""
-    return sorted(p.stem for p in PROFILE_DIR.glob("*.yaml"))
+    return shipped_names(PROFILE_DIR)
 
 
 def resolve_profile_path(name_or_path: str | Path) -> Path:

@@ -78,6 +78,11 @@ def load_yaml_file(path: str | Path) -> tuple[Any, LineMap]:
     return load_yaml_text(text, str(file_path))
 
 
+def shipped_names(directory: Path) -> list[str]:
+    """Names of the YAML files shipped in ``directory``."""
+    return sorted(p.stem for p in directory.glob("*.yaml"))
+
+
 def resolve_named_file(name_or_path: str | Path, directory: Path, kind: str) -> Path:
     """A path to a YAML file, or the name of one shipped in ``directory`` (profiles, missions)."""
     candidate = Path(name_or_path)
@@ -86,5 +91,5 @@ def resolve_named_file(name_or_path: str | Path, directory: Path, kind: str) -> 
     shipped = directory / f"{name_or_path}.yaml"
     if shipped.exists():
         return shipped
-    names = ", ".join(sorted(p.stem for p in directory.glob("*.yaml")))
+    names = ", ".join(shipped_names(directory))
     raise ConfigError(str(name_or_path), [Problem("", f"no such {kind}; shipped: {names}")])

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.config import from_mapping, load_yaml_file
-from companion.config.yamlio import resolve_named_file
+from companion.config.yamlio import resolve_named_file, shipped_names
 from companion.config.schema import spec
 from companion.geometry import Vec3
 
@@ -101,7 +101,7 @@ def mission_from_data(data, source: str, lines=None) -> Mission:
 
 
 def shipped_missions() -> list[str]:
-    return sorted(p.stem for p in MISSION_DIR.glob("*.yaml"))
+    return shipped_names(MISSION_DIR)
 
 
 def resolve_mission_path(name_or_path: str | Path) -> Path:

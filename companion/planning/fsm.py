@@ -22,7 +22,7 @@ import numpy as np
 
 from companion.geometry import Vec3, as_vec3, unit
 from companion.messages import ControlMode, FsmState
-from companion.planning.trajectory import TrajectoryPlan, TurnKind, planned_speed_m_s
+from companion.planning.trajectory import TrajectoryPlan, TurnKind, planned_speed_m_s, turn_geometry
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -124,16 +124,6 @@ def _hover(memory: FsmMemory, point: Vec3, event: str | None = None) -> tuple[Fs
     return replace(memory, state=FsmState.HOVER, hold_point_ned_m=tuple(float(c) for c in point)), event
 
 
-def _turn_geometry(plan: TrajectoryPlan, turn_k: int):
-    wp = plan.at(turn_k)
-    p0 = np.asarray(plan.at(turn_k - 1).position_ned_m)
-    r_in = np.asarray(wp.direction_in)
-    normal = np.asarray(wp.turn_normal)
-    start = p0 + wp.straight_end_m * r_in
-    centre = start + wp.turn_radius_m * np.cross(normal, r_in)
-    return wp, start, centre, normal
-
-
 def step(plan: TrajectoryPlan, memory: FsmMemory, position_ned_m: Vec3, velocity_ned_m_s: Vec3,
          zones: SafetyZones = SafetyZones()) -> tuple[FsmMemory, FsmOutput]:
     """One cycle of the state machine: transitions first, then the references of the resulting state."""
@@ -196,7 +186,9 @@ def step(plan: TrajectoryPlan, memory: FsmMemory, position_ned_m: Vec3, velocity
 
         if state is FsmState.TURN:
             turn_k = memory.target_k - 1
-            wp, start, centre, normal = _turn_geometry(plan, turn_k)
+            wp = plan.at(turn_k)
+            arc = turn_geometry(plan, turn_k)
+            start, centre, normal = arc.start_ned_m, arc.centre_ned_m, arc.normal
             rel = position - centre
             out_of_plane = float(np.dot(rel, normal))
             in_plane = rel - out_of_plane * normal

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.planning.trajectory import TrajectoryPlan, TurnKind, planned_speed_m_s
+from companion.planning.trajectory import TrajectoryPlan, TurnKind, planned_speed_m_s, turn_geometry
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,19 +45,19 @@ def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
         wp, prev = plan.at(k), plan.at(k - 1)
         p0 = np.asarray(prev.position_ned_m)
         r = np.asarray(wp.direction_in)
-        start = prev.turn_start_m if (prev.kind is TurnKind.ARC and (plan.periodic or k > 1)) else 0.0
-        stop = wp.straight_end_m if wp.kind is TurnKind.ARC and (plan.periodic or k < n - 1) else wp.segment_length_m
+        # An open route's end waypoints are END points, never arcs, so no end-of-route check is needed.
+        start = prev.turn_start_m if prev.kind is TurnKind.ARC else 0.0
+        stop = wp.straight_end_m if wp.kind is TurnKind.ARC else wp.segment_length_m
         for s in np.arange(start, stop, step_m):
             point = p0 + s * r
             speed = planned_speed_m_s(plan, k, point, speed)
             positions.append(point)
             speeds.append(speed)
             phases.append("straight")
-        if wp.kind is TurnKind.ARC and (plan.periodic or k < n - 1):
-            arc_start = p0 + wp.straight_end_m * r
-            normal = np.asarray(wp.turn_normal)
-            centre = arc_start + wp.turn_radius_m * np.cross(normal, r)
-            radius_vec = arc_start - centre
+        if wp.kind is TurnKind.ARC:
+            arc = turn_geometry(plan, k)
+            normal, centre = arc.normal, arc.centre_ned_m
+            radius_vec = arc.start_ned_m - centre
             sweep = wp.turn_angle_rad
             count = max(2, int(math.ceil(wp.turn_radius_m * sweep / step_m)))
             for angle in np.linspace(0.0, sweep, count, endpoint=False):

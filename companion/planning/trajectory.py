@@ -260,6 +260,24 @@ def plan_trajectory(waypoints_ned_m: Sequence[Sequence[float]], periodic: bool, 
     return TrajectoryPlan(tuple(planned), periodic, config, tuple(removed))
 
 
+@dataclass(frozen=True, slots=True)
+class TurnGeometry:
+    """The arc of an ARC waypoint: where it starts, its centre and the unit normal of its plane."""
+
+    start_ned_m: np.ndarray
+    centre_ned_m: np.ndarray
+    normal: np.ndarray
+
+
+def turn_geometry(plan: TrajectoryPlan, turn_k: int) -> TurnGeometry:
+    """Arc of the ARC waypoint at checkpoint counter ``turn_k`` (the state machine and the speed profile share it)."""
+    wp = plan.at(turn_k)
+    r_in = np.asarray(wp.direction_in)
+    normal = np.asarray(wp.turn_normal)
+    start = np.asarray(plan.at(turn_k - 1).position_ned_m) + wp.straight_end_m * r_in
+    return TurnGeometry(start, start + wp.turn_radius_m * np.cross(normal, r_in), normal)
+
+
 def planned_speed_m_s(plan: TrajectoryPlan, target_k: int, point_ned_m: Sequence[float], speed_m_s: float) -> float:
     """Planned along-track speed on the straight towards checkpoint ``target_k`` (original: ``obtainPlannedSpeed``).
 
