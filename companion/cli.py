@@ -74,8 +74,13 @@ def _cmd_profile(args: argparse.Namespace) -> int:
             print(f"{name:12} {p.description}")
         return EXIT_OK
     if args.action == "keys":
+        if args.markdown:
+            print("| key | unit | range | default | meaning |\n|---|---|---|---|---|")
         for key, unit, bounds, default, doc in describe(Profile):
-            print(f"{key:48} {unit:12} {bounds:22} {default:10} {doc}")
+            if args.markdown:
+                print(f"| `{key}` | {unit} | {bounds} | {default} | {doc} |")
+            else:
+                print(f"{key:48} {unit:12} {bounds:22} {default:10} {doc}")
         return EXIT_OK
     if not args.name:
         raise ConfigError("companion profile", [Problem("", f"'{args.action}' needs a profile name or file")])
@@ -88,6 +93,93 @@ def _cmd_profile(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_sitl(args: argparse.Namespace) -> int:
+    from companion.flight import run_sitl
+    from drivers.mavlink.link import parse_connection
+    from profiles import load_profile
+    from sitl.scenario import load_scenario
+
+    profile, scenario = load_profile(args.profile), load_scenario(args.scenario)
+    connections = args.connect or ["udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550"]
+    for c in connections:
+        _check_connection(c)
+    run_sitl(profile, scenario, connections, args.speedup, Path(args.truth) if args.truth else None, args.duration)
+    return EXIT_OK
+
+
+def _check_connection(connection: str) -> None:
+    from drivers.mavlink.link import parse_connection
+    try:
+        parse_connection(connection)
+    except ValueError as exc:
+        raise ConfigError("--connect", [Problem("", str(exc))]) from None
+
+
+def _print_outcome(outcome, log_dir: Path) -> int:
+    from companion.report import analyse, format_report, plot_report, write_summary
+
+    print(f"\nflight {'COMPLETED' if outcome.completed else 'NOT completed'}: {outcome.message} "
+          f"(log: {log_dir})")
+    try:
+        report, arrays = analyse(log_dir)
+    except ValueError as exc:
+        print(f"no report: {exc}", file=sys.stderr)
+        return 1
+    print(format_report(report))
+    write_summary(report, log_dir)
+    plots = plot_report(report, arrays, log_dir)
+    print("plots: " + ", ".join(str(p) for p in plots))
+    return EXIT_OK if outcome.completed else 1
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from companion.flight import default_log_dir, load_flight_inputs, run_companion
+
+    profile, mission = load_flight_inputs(args.profile, args.mission, args.laps)
+    connection = args.connect or profile.driver_uri
+    if not connection.startswith("mavlink:") and args.connect is None:
+        raise ConfigError("--connect", [Problem("", f"profile {profile.name} has driver_uri {connection!r}; "
+                                                    "this build drives MAVLink autopilots: pass --connect mavlink:...")])
+    _check_connection(connection)
+    log_dir = Path(args.log_dir) if args.log_dir else default_log_dir(mission.name or Path(args.mission).stem)
+    outcome = run_companion(profile, mission, connection, log_dir, args.speedup, args.on_stop)
+    return _print_outcome(outcome, log_dir)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from companion.flight import demo
+
+    outcome, log_dir, wall_s = demo(args.profile, args.mission, args.scenario, args.speedup,
+                                    Path(args.log_dir) if args.log_dir else None, args.laps)
+    code = _print_outcome(outcome, log_dir)
+    print(f"wall-clock time {wall_s:.1f} s")
+    return code
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from companion.report import analyse, format_report, plot_report, write_summary
+
+    try:
+        report, arrays = analyse(Path(args.logdir))
+    except (ValueError, KeyError) as exc:
+        raise ConfigError(args.logdir, [Problem("", str(exc))]) from None
+    print(format_report(report))
+    print(f"summary: {write_summary(report, Path(args.logdir))}")
+    if not args.no_plots:
+        out = Path(args.plots or args.logdir)
+        out.mkdir(parents=True, exist_ok=True)
+        print("plots: " + ", ".join(str(p) for p in plot_report(report, arrays, out)))
+    return EXIT_OK
+
+
+def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str) -> None:
+    p.add_argument("--profile", default=default_profile, help=f"vehicle profile (default {default_profile})")
+    p.add_argument("--laps", type=int, help="override the mission's number of laps (periodic missions)")
+    p.add_argument("--speedup", type=float, default=1.0,
+                   help="run this many times faster than real time (simulation only; default 1)")
+    p.add_argument("--log-dir", help="flight log directory (default flights/DATE-TIME-MISSION)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="companion",
@@ -95,6 +187,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "Run 'companion COMMAND --help' for each command.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n"
+               "  companion demo                    # fly the square in the SITL, land, print the metrics\n"
+               "  companion demo --mission octagon --speedup 4\n"
+               "  companion sitl --profile sitl-quad          # a simulator for any MAVLink tool\n"
+               "  companion run --profile sitl-quad --connect mavlink:udpin:127.0.0.1:14540 --mission hexagon\n"
+               "  companion report flights/LOGDIR   # Table 1 metrics and plots of a flight\n"
                "  companion plan square --profile ardrone2 --plot square.png\n"
                "  companion profile keys            # every profile key with unit, range and meaning\n"
                "  companion profile check my.yaml   # validate a profile file\n")
@@ -123,7 +220,64 @@ def build_parser() -> argparse.ArgumentParser:
                                       "filled in), 'check FILE' validates a file, 'keys' documents every key.")
     prof.add_argument("action", choices=["list", "show", "check", "keys"])
     prof.add_argument("name", nargs="?", help="profile name or file (for show and check)")
+    prof.add_argument("--markdown", action="store_true", help="keys: print a Markdown table (docs/profiles.md)")
     prof.set_defaults(func=_cmd_profile)
+
+    sitl = sub.add_parser(
+        "sitl", help="run the built-in simulator: a point-mass quadrotor behind a MAVLink autopilot endpoint",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="The built-in SITL: the profile's 'sim' section gives the vehicle (mass, lags, drag, PX4 or "
+                    "ArduPilot SET_ATTITUDE_TARGET semantics), the scenario the world (wind, sensor noise, seed). "
+                    "It speaks MAVLink as system 1, component 1, like an autopilot: heartbeat, attitude, IMU, "
+                    "rangefinder, body-velocity odometry, battery, landed state; arm, take-off, land, mode "
+                    "changes; SET_ATTITUDE_TARGET; an offboard-loss failsafe (hold, then land). Ground truth "
+                    "goes only to --truth, never over MAVLink. Stop it with Ctrl-C.",
+        epilog="examples:\n"
+               "  companion sitl                               # PX4-style ports: 14540 (offboard), 14550 (GCS)\n"
+               "  companion sitl --connect udpin:0.0.0.0:14560  # wait for clients on a port\n"
+               "  companion sitl --profile ardrone2 --scenario wind-moderate --truth truth.csv\n")
+    sitl.add_argument("--profile", default="sitl-quad", help="vehicle profile (default sitl-quad)")
+    sitl.add_argument("--scenario", default="calm", help="scenario name (calm, wind-moderate) or YAML file")
+    sitl.add_argument("--connect", action="append", metavar="CONNECTION",
+                      help="a MAVLink link (udpin:/udpout:/tcpin:/tcp:HOST:PORT or a serial device); repeatable; "
+                           "default udpout:127.0.0.1:14540 and udpout:127.0.0.1:14550")
+    sitl.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    sitl.add_argument("--truth", metavar="CSV", help="write ground truth here (one row per 10 ms tick)")
+    sitl.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    sitl.set_defaults(func=_cmd_sitl)
+
+    run = sub.add_parser(
+        "run", help="fly a mission against a MAVLink autopilot (a vehicle, or the SITL)",
+        description="The onboard service: connect to the autopilot, take off to the first waypoint's height, "
+                    "fly the mission in trajectory mode on odometry (the autopilot's body-velocity ODOMETRY, "
+                    "rangefinder, attitude), hold, land. Writes a log directory (companion report reads it). "
+                    "Ctrl-C or SIGTERM lands the vehicle (--on-stop hover leaves it hovering instead).")
+    run.add_argument("--connect", help="MAVLink connection, e.g. mavlink:udpin:0.0.0.0:14540, "
+                                       "mavlink:/dev/ttyAMA0:921600 (default: the profile's driver_uri)")
+    run.add_argument("--mission", required=True, help="mission YAML file or shipped mission name")
+    run.add_argument("--on-stop", choices=["land", "hover"], default="land",
+                     help="what the vehicle does when the flight is stopped early (default land)")
+    _add_flight_arguments(run, "sitl-quad")
+    run.set_defaults(func=_cmd_run)
+
+    demo = sub.add_parser(
+        "demo", help="fly a mission in the SITL (two processes over MAVLink/UDP), land, print the metrics",
+        description="Starts 'companion sitl' as a second process on a free UDP port, flies the mission with "
+                    "the companion over MAVLink, lands, then prints the Table 1 metrics against the estimate "
+                    "and against ground truth and writes the plots into the log directory.")
+    demo.add_argument("--mission", default="square", help="square, hexagon, octagon, or a mission file (default square)")
+    demo.add_argument("--scenario", default="calm", help="SITL scenario (default calm)")
+    _add_flight_arguments(demo, "sitl-quad")
+    demo.set_defaults(func=_cmd_demo)
+
+    report = sub.add_parser("report", help="Table 1 metrics and plots of a flight log directory",
+                            description="Reads LOGDIR (flight.csv, meta.json, truth.csv when simulated) and "
+                                        "prints d_mean, d_max, v_mean, v_max, leg length and duration against the "
+                                        "estimate and ground truth; writes summary.json and PNG plots.")
+    report.add_argument("logdir", help="a flight log directory")
+    report.add_argument("--plots", metavar="DIR", help="write the plots here (default LOGDIR)")
+    report.add_argument("--no-plots", action="store_true", help="metrics only")
+    report.set_defaults(func=_cmd_report)
     return parser
 
 

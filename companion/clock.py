@@ -22,16 +22,24 @@ class Clock(Protocol):
 
 
 class RealClock:
-    """Monotonic wall-clock time."""
+    """Monotonic wall-clock time, optionally sped up: ``speedup`` seconds of clock per wall second.
 
-    def __init__(self) -> None:
+    ``speedup = 1`` is a flight. The SITL and the companion run with the same ``speedup`` to fly
+    faster than real time as two processes; each keeps its own origin, and logs align on the
+    vehicle's boot time (see ``companion.logs``).
+    """
+
+    def __init__(self, speedup: float = 1.0) -> None:
+        if not speedup > 0.0:
+            raise ValueError(f"speedup must be positive, got {speedup!r}")
+        self.speedup = speedup
         self._origin = time.monotonic()
 
     def now_s(self) -> float:
-        return time.monotonic() - self._origin
+        return (time.monotonic() - self._origin) * self.speedup
 
     async def sleep_until(self, t_s: float) -> None:
-        delay = t_s - self.now_s()
+        delay = (t_s - self.now_s()) / self.speedup
         if delay > 0.0:
             await asyncio.sleep(delay)
 

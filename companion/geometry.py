@@ -57,3 +57,15 @@ def unit(vector: np.ndarray) -> np.ndarray:
 def as_vec3(vector: np.ndarray) -> Vec3:
     """Convert a length-3 array to the plain float tuple used in messages."""
     return (float(vector[0]), float(vector[1]), float(vector[2]))
+
+
+def frd_to_heading_frame(v_frd, roll_rad: float, pitch_rad: float) -> tuple[float, float, float]:
+    """A body-FRD vector -> the heading frame (forward and right level, down vertical): undo roll, then pitch.
+
+    This is what the EKF's body-velocity model measures: horizontal velocity along and across the heading.
+    """
+    x, y, z = (float(v) for v in v_frd)
+    cr, sr, cp, sp = math.cos(roll_rad), math.sin(roll_rad), math.cos(pitch_rad), math.sin(pitch_rad)
+    y, z = cr * y - sr * z, sr * y + cr * z          # R_x(roll)
+    x, z = cp * x + sp * z, -sp * x + cp * z         # R_y(pitch)
+    return x, y, z

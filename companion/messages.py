@@ -105,3 +105,74 @@ class AttitudeTarget:
 
     def __post_init__(self) -> None:
         _check_finite(self)
+
+
+# ---- vehicle telemetry, as every driver reports it (drivers/base.py) ---------------------------------
+
+class DroneMode(enum.Enum):
+    """The drone interface's modes (MAVwork's, paper section 3.2)."""
+
+    IDLE = "idle"              # on the ground (armed or not)
+    TAKING_OFF = "taking_off"
+    HOVERING = "hovering"      # the vehicle holds on its own
+    MOVING = "moving"          # following the companion's attitude commands
+    LANDING = "landing"
+    EMERGENCY = "emergency"    # motors stopped
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class AttitudeSample:
+    """Measured attitude and body rates. ``vehicle_time_s`` is the vehicle's own clock, for log alignment."""
+
+    stamp_s: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    roll_rate_rad_s: float = 0.0
+    pitch_rate_rad_s: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+    vehicle_time_s: float | None = None
+    source: str = "vehicle"
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class BodyVelocitySample:
+    """Horizontal velocity in the heading frame (forward, right; level), as the EKF's body-velocity model takes it."""
+
+    stamp_s: float
+    forward_m_s: float
+    right_m_s: float
+    std_m_s: float | None = None   # None: the profile's body_velocity_std_m_s
+    quality_norm: float = 1.0      # 0..1; the EKF widens the noise as it falls
+    source: str = "odometry"
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class AltitudeSample:
+    """Height above the ground (m, up positive) from a rangefinder (tilt-corrected) or a barometer."""
+
+    stamp_s: float
+    altitude_m: float
+    std_m: float | None = None
+    source: str = "rangefinder"
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VehicleStatus:
+    stamp_s: float
+    mode: DroneMode
+    armed: bool
+    landed: bool
+    battery_pct: float | None = None
+    battery_v: float | None = None
+    link_ok: bool = True
+    source: str = "vehicle"

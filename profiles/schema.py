@@ -7,6 +7,7 @@ Ranges are enforced at load; cross-field rules live in each section's ``problems
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
@@ -189,6 +190,46 @@ class EstimationSettings:
         return []
 
 
+class AutopilotKind(enum.Enum):
+    """Which autopilot's SET_ATTITUDE_TARGET semantics apply (docs/drivers.md)."""
+
+    PX4 = "px4"              # OFFBOARD: thrust is normalised collective thrust 0..1
+    ARDUPILOT = "ardupilot"  # GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SimSettings:
+    """The simulated vehicle of the built-in SITL (``companion sitl``): physics and autopilot behaviour."""
+
+    autopilot: AutopilotKind = spec(AutopilotKind.PX4, doc="px4 (thrust 0..1) or ardupilot (thrust = climb rate, 0.5 hold)")
+    mass_kg: float = spec(1.0, unit="kg", minimum=0.05, maximum=50.0, doc="vehicle mass (thrust in newtons, battery power)")
+    hover_thrust_norm: float = spec(0.5, unit="0..1", minimum=0.1, maximum=0.9,
+                                    doc="normalised thrust that balances gravity (max thrust = m g / hover)")
+    attitude_tau_s: float = spec(0.08, unit="s", minimum=0.005, maximum=2.0,
+                                 doc="first-order time constant of roll/pitch tracking (paper: 200-300 ms rise)")
+    yaw_rate_tau_s: float = spec(0.1, unit="s", minimum=0.005, maximum=2.0, doc="time constant of yaw-rate tracking")
+    thrust_tau_s: float = spec(0.05, unit="s", minimum=0.005, maximum=2.0, doc="time constant of the motors' thrust")
+    climb_tau_s: float = spec(0.3, unit="s", minimum=0.01, maximum=5.0,
+                              doc="time constant of the autopilot's own climb-rate loop (take-off, land, hold, ardupilot)")
+    max_tilt_rad: float = spec(deg_to_rad(35.0), unit="deg", minimum=1.0, maximum=60.0, doc="autopilot's tilt limit")
+    drag_linear_per_s: float = spec(0.3, unit="1/s", minimum=0.0, maximum=20.0, doc="linear air friction, a = -k v_air")
+    drag_quadratic_per_m: float = spec(0.05, unit="1/m", minimum=0.0, maximum=20.0,
+                                       doc="quadratic air friction, a = -k |v_air| v_air")
+    climb_speed_up_m_s: float = spec(2.5, unit="m/s", minimum=0.1, maximum=10.0,
+                                     doc="ardupilot: climb rate at thrust 1.0 (WPNAV_SPEED_UP)")
+    climb_speed_down_m_s: float = spec(1.5, unit="m/s", minimum=0.1, maximum=10.0,
+                                       doc="ardupilot: descent rate at thrust 0.0 (WPNAV_SPEED_DN)")
+    takeoff_speed_m_s: float = spec(1.0, unit="m/s", minimum=0.1, maximum=5.0, doc="climb rate of the take-off command")
+    land_speed_m_s: float = spec(0.5, unit="m/s", minimum=0.1, maximum=5.0, doc="descent rate when landing")
+    offboard_timeout_s: float = spec(1.0, unit="s", minimum=0.1, maximum=10.0,
+                                     doc="no attitude setpoint for this long -> hover (PX4 COM_OF_LOSS_T, AP GUID_TIMEOUT)")
+    failsafe_land_after_s: float = spec(5.0, unit="s", minimum=0.0, maximum=120.0,
+                                        doc="hovering after an offboard loss for this long -> land")
+    battery_capacity_wh: float = spec(20.0, unit="Wh", minimum=0.1, maximum=10000.0, doc="battery energy when full")
+    hover_power_w: float = spec(120.0, unit="W", minimum=1.0, maximum=100000.0,
+                                doc="electrical power in hover (scales with thrust^1.5)")
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Profile:
     """Everything vehicle-specific. Load with ``profiles.load_profile``."""
@@ -201,6 +242,7 @@ class Profile:
     planner: PlannerSettings = spec(PlannerSettings(), doc="trajectory state machine")
     control: ControlSettings = spec(doc="mid-level controller")
     estimation: EstimationSettings = spec(EstimationSettings(), doc="state estimator")
+    sim: SimSettings = spec(SimSettings(), doc="the vehicle as simulated by the built-in SITL")
 
     def problems(self) -> list[tuple[str, str]]:
         out = []

@@ -1,10 +1,12 @@
 """Point-mass multirotor dynamics (paper Eqs. 1-2). Pure: ``step(state, command, params, dt_s) -> state``.
 
-Frames: world NED (z down), body FRD. Thrust acts along -body z; friction is quadratic (plus linear)
-in the air-relative velocity; the attitude follows the commanded roll/pitch with a first-order lag
-(paper: 200-300 ms rise time), the yaw rate and the vertical speed follow their commands with
-first-order lags as well (an AR.Drone-style autopilot that takes climb-rate commands). The ground
-is at z = 0: the vehicle cannot go below it and is ``landed`` while resting on it.
+Frames: world NED (z down), body FRD. The motors' collective thrust acts along -body z; air friction
+is linear plus quadratic in the air-relative velocity (wind is an input); gravity pulls along +z.
+Roll and pitch follow their commands with a first-order lag (paper: 200-300 ms rise time), the yaw
+rate and the thrust too. A command gives either ``thrust_norm`` (0..1, PX4 semantics: hover at
+``hover_thrust_norm``) or ``velocity_down_m_s``, which the vehicle's own climb-rate loop turns into
+thrust (the AR.Drone, ArduPilot GUIDED_NOGPS). The ground is z = 0: the vehicle cannot go below it
+and is ``landed`` while resting on it, level and still.
 """
 
 from __future__ import annotations
@@ -21,10 +23,20 @@ from companion.units import GRAVITY_M_S2
 class VehicleParams:
     attitude_tau_s: float = 0.08       # ~0.18 s 10-90 % rise time
     yaw_rate_tau_s: float = 0.1
+    thrust_tau_s: float = 0.05
     climb_tau_s: float = 0.3
+    hover_thrust_norm: float = 0.5
     drag_linear_per_s: float = 0.3
     drag_quadratic_per_m: float = 0.05
     max_tilt_rad: float = math.radians(30.0)
+
+    @classmethod
+    def from_sim(cls, sim) -> "VehicleParams":
+        """From a profile's ``sim`` section (profiles.schema.SimSettings)."""
+        return cls(attitude_tau_s=sim.attitude_tau_s, yaw_rate_tau_s=sim.yaw_rate_tau_s, thrust_tau_s=sim.thrust_tau_s,
+                   climb_tau_s=sim.climb_tau_s, hover_thrust_norm=sim.hover_thrust_norm,
+                   drag_linear_per_s=sim.drag_linear_per_s, drag_quadratic_per_m=sim.drag_quadratic_per_m,
+                   max_tilt_rad=sim.max_tilt_rad)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -35,43 +47,67 @@ class VehicleState:
     pitch_rad: float = 0.0
     yaw_rad: float = 0.0
     yaw_rate_rad_s: float = 0.0
+    thrust_norm: float = 0.0
+    acceleration_ned_m_s2: np.ndarray | None = None  # of the last step, for the IMU
     landed: bool = False
 
 
 @dataclass(frozen=True, slots=True)
 class VehicleCommand:
+    """Roll, pitch (absolute, rad), yaw rate, and either thrust (0..1) or a vertical speed (down positive)."""
+
     roll_rad: float
     pitch_rad: float
     yaw_rate_rad_s: float
-    velocity_down_m_s: float
+    velocity_down_m_s: float | None = None
+    thrust_norm: float | None = None
+
+
+def rotation_body_to_ned(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """R such that v_ned = R @ v_frd (ZYX Euler angles)."""
+    cr, sr, cp, sp = math.cos(roll_rad), math.sin(roll_rad), math.cos(pitch_rad), math.sin(pitch_rad)
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def climb_thrust_norm(state: VehicleState, velocity_down_m_s: float, params: VehicleParams) -> float:
+    """The vehicle's own climb-rate loop: thrust that makes the vertical speed approach the command with climb_tau."""
+    tilt_cos = max(math.cos(state.roll_rad) * math.cos(state.pitch_rad), 0.5)
+    accel_down = (velocity_down_m_s - state.velocity_ned_m_s[2]) / params.climb_tau_s
+    return params.hover_thrust_norm * (1.0 - accel_down / GRAVITY_M_S2) / tilt_cos
 
 
 def step(state: VehicleState, command: VehicleCommand, params: VehicleParams, dt_s: float,
          wind_ned_m_s: np.ndarray | None = None) -> VehicleState:
     """Advance the vehicle by ``dt_s`` (explicit Euler; use dt <= 5 ms)."""
     lag = lambda value, target, tau: value + (target - value) * (1.0 - math.exp(-dt_s / tau))  # noqa: E731
-    roll = lag(state.roll_rad, max(-params.max_tilt_rad, min(params.max_tilt_rad, command.roll_rad)), params.attitude_tau_s)
-    pitch = lag(state.pitch_rad, max(-params.max_tilt_rad, min(params.max_tilt_rad, command.pitch_rad)), params.attitude_tau_s)
+    tilt = params.max_tilt_rad
+    roll = lag(state.roll_rad, max(-tilt, min(tilt, command.roll_rad)), params.attitude_tau_s)
+    pitch = lag(state.pitch_rad, max(-tilt, min(tilt, command.pitch_rad)), params.attitude_tau_s)
     yaw_rate = lag(state.yaw_rate_rad_s, command.yaw_rate_rad_s, params.yaw_rate_tau_s)
+    if command.thrust_norm is not None:
+        thrust_cmd = command.thrust_norm
+    else:
+        thrust_cmd = climb_thrust_norm(state, command.velocity_down_m_s or 0.0, params)
+    thrust = lag(state.thrust_norm, max(0.0, min(1.0, thrust_cmd)), params.thrust_tau_s)
     yaw = state.yaw_rad + yaw_rate * dt_s
+
+    thrust_dir = -rotation_body_to_ned(roll, pitch, yaw)[:, 2]  # -body z in NED
+    specific_force = GRAVITY_M_S2 * thrust / params.hover_thrust_norm
     air = state.velocity_ned_m_s - (wind_ned_m_s if wind_ned_m_s is not None else 0.0)
-    # Horizontal: thrust ~ m g / (cos roll cos pitch) along -body z at constant altitude (Eq. 2, not linearised).
-    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    thrust_dir = -np.array([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr])  # -body z in NED
-    accel_xy = GRAVITY_M_S2 * thrust_dir[:2] / (cp * cr)
-    air_xy = air[:2]
-    drag = (params.drag_linear_per_s + params.drag_quadratic_per_m * float(np.linalg.norm(air_xy))) * air_xy
-    velocity = state.velocity_ned_m_s.copy()
-    velocity[:2] += (accel_xy - drag) * dt_s
-    velocity[2] = lag(velocity[2], command.velocity_down_m_s, params.climb_tau_s)
+    drag = (params.drag_linear_per_s + params.drag_quadratic_per_m * float(np.linalg.norm(air))) * air
+    accel = np.array([0.0, 0.0, GRAVITY_M_S2]) + specific_force * thrust_dir - drag
+    velocity = state.velocity_ned_m_s + accel * dt_s
     position = state.position_ned_m + velocity * dt_s
     landed = False
-    if position[2] >= 0.0:  # ground contact: z = 0 is the floor
-        position[2] = 0.0
-        if velocity[2] > 0.0:
-            velocity[2] = 0.0
-        velocity[:2] = 0.0
+    if position[2] >= 0.0 and velocity[2] >= 0.0:  # resting on (or hitting) the floor at z = 0
+        position = np.array([position[0], position[1], 0.0]) if not state.landed else state.position_ned_m.copy()
+        velocity = np.zeros(3)
+        accel = np.zeros(3)
+        roll = pitch = yaw_rate = 0.0
         landed = True
     return replace(state, position_ned_m=position, velocity_ned_m_s=velocity, roll_rad=roll, pitch_rad=pitch,
-                   yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, landed=landed)
+                   yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, thrust_norm=thrust, acceleration_ned_m_s2=accel,
+                   landed=landed)

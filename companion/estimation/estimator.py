@@ -88,8 +88,9 @@ class Estimator:
         """Yaw-aligned body velocity; ``std_scale`` > 1 widens the noise for a low-quality sample."""
         return self._fuse(self.body_velocity, (forward_m_s, right_m_s), stamp_s, std_scale)
 
-    def fuse_altitude(self, altitude_m: float, stamp_s: float) -> Rejection | None:
-        return self._fuse(self.altitude, (altitude_m,), stamp_s)
+    def fuse_altitude(self, altitude_m: float, stamp_s: float, std_scale: float = 1.0) -> Rejection | None:
+        """Height above the ground; ``std_scale`` > 1 for a coarser source (a barometer)."""
+        return self._fuse(self.altitude, (altitude_m,), stamp_s, std_scale)
 
     def fuse_yaw(self, yaw_rad: float, stamp_s: float) -> Rejection | None:
         return self._fuse(self.yaw, (yaw_rad,), stamp_s)

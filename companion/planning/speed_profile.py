@@ -75,3 +75,29 @@ def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
     v = np.array(speeds)
     mean_speed = np.maximum(0.5 * (v[:-1] + v[1:]), 1e-3)
     return SpeedProfile(distance, v, path, tuple(phases), float(np.sum(steps / mean_speed)))
+
+
+def time_optimal_duration_s(profile: SpeedProfile, v_max_m_s: float, a_along_m_s2: float, a_lateral_m_s2: float,
+                            start_m_s: float = 0.0, end_m_s: float = 0.0) -> float:
+    """Minimum time to fly the same path under the same limits: |v| <= v_max, |dv/dt| <= a_along and
+    v^2 kappa <= a_lateral (curvature kappa from the path samples), from ``start_m_s`` to ``end_m_s``.
+
+    The classic forward/backward pass over the speed limit curve; a lower bound for any speed planner
+    on this path (it ignores the response time of the speed loop that ``t_rv_max`` allows for).
+    """
+    path = profile.position_ned_m
+    if len(path) < 3:
+        return 0.0
+    ds = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    a, b, c = path[:-2], path[1:-1], path[2:]
+    ab, bc, ca = (np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1))
+    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    kappa = np.concatenate([[0.0], 2.0 * area2 / np.maximum(ab * bc * ca, 1e-12), [0.0]])  # Menger curvature
+    v = np.minimum(v_max_m_s, np.sqrt(a_lateral_m_s2 / np.maximum(kappa, 1e-9)))
+    v[0], v[-1] = min(v[0], start_m_s), min(v[-1], end_m_s)
+    for i in range(1, len(v)):
+        v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + 2.0 * a_along_m_s2 * ds[i - 1]))
+    for i in range(len(v) - 2, -1, -1):
+        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2.0 * a_along_m_s2 * ds[i]))
+    mean = np.maximum(0.5 * (v[:-1] + v[1:]), 1e-6)
+    return float(np.sum(ds / mean))

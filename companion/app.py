@@ -1,0 +1,296 @@
+"""The composition root: one asyncio process, one TaskGroup (ARCHITECTURE.md).
+
+Tasks:
+- driver I/O (``driver.run``): telemetry in, heartbeats and the command timeout;
+- estimator node: fuses each telemetry sample as it arrives (attitude, body velocity, altitude);
+- control loop at the profile's ``control.rate_hz``: planner + mid-level controller -> ``driver.move``,
+  and one row of ``flight.csv`` per cycle;
+- mission executor: connect, take off, fly the route, hold, land; progress lines while it flies.
+
+Failures end in a hover or a landing, never a stale setpoint: a stop request (SIGINT/SIGTERM), an
+error, a vehicle that leaves offboard control or a lost link make the executor land the vehicle
+(or leave it hovering with ``on_stop = "hover"``) before the process exits.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import enum
+import logging
+import math
+import signal
+
+from companion.clock import Clock
+from companion.control.cascade import ControllerConfig, ControllerState, control
+from companion.estimation.estimator import Estimator
+from companion.logs import FlightLog
+from companion.messages import (AltitudeSample, AttitudeSample, AttitudeTarget, BodyVelocitySample, DroneMode,
+                                Setpoint, StateEstimate)
+from companion.mission.mission_file import Mission, YawMode
+from companion.planning import planner as pl
+from companion.planning.trajectory import PlannerConfig, plan_trajectory
+from drivers.base import DriverError, DroneDriver
+
+log = logging.getLogger("companion.app")
+progress_log = logging.getLogger("companion.progress")
+
+HOLD_BEFORE_LANDING_S = 2.0
+PROGRESS_PERIOD_S = 5.0
+
+
+class Phase(enum.Enum):
+    CONNECTING = "connecting"
+    TAKING_OFF = "taking_off"
+    TRAJECTORY = "trajectory"
+    HOLDING = "holding"
+    LANDING = "landing"
+    LANDED = "landed"
+    ABORTED = "aborted"
+
+
+@dataclasses.dataclass
+class FlightOutcome:
+    completed: bool            # the whole mission was flown and the vehicle landed
+    phase: Phase               # where the flight ended
+    message: str
+    duration_s: float = 0.0    # time in trajectory mode
+
+
+class Companion:
+    def __init__(self, profile, driver: DroneDriver, clock: Clock, mission: Mission, flight_log: FlightLog | None,
+                 on_stop: str = "land"):
+        self.profile, self.driver, self.clock, self.mission, self.flight_log = profile, driver, clock, mission, flight_log
+        self.on_stop = on_stop
+        self.planner_settings = pl.PlannerStageConfig.from_profile(profile)
+        self.controller_config = ControllerConfig.from_profile(profile)
+        points, periodic = mission.route()
+        self.plan = plan_trajectory(points, periodic, PlannerConfig.from_profile(profile))
+        self.estimator: Estimator | None = None
+        self.planner_state: pl.PlannerState | None = None
+        self.controller_state = ControllerState()
+        self.phase = Phase.CONNECTING
+        self.stop_requested = asyncio.Event()
+        self.last_setpoint: Setpoint | None = None
+        self.last_command: AttitudeTarget | None = None
+        self.attitude: AttitudeSample | None = None
+        self.trajectory_started_s: float | None = None
+        self.trajectory_ended_s: float | None = None
+        self._move_errors = 0
+
+    # ---- the process --------------------------------------------------------------------------
+    async def run(self) -> FlightOutcome:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self.request_stop, sig.name)
+            except (NotImplementedError, RuntimeError):  # not the main thread
+                pass
+        try:
+            async with asyncio.TaskGroup() as tg:
+                helpers = [tg.create_task(self.driver_task(), name="driver"),
+                           tg.create_task(self.estimator_node(), name="estimator"),
+                           tg.create_task(self.control_loop(), name="control")]
+                outcome = await tg.create_task(self.execute(), name="executor")
+                for task in helpers:
+                    task.cancel()
+        finally:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    loop.remove_signal_handler(sig)
+                except (NotImplementedError, RuntimeError):
+                    pass
+            if self.flight_log is not None:
+                self.flight_log.close()
+        return outcome
+
+    def request_stop(self, why: str = "stop requested") -> None:
+        if not self.stop_requested.is_set():
+            log.warning("%s: ending the flight (%s)", why, "landing" if self.on_stop == "land" else "hovering")
+            self.stop_requested.set()
+
+    async def driver_task(self) -> None:
+        await self.driver.run()
+
+    # ---- estimator node ------------------------------------------------------------------------
+    async def estimator_node(self) -> None:
+        est_cfg = self.profile.estimation
+        while True:
+            sample = await self.driver.telemetry.get()
+            if isinstance(sample, AttitudeSample):
+                self.attitude = sample
+                if self.estimator is None:
+                    self.estimator = Estimator.from_profile(self.profile, sample.stamp_s, yaw_rad=sample.yaw_rad)
+                    log.info("estimator started at the odometry origin, yaw %.1f deg", math.degrees(sample.yaw_rad))
+                self.estimator.predict_to(sample.stamp_s, sample.yaw_rate_rad_s)
+                self.estimator.fuse_attitude(sample.roll_rad, sample.pitch_rad, sample.stamp_s)
+                self.estimator.fuse_yaw(sample.yaw_rad, sample.stamp_s)
+            elif self.estimator is None:
+                continue
+            elif isinstance(sample, BodyVelocitySample):
+                std = sample.std_m_s if sample.std_m_s is not None else est_cfg.body_velocity_std_m_s
+                scale = max(std / est_cfg.body_velocity_std_m_s, 1.0) / max(sample.quality_norm, 0.05)
+                self.estimator.fuse_body_velocity(sample.forward_m_s, sample.right_m_s, sample.stamp_s, scale)
+            elif isinstance(sample, AltitudeSample):
+                std = sample.std_m if sample.std_m is not None else est_cfg.altitude_std_m
+                self.estimator.fuse_altitude(sample.altitude_m, sample.stamp_s, max(std / est_cfg.altitude_std_m, 1.0))
+
+    def estimate(self) -> StateEstimate | None:
+        if self.estimator is None:
+            return None
+        self.estimator.predict_to(self.clock.now_s(), self.attitude.yaw_rate_rad_s if self.attitude else None)
+        return self.estimator.estimate()
+
+    # ---- control loop --------------------------------------------------------------------------
+    async def control_loop(self) -> None:
+        dt = 1.0 / self.profile.control.rate_hz
+        next_t = self.clock.now_s()
+        while True:
+            next_t += dt
+            await self.clock.sleep_until(next_t)
+            now = self.clock.now_s()
+            if now - next_t > 5 * dt:  # fell behind (a stall): do not try to catch up in a burst
+                next_t = now
+            self.cycle(dt)
+
+    def cycle(self, dt_s: float) -> None:
+        est = self.estimate()
+        if est is None:
+            return
+        setpoint = command = None
+        if self.planner_state is not None:
+            self.planner_state, setpoint, event = pl.plan_step(self.planner_settings, self.planner_state, est, dt_s)
+            if event:
+                log.info("planner: %s", event)
+            self.controller_state, command, _ = control(self.controller_config, self.controller_state, setpoint, est, dt_s)
+            if self.driver.mode is DroneMode.MOVING:
+                try:
+                    self.driver.move(command)
+                except DriverError as exc:
+                    self._move_errors += 1
+                    if self._move_errors == 1:
+                        log.error("command not sent: %s", exc)
+        self.last_setpoint, self.last_command = setpoint, command
+        if self.flight_log is not None:
+            vehicle_t = None
+            if self.attitude is not None and self.attitude.vehicle_time_s is not None:
+                vehicle_t = self.attitude.vehicle_time_s + (self.clock.now_s() - self.attitude.stamp_s)
+            self.flight_log.row(self.clock.now_s(), vehicle_t, self.phase.value, self.driver.mode.value, est,
+                                setpoint, command)
+
+    # ---- mission executor ----------------------------------------------------------------------
+    def _set_phase(self, phase: Phase) -> None:
+        if phase is not self.phase:
+            log.info("phase %s -> %s", self.phase.value, phase.value)
+            self.phase = phase
+
+    async def _until(self, condition, timeout_s: float | None, what: str) -> bool:
+        """Wait for ``condition`` (polled at 20 Hz); False if a stop was requested first."""
+        deadline = None if timeout_s is None else self.clock.now_s() + timeout_s
+        while not condition():
+            if self.stop_requested.is_set():
+                return False
+            if deadline is not None and self.clock.now_s() > deadline:
+                raise DriverError(f"timed out after {timeout_s:g} s waiting for {what}")
+            await self.clock.sleep_until(self.clock.now_s() + 0.05)
+        return True
+
+    async def execute(self) -> FlightOutcome:
+        try:
+            return await self._execute()
+        except (DriverError, OSError) as exc:
+            log.error("flight aborted: %s", exc)
+            await self._safe_end()
+            return FlightOutcome(False, Phase.ABORTED, str(exc), self._trajectory_time())
+
+    async def _execute(self) -> FlightOutcome:
+        driver = self.driver
+        await driver.connect(timeout_s=15.0)
+        configure = getattr(driver, "configure", None)
+        if configure is not None:
+            await configure()
+        if not await self._until(lambda: self.estimator is not None, 10.0, "attitude telemetry"):
+            return await self._stopped()
+        first = self.plan.waypoints[0].position_ned_m
+        self._set_phase(Phase.TAKING_OFF)
+        await driver.takeoff(max(-first[2], 0.5))
+        if self.stop_requested.is_set():
+            return await self._stopped()
+
+        est = self.estimate()
+        yaw_ref = self.mission.yaw_rad if self.mission.yaw_mode is YawMode.FIXED else est.yaw_rad
+        self.planner_state = pl.hold(self.plan, est, yaw_ref)
+        self.cycle(1.0 / self.profile.control.rate_hz)
+        await driver.start_moving(self.last_command)
+        self.planner_state = pl.start(self.plan, self.estimate(), yaw_ref)
+        self._set_phase(Phase.TRAJECTORY)
+        self.trajectory_started_s = self.clock.now_s()
+        flying = asyncio.get_running_loop().create_task(self._report_progress())
+        try:
+            ok = await self._until(lambda: self.planner_state.memory.finished or driver.mode is not DroneMode.MOVING,
+                                   None, "the end of the route")
+        finally:
+            flying.cancel()
+        self.trajectory_ended_s = self.clock.now_s()
+        if not ok:
+            return await self._stopped()
+        if driver.mode is not DroneMode.MOVING:
+            raise DriverError(f"the vehicle left offboard control (now {driver.mode.value})")
+        log.info("route finished in %.1f s", self._trajectory_time())
+
+        self._set_phase(Phase.HOLDING)
+        self.planner_state = pl.hold(self.plan, self.estimate(), yaw_ref)
+        hold_until = self.clock.now_s() + HOLD_BEFORE_LANDING_S
+        if not await self._until(lambda: self.clock.now_s() >= hold_until, None, "hold"):
+            return await self._stopped()
+        self._set_phase(Phase.LANDING)
+        self.planner_state = None
+        await driver.land()
+        await self._until(lambda: driver.mode is DroneMode.IDLE, 120.0, "touchdown")
+        self._set_phase(Phase.LANDED)
+        return FlightOutcome(True, Phase.LANDED, "mission complete, landed", self._trajectory_time())
+
+    def _trajectory_time(self) -> float:
+        if self.trajectory_started_s is None:
+            return 0.0
+        end = self.trajectory_ended_s if self.trajectory_ended_s is not None else self.clock.now_s()
+        return end - self.trajectory_started_s
+
+    async def _stopped(self) -> FlightOutcome:
+        await self._safe_end()
+        return FlightOutcome(False, self.phase, "stopped on request", self._trajectory_time())
+
+    async def _safe_end(self) -> None:
+        """Leave the vehicle hovering or landing on its own: stop commanding first, then tell it."""
+        self.planner_state = None
+        driver = self.driver
+        try:
+            if driver.mode in (DroneMode.MOVING, DroneMode.TAKING_OFF, DroneMode.HOVERING):
+                if self.on_stop == "hover":
+                    await driver.hover()
+                else:
+                    self._set_phase(Phase.LANDING)
+                    await driver.land()
+                    await self._until_landed()
+        except DriverError as exc:
+            log.error("could not hand the vehicle over safely: %s (its own failsafe takes over)", exc)
+        if self.phase is Phase.LANDING and driver.mode is DroneMode.IDLE:
+            self._set_phase(Phase.LANDED)
+
+    async def _until_landed(self) -> None:
+        deadline = self.clock.now_s() + 120.0
+        while self.driver.mode is not DroneMode.IDLE and self.clock.now_s() < deadline:
+            await self.clock.sleep_until(self.clock.now_s() + 0.1)
+
+    async def _report_progress(self) -> None:
+        n = len(self.plan)
+        while True:
+            await self.clock.sleep_until(self.clock.now_s() + PROGRESS_PERIOD_S)
+            est, sp = self.estimate(), self.last_setpoint
+            if est is None or sp is None:
+                continue
+            speed = math.hypot(est.velocity_ned_m_s[0], est.velocity_ned_m_s[1])
+            progress_log.info("t=%5.1f s  %-8s wp %3d/%d  pos (%6.2f, %6.2f, %5.2f) m  speed %.2f m/s  plan %.2f m/s",
+                              self._trajectory_time(), sp.fsm_state.value,
+                              min(self.planner_state.memory.true_next_k if self.planner_state else 0, n - 1), n - 1,
+                              *est.position_ned_m, speed, sp.planned_speed_m_s)

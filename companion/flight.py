@@ -1,0 +1,140 @@
+"""What ``companion run``, ``companion sitl`` and ``companion demo`` do, apart from argument parsing."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import datetime as _dt
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from companion.clock import RealClock
+from companion.logs import FlightLog
+
+log = logging.getLogger("companion.flight")
+
+
+def default_log_dir(mission_name: str) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("flights") / f"{stamp}-{mission_name}"
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def load_flight_inputs(profile_name: str, mission_name: str, laps: int | None):
+    from companion.mission.mission_file import load_mission
+    from profiles import load_profile
+
+    profile = load_profile(profile_name)
+    mission = load_mission(mission_name)
+    if laps is not None:
+        if not mission.periodic:
+            from companion.config import ConfigError, Problem
+            raise ConfigError(str(mission_name), [Problem("laps", "--laps needs a periodic mission")])
+        mission = dataclasses.replace(mission, laps=laps)
+    return profile, mission
+
+
+def run_companion(profile, mission, connection: str, log_dir: Path, speedup: float = 1.0, on_stop: str = "land",
+                  meta_extra: dict | None = None):
+    """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome."""
+    from companion.app import Companion
+    from drivers.mavlink.driver import MavlinkDriver
+    from drivers.mavlink.link import parse_connection
+
+    parse_connection(connection)  # a bad connection string fails before anything starts
+    meta = {"command": sys.argv, "profile": profile.name, "mission": mission.name, "laps": mission.laps,
+            "connection": connection, "speedup": speedup, "started": _dt.datetime.now().isoformat(timespec="seconds"),
+            "profile_data": _profile_data(profile), "route_ned_m": [list(p) for p in mission.route()[0]],
+            "route_periodic": mission.route()[1], "yaw_mode": mission.yaw_mode.value}
+    meta.update(meta_extra or {})
+    flight_log = FlightLog(log_dir, meta)
+
+    async def main():
+        clock = RealClock(speedup)
+        hover = profile.control.thrust.hover_thrust_norm if profile.control.thrust else None
+        driver = MavlinkDriver(connection, clock, hover_thrust_norm=hover, tlog_path=flight_log.tlog_path)
+        try:
+            return await Companion(profile, driver, clock, mission, flight_log, on_stop).run()
+        finally:
+            driver.close()
+
+    outcome = asyncio.run(main())
+    (Path(log_dir) / "outcome.json").write_text(json.dumps(
+        {"completed": outcome.completed, "phase": outcome.phase.value, "message": outcome.message,
+         "trajectory_s": outcome.duration_s}, indent=2))
+    return outcome
+
+
+def _profile_data(profile) -> dict:
+    from companion.config.schema import to_mapping
+    return to_mapping(profile)
+
+
+def run_sitl(profile, scenario, connections: list[str], speedup: float, truth_path: Path | None,
+             duration_s: float | None = None) -> float:
+    """Run the simulator until SIGINT/SIGTERM (or ``duration_s`` of simulated time); returns the achieved speedup."""
+    from sitl.server import Sitl
+
+    sitl = Sitl(profile, scenario, connections, speedup, truth_path)
+
+    async def main():
+        task = asyncio.get_running_loop().create_task(sitl.run(duration_s))
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            asyncio.get_running_loop().add_signal_handler(sig, task.cancel)
+        try:
+            await task
+        except asyncio.CancelledError:
+            pass
+
+    asyncio.run(main())
+    log.info("SITL stopped after %.1f s simulated (%.2fx real time)", sitl.t_s, sitl.achieved_speedup)
+    return sitl.achieved_speedup
+
+
+def start_sitl_process(profile_name: str, scenario: str, connection: str, speedup: float, truth_path: Path,
+                       stderr_path: Path) -> subprocess.Popen:
+    """The SITL as its own process (``python -m companion.cli sitl``), as a user would start it."""
+    cmd = [sys.executable, "-m", "companion.cli", "sitl", "--profile", profile_name, "--scenario", scenario,
+           "--connect", connection, "--speedup", f"{speedup:g}", "--truth", str(truth_path)]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(stderr_path, "w"), env=env)
+
+
+def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, log_dir: Path | None,
+         laps: int | None):
+    """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report."""
+    profile, mission = load_flight_inputs(profile_name, mission_name, laps)
+    log_dir = log_dir or default_log_dir(mission.name or Path(mission_name).stem)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    port = free_udp_port()
+    proc = start_sitl_process(profile_name, scenario, f"udpout:127.0.0.1:{port}", speedup, log_dir / "truth.csv",
+                              log_dir / "sitl.log")
+    wall0 = time.monotonic()
+    try:
+        outcome = run_companion(profile, mission, f"udpin:127.0.0.1:{port}", log_dir, speedup,
+                                meta_extra={"scenario": scenario, "simulated": True})
+    finally:
+        stop_process(proc)
+    return outcome, log_dir, time.monotonic() - wall0

@@ -1,0 +1,96 @@
+"""The flight log directory, written by every flight (real or simulated) and read by ``companion report``.
+
+    LOGDIR/
+      meta.json     what flew: profile, mission, connection, versions, start time, the command line
+      flight.csv    one row per control cycle: phase, estimate, setpoint, command (columns below)
+      events.log    the flight's log lines (mode changes, planner events, warnings)
+      flight.tlog   every MAVLink packet in and out (MAVProxy / QGroundControl / pymavlink read it)
+      truth.csv     simulated flights only: the SITL's ground truth (sitl/server.py TRUTH_COLUMNS)
+      summary.json  the report's metrics (written by ``companion report``)
+
+Times: ``t_s`` is the companion's clock; ``vehicle_t_s`` the vehicle's boot time at the same
+instant (from the last ATTITUDE), so the companion's rows align with the autopilot's own logs and
+with the SITL's ``truth.csv``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+from pathlib import Path
+
+from companion.messages import AttitudeTarget, Setpoint, StateEstimate
+
+FLIGHT_COLUMNS = ["t_s", "vehicle_t_s", "phase", "drone_mode", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s",
+                  "vd_m_s", "roll_rad", "pitch_rad", "yaw_rad", "position_std_m", "control_mode", "fsm_state",
+                  "ref_north_m", "ref_east_m", "ref_down_m", "ff_vn_m_s", "ff_ve_m_s", "ff_vd_m_s", "yaw_ref_rad",
+                  "planned_speed_m_s", "target_waypoint", "cmd_roll_rad", "cmd_pitch_rad", "cmd_yaw_rate_rad_s",
+                  "cmd_vd_m_s", "cmd_thrust_norm"]
+
+
+def _f(value: float | None, digits: int = 4) -> str:
+    return "" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+class FlightLog:
+    def __init__(self, directory: Path, meta: dict):
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        (self.directory / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
+        self._file = open(self.directory / "flight.csv", "w", newline="", buffering=256 * 1024)
+        self._csv = csv.writer(self._file)
+        self._csv.writerow(FLIGHT_COLUMNS)
+        self._handler = logging.FileHandler(self.directory / "events.log")
+        self._handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        logging.getLogger("companion").addHandler(self._handler)
+        self.rows = 0
+
+    @property
+    def tlog_path(self) -> Path:
+        return self.directory / "flight.tlog"
+
+    @property
+    def truth_path(self) -> Path:
+        return self.directory / "truth.csv"
+
+    def row(self, t_s: float, vehicle_t_s: float | None, phase: str, drone_mode: str, est: StateEstimate,
+            sp: Setpoint | None, cmd: AttitudeTarget | None) -> None:
+        r = [_f(t_s, 3), _f(vehicle_t_s, 3), phase, drone_mode, *(_f(v) for v in est.position_ned_m),
+             *(_f(v) for v in est.velocity_ned_m_s), _f(est.roll_rad, 5), _f(est.pitch_rad, 5), _f(est.yaw_rad, 5),
+             _f(est.position_std_m)]
+        if sp is not None:
+            r += [sp.mode.value, sp.fsm_state.value, *(_f(v) for v in sp.position_ned_m),
+                  *(_f(v) for v in sp.velocity_ff_ned_m_s), _f(sp.yaw_rad, 5), _f(sp.planned_speed_m_s),
+                  "" if sp.target_waypoint is None else str(sp.target_waypoint)]
+        else:
+            r += [""] * 11
+        if cmd is not None:
+            r += [_f(cmd.roll_rad, 5), _f(cmd.pitch_rad, 5), _f(cmd.yaw_rate_rad_s, 5), _f(cmd.velocity_down_m_s),
+                  _f(cmd.thrust_norm)]
+        else:
+            r += [""] * 5
+        self._csv.writerow(r)
+        self.rows += 1
+
+    def close(self) -> None:
+        self._file.close()
+        logging.getLogger("companion").removeHandler(self._handler)
+        self._handler.close()
+
+
+def read_csv(path: Path) -> dict[str, list[str]]:
+    """A CSV file as columns of strings (empty cells stay empty)."""
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        columns: dict[str, list[str]] = {name: [] for name in header}
+        for line_no, row in enumerate(reader, start=2):
+            if len(row) != len(header):
+                if len(row) == 0:
+                    continue
+                raise ValueError(f"{path}:{line_no}: expected {len(header)} columns, got {len(row)}")
+            for name, value in zip(header, row):
+                columns[name].append(value)
+    return columns

@@ -1,0 +1,252 @@
+"""``companion report LOGDIR``: the paper's Table 1 metrics and Figs. 6-8-style plots from a flight log.
+
+Metrics over the trajectory-mode part of the flight (paper Table 1):
+- d_mean, d_max: distance from the vehicle to the reference path (the planned path with its arcs, 3-D);
+- v_mean, v_max: speed along the trajectory (velocity projected on the path tangent);
+- leg_mean_m: mean horizontal distance between consecutive waypoints (the polygon's side); duration_s: time in trajectory mode.
+They are computed against the estimate (as the paper did) and, when the log holds the SITL's
+``truth.csv``, against ground truth, with the final estimate drift as a percentage of the distance
+flown. ``min_time_ratio`` compares the flown time with the time-optimal speed profile on the same
+path under the same speed and acceleration limits.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from companion.logs import read_csv
+
+PAPER_TABLE1 = {  # Pestana et al. 2013, Table 1 (AR.Drone 2.0, outdoors, against the odometry estimate)
+    "square": {"d_mean_m": 0.17, "d_max_m": 0.70, "v_mean_m_s": 0.92, "v_max_m_s": 1.90, "leg_mean_m": 7.72, "duration_s": 123.0},
+    "hexagon": {"d_mean_m": 0.31, "d_max_m": 1.71, "v_mean_m_s": 1.09, "v_max_m_s": 1.95, "leg_mean_m": 7.75, "duration_s": 123.0},
+    "octagon": {"d_mean_m": 0.32, "d_max_m": 2.90, "v_mean_m_s": 1.17, "v_max_m_s": 2.10, "leg_mean_m": 7.75, "duration_s": 95.0},
+}
+
+
+@dataclass(frozen=True)
+class TrackMetrics:
+    d_mean_m: float
+    d_max_m: float
+    v_mean_m_s: float
+    v_max_m_s: float
+
+
+@dataclass
+class FlightReport:
+    mission: str
+    profile: str
+    samples: int
+    leg_mean_m: float
+    duration_s: float
+    estimate: TrackMetrics
+    truth: TrackMetrics | None
+    drift_m: float | None
+    drift_pct: float | None
+    distance_flown_m: float
+    planned_duration_s: float
+    min_time_s: float
+    min_time_ratio: float
+    completed: bool
+
+
+def _floats(column: list[str]) -> np.ndarray:
+    return np.array([float(v) if v else math.nan for v in column])
+
+
+def path_distance_and_tangent(points: np.ndarray, path: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """For each point, the distance to the polyline ``path`` and the unit tangent of its nearest segment."""
+    a, b = path[:-1], path[1:]
+    seg = b - a
+    length2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-12)
+    dist = np.empty(len(points))
+    tangent = np.empty((len(points), 3))
+    for start in range(0, len(points), chunk):
+        p = points[start:start + chunk, None, :]
+        u = np.clip(np.einsum("kij,ij->ki", p - a[None], seg) / length2, 0.0, 1.0)
+        nearest = a[None] + u[..., None] * seg[None]
+        d2 = np.einsum("kij,kij->ki", p - nearest, p - nearest)
+        best = np.argmin(d2, axis=1)
+        dist[start:start + chunk] = np.sqrt(d2[np.arange(len(best)), best])
+        tangent[start:start + chunk] = seg[best] / np.sqrt(length2[best])[:, None]
+    return dist, tangent
+
+
+def track_metrics(positions: np.ndarray, velocities: np.ndarray, path: np.ndarray) -> tuple[TrackMetrics, np.ndarray, np.ndarray]:
+    dist, tangent = path_distance_and_tangent(positions, path)
+    along = np.einsum("ij,ij->i", velocities, tangent)
+    return TrackMetrics(float(np.mean(dist)), float(np.max(dist)), float(np.mean(along)), float(np.max(along))), dist, along
+
+
+def load_flight(log_dir: Path) -> dict:
+    log_dir = Path(log_dir)
+    meta_path, flight_path = log_dir / "meta.json", log_dir / "flight.csv"
+    for path in (meta_path, flight_path):
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: not a flight log directory (no {path.name})")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{meta_path}:{exc.lineno}: {exc.msg}") from None
+    flight = read_csv(flight_path)
+    truth = read_csv(log_dir / "truth.csv") if (log_dir / "truth.csv").exists() else None
+    outcome = json.loads((log_dir / "outcome.json").read_text()) if (log_dir / "outcome.json").exists() else None
+    return {"meta": meta, "flight": flight, "truth": truth, "outcome": outcome}
+
+
+def reference(meta: dict):
+    """Re-plan the logged route with the logged profile: the reference path and its planned speed."""
+    from companion.config.schema import from_mapping
+    from companion.planning.speed_profile import speed_profile
+    from companion.planning.trajectory import PlannerConfig, plan_trajectory
+    from profiles.schema import Profile
+
+    profile = from_mapping(Profile, meta["profile_data"], "meta.json profile_data")
+    points = [tuple(p) for p in meta["route_ned_m"]]
+    plan = plan_trajectory(points, bool(meta["route_periodic"]), PlannerConfig.from_profile(profile))
+    return profile, plan, speed_profile(plan, 0.05)
+
+
+def analyse(log_dir: Path) -> tuple[FlightReport, dict]:
+    """Compute the report; also returns the arrays the plots need."""
+    from companion.planning.speed_profile import time_optimal_duration_s
+
+    data = load_flight(log_dir)
+    meta, flight, truth = data["meta"], data["flight"], data["truth"]
+    profile, plan, prof = reference(meta)
+    in_traj = np.array([p == "trajectory" for p in flight["phase"]])
+    if not in_traj.any():
+        raise ValueError(f"{log_dir}: the flight never reached trajectory mode (see events.log)")
+    t = _floats(flight["t_s"])[in_traj]
+    pos = np.column_stack([_floats(flight[c])[in_traj] for c in ("north_m", "east_m", "down_m")])
+    vel = np.column_stack([_floats(flight[c])[in_traj] for c in ("vn_m_s", "ve_m_s", "vd_m_s")])
+    est_metrics, est_d, est_along = track_metrics(pos, vel, prof.position_ned_m)
+    route = np.array(meta["route_ned_m"], dtype=float)
+    legs = np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1)  # horizontal: the polygons' sides
+    legs = legs[legs > 1e-6]
+    arrays = {"t": t - t[0], "pos": pos, "vel": vel, "est_d": est_d, "est_along": est_along, "path": prof.position_ned_m,
+              "planned_speed": _floats(flight["planned_speed_m_s"])[in_traj],
+              "yaw": _floats(flight["yaw_rad"])[in_traj], "yaw_ref": _floats(flight["yaw_ref_rad"])[in_traj],
+              "waypoints": route}
+    truth_metrics = drift = drift_pct = None
+    distance = float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
+    if truth is not None:
+        vt = _floats(flight["vehicle_t_s"])[in_traj]
+        tt = _floats(truth["t_s"])
+        if np.isnan(vt).any():
+            raise ValueError(f"{log_dir}: flight.csv lacks vehicle_t_s, cannot align with truth.csv")
+        tpos = np.column_stack([np.interp(vt, tt, _floats(truth[c])) for c in ("north_m", "east_m", "down_m")])
+        tvel = np.column_stack([np.interp(vt, tt, _floats(truth[c])) for c in ("vn_m_s", "ve_m_s", "vd_m_s")])
+        truth_metrics, true_d, true_along = track_metrics(tpos, tvel, prof.position_ned_m)
+        distance = float(np.sum(np.linalg.norm(np.diff(tpos, axis=0), axis=1)))
+        drift = float(np.linalg.norm(pos[-1] - tpos[-1]))
+        drift_pct = 100.0 * drift / max(distance, 1e-9)
+        arrays.update(truth_pos=tpos, truth_d=true_d, truth_along=true_along,
+                      truth_yaw=np.interp(vt, tt, np.unwrap(_floats(truth["yaw_rad"]))))
+    env = profile.envelope
+    duration = float(t[-1] - t[0])
+    min_time = time_optimal_duration_s(prof, env.v_at_max_m_s, env.a_xy_max_m_s2, env.a_turn_m_s2)
+    completed = bool(data["outcome"].get("completed")) if data["outcome"] else False
+    report = FlightReport(mission=meta.get("mission", ""), profile=profile.name, samples=int(in_traj.sum()),
+                          leg_mean_m=float(np.mean(legs)) if len(legs) else 0.0, duration_s=duration,
+                          estimate=est_metrics, truth=truth_metrics, drift_m=drift, drift_pct=drift_pct,
+                          distance_flown_m=distance, planned_duration_s=prof.duration_s, min_time_s=min_time,
+                          min_time_ratio=duration / min_time if min_time > 0 else math.nan, completed=completed)
+    return report, arrays
+
+
+def format_report(report: FlightReport) -> str:
+    paper = PAPER_TABLE1.get(report.mission)
+    lines = [f"flight: mission {report.mission}, profile {report.profile}, "
+             f"{'completed and landed' if report.completed else 'NOT completed'}",
+             f"{'':22}{'d_mean[m]':>10}{'d_max[m]':>10}{'v_mean[m/s]':>12}{'v_max[m/s]':>11}{'leg[m]':>8}{'t[s]':>8}"]
+
+    def row(name, m: TrackMetrics):
+        return (f"{name:22}{m.d_mean_m:10.2f}{m.d_max_m:10.2f}{m.v_mean_m_s:12.2f}{m.v_max_m_s:11.2f}"
+                f"{report.leg_mean_m:8.2f}{report.duration_s:8.1f}")
+
+    lines.append(row("vs estimate", report.estimate))
+    if report.truth is not None:
+        lines.append(row("vs ground truth", report.truth))
+    if paper:
+        lines.append(f"{'paper Table 1':22}{paper['d_mean_m']:10.2f}{paper['d_max_m']:10.2f}{paper['v_mean_m_s']:12.2f}"
+                     f"{paper['v_max_m_s']:11.2f}{paper['leg_mean_m']:8.2f}{paper['duration_s']:8.1f}")
+    if report.drift_m is not None:
+        lines.append(f"estimate drift at the end: {report.drift_m:.2f} m = {report.drift_pct:.2f} % of "
+                     f"{report.distance_flown_m:.1f} m flown")
+    lines.append(f"time in trajectory mode {report.duration_s:.1f} s; planned {report.planned_duration_s:.1f} s; "
+                 f"time-optimal on the same path and limits {report.min_time_s:.1f} s (ratio {report.min_time_ratio:.2f})")
+    return "\n".join(lines)
+
+
+def write_summary(report: FlightReport, log_dir: Path) -> Path:
+    path = Path(log_dir) / "summary.json"
+    path.write_text(json.dumps(asdict(report), indent=2))
+    return path
+
+
+def plot_report(report: FlightReport, arrays: dict, out_dir: Path) -> list[Path]:
+    """Figs. 6-8 style: 3-D and top view of reference vs flown, along-track speed, yaw, tracking error."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    written = []
+    path, pos, wps = arrays["path"], arrays["pos"], arrays["waypoints"]
+    truth = arrays.get("truth_pos")
+    title = f"{report.mission} ({report.profile})"
+
+    fig = plt.figure(figsize=(8, 7))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(path[:, 1], path[:, 0], -path[:, 2], "k--", lw=1, label="reference")
+    ax.plot(pos[:, 1], pos[:, 0], -pos[:, 2], "b", lw=1, label="estimate")
+    if truth is not None:
+        ax.plot(truth[:, 1], truth[:, 0], -truth[:, 2], "r", lw=1, alpha=0.7, label="ground truth")
+    ax.scatter(wps[:, 1], wps[:, 0], -wps[:, 2], c="k", s=12)
+    ax.set_xlabel("east [m]"), ax.set_ylabel("north [m]"), ax.set_zlabel("altitude [m]")
+    ax.set_title(f"{title}: reference vs flown")
+    ax.legend()
+    written.append(out_dir / "trajectory_3d.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    ax.plot(path[:, 1], path[:, 0], "k--", lw=1, label="reference")
+    ax.plot(pos[:, 1], pos[:, 0], "b", lw=1, label="estimate")
+    if truth is not None:
+        ax.plot(truth[:, 1], truth[:, 0], "r", lw=1, alpha=0.7, label="ground truth")
+    ax.plot(wps[:, 1], wps[:, 0], "ko", ms=4)
+    ax.set_aspect("equal"), ax.grid(alpha=0.3), ax.legend()
+    ax.set_xlabel("east [m]"), ax.set_ylabel("north [m]"), ax.set_title(f"{title}: top view")
+    written.append(out_dir / "top_view.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    t = arrays["t"]
+    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True)
+    axes[0].plot(t, arrays["planned_speed"], "k--", lw=1, label="planned")
+    axes[0].plot(t, arrays["est_along"], "b", lw=1, label="estimate")
+    if truth is not None:
+        axes[0].plot(t, arrays["truth_along"], "r", lw=1, alpha=0.7, label="ground truth")
+    axes[0].set_ylabel("along-track speed [m/s]"), axes[0].legend(), axes[0].grid(alpha=0.3)
+    axes[1].plot(t, np.degrees(arrays["yaw_ref"]), "k--", lw=1, label="reference")
+    axes[1].plot(t, np.degrees(np.unwrap(arrays["yaw"])), "b", lw=1, label="estimate")
+    if truth is not None:
+        axes[1].plot(t, np.degrees(arrays["truth_yaw"]), "r", lw=1, alpha=0.7, label="ground truth")
+    axes[1].set_ylabel("yaw [deg]"), axes[1].legend(), axes[1].grid(alpha=0.3)
+    axes[2].plot(t, arrays["est_d"], "b", lw=1, label="vs estimate")
+    if truth is not None:
+        axes[2].plot(t, arrays["truth_d"], "r", lw=1, alpha=0.7, label="vs ground truth")
+    axes[2].set_ylabel("tracking error [m]"), axes[2].set_xlabel("time in trajectory mode [s]")
+    axes[2].legend(), axes[2].grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    written.append(out_dir / "time_series.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+    return written

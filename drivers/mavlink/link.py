@@ -1,0 +1,252 @@
+"""One MAVLink connection over asyncio, used by the MAVLink driver and by the SITL endpoint.
+
+Connection strings (the part after ``mavlink:`` in a driver URI), as in pymavlink/MAVProxy:
+
+- ``udpin:HOST:PORT`` (alias ``udp:``): listen; reply to every peer that has sent to us;
+- ``udpout:HOST:PORT``: send to HOST:PORT from an ephemeral port (PX4 SITL's style);
+- ``tcpin:HOST:PORT``: accept TCP clients; ``tcp:HOST:PORT``: connect to a TCP server;
+- ``serial:/dev/ttyX:BAUD`` or ``/dev/ttyX:BAUD``: a serial port (or a pty), raw 8N1.
+
+Bytes are parsed by pymavlink's generated parser (MAVLink 1 and 2 accepted, MAVLink 2 sent);
+malformed bytes are skipped and counted, never raised. Every message in and out can be written to a
+telemetry log (``.tlog``: 8-byte big-endian microseconds since the epoch + the raw packet), the
+format MAVProxy, QGroundControl and ``pymavlink.mavutil`` read.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import struct
+import termios
+import time
+import tty
+from dataclasses import dataclass
+from pathlib import Path
+
+from drivers.mavlink.conventions import mavlink
+
+log = logging.getLogger("companion.mavlink")
+
+_BAUDS = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400, 57600: termios.B57600,
+          115200: termios.B115200, 230400: termios.B230400, 460800: getattr(termios, "B460800", termios.B230400),
+          921600: getattr(termios, "B921600", termios.B230400)}
+
+
+@dataclass(frozen=True, slots=True)
+class Endpoint:
+    kind: str  # udpin, udpout, tcpin, tcp, serial
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 57600
+
+
+def parse_connection(text: str) -> Endpoint:
+    """Parse a connection string; raises ValueError naming what is wrong."""
+    if text.startswith("mavlink:"):
+        text = text[len("mavlink:"):]
+    if text.startswith("serial:") or text.startswith("/"):
+        rest = text[len("serial:"):] if text.startswith("serial:") else text
+        device, _, baud = rest.partition(":")
+        if not device:
+            raise ValueError(f"connection {text!r}: no serial device")
+        try:
+            rate = int(baud) if baud else 57600
+        except ValueError:
+            raise ValueError(f"connection {text!r}: baud rate {baud!r} is not a number") from None
+        if rate not in _BAUDS:
+            raise ValueError(f"connection {text!r}: unsupported baud rate {rate}; use one of {sorted(_BAUDS)}")
+        return Endpoint("serial", device=device, baud=rate)
+    kind, _, rest = text.partition(":")
+    kind = {"udp": "udpin"}.get(kind, kind)
+    if kind not in ("udpin", "udpout", "tcpin", "tcp"):
+        raise ValueError(f"connection {text!r}: unknown kind {kind!r}; use udpin, udpout, tcpin, tcp or serial")
+    host, _, port = rest.rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        raise ValueError(f"connection {text!r}: port {port!r} is not a number") from None
+    if not 0 < number < 65536:
+        raise ValueError(f"connection {text!r}: port {number} out of range")
+    return Endpoint(kind, host=host or "127.0.0.1", port=number)
+
+
+class TlogWriter:
+    """Appends packets to a .tlog file (timestamp in microseconds since the epoch, big-endian)."""
+
+    def __init__(self, path: Path):
+        self._file = open(path, "ab", buffering=64 * 1024)
+
+    def write(self, packet: bytes) -> None:
+        self._file.write(struct.pack(">Q", int(time.time() * 1e6)) + packet)
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class MavlinkLink:
+    """A MAVLink connection: ``send(msg)`` packs and writes; received messages are put on ``messages``."""
+
+    def __init__(self, connection: str, source_system: int, source_component: int,
+                 tlog: TlogWriter | None = None, queue_size: int = 2000):
+        self.endpoint = parse_connection(connection)
+        self.connection = connection
+        self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self.tlog = tlog
+        self.messages: asyncio.Queue = asyncio.Queue(maxsize=queue_size)
+        self.bad_packets = 0
+        self.dropped_messages = 0
+        self.sent = 0
+        self._parsers: dict[object, mavlink.MAVLink] = {}
+        self._peers: dict[object, object] = {}  # key -> writer (transport / stream writer / fd)
+        self._transport = None
+        self._server = None
+        self._fd: int | None = None
+        self._closed = False
+
+    # ---- opening -----------------------------------------------------------------------------
+    async def open(self) -> "MavlinkLink":
+        loop = asyncio.get_running_loop()
+        ep = self.endpoint
+        if ep.kind == "udpin":
+            self._transport, _ = await loop.create_datagram_endpoint(lambda: _Udp(self), local_addr=(ep.host, ep.port))
+        elif ep.kind == "udpout":
+            self._transport, _ = await loop.create_datagram_endpoint(lambda: _Udp(self), remote_addr=(ep.host, ep.port))
+            self._peers[(ep.host, ep.port)] = None
+        elif ep.kind == "tcpin":
+            self._server = await asyncio.start_server(self._tcp_client, ep.host, ep.port)
+        elif ep.kind == "tcp":
+            reader, writer = await asyncio.open_connection(ep.host, ep.port)
+            asyncio.get_running_loop().create_task(self._tcp_read(reader, writer))
+        else:
+            self._open_serial(loop)
+        log.debug("opened %s", self.connection)
+        return self
+
+    def _open_serial(self, loop) -> None:
+        ep = self.endpoint
+        fd = os.open(ep.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            attrs[4] = attrs[5] = _BAUDS[ep.baud]
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except termios.error:
+            pass  # not a tty (a FIFO in tests): raw bytes still work
+        self._fd = fd
+        self._peers["serial"] = fd
+        loop.add_reader(fd, self._serial_readable)
+
+    def _serial_readable(self) -> None:
+        try:
+            data = os.read(self._fd, 4096)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            log.warning("serial %s: %s", self.endpoint.device, exc)
+            return
+        self.feed(data, "serial")
+
+    async def _tcp_client(self, reader, writer) -> None:
+        await self._tcp_read(reader, writer)
+
+    async def _tcp_read(self, reader, writer) -> None:
+        key = writer.get_extra_info("peername")
+        self._peers[key] = writer
+        try:
+            while data := await reader.read(4096):
+                self.feed(data, key)
+        except (ConnectionError, asyncio.CancelledError):
+            pass
+        finally:
+            self._peers.pop(key, None)
+            self._parsers.pop(key, None)
+            writer.close()
+
+    # ---- receiving ---------------------------------------------------------------------------
+    def feed(self, data: bytes, peer: object) -> None:
+        """Parse bytes from ``peer``; complete messages go to the queue (oldest dropped when full)."""
+        parser = self._parsers.get(peer)
+        if parser is None:
+            parser = self._parsers[peer] = mavlink.MAVLink(None)
+            parser.robust_parsing = True
+        try:
+            messages = parser.parse_buffer(data) or []
+        except mavlink.MAVError:
+            self.bad_packets += 1
+            return
+        for msg in messages:
+            if msg.get_type() == "BAD_DATA":
+                self.bad_packets += 1
+                continue
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf())
+            if self.messages.full():
+                self.messages.get_nowait()
+                self.dropped_messages += 1
+            self.messages.put_nowait(msg)
+
+    async def recv(self):
+        return await self.messages.get()
+
+    # ---- sending -----------------------------------------------------------------------------
+    @property
+    def has_peer(self) -> bool:
+        return bool(self._peers)
+
+    def send(self, msg) -> None:
+        """Pack ``msg`` with this link's system/component id and sequence number and write it to every peer."""
+        if self._closed:
+            return
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.sent += 1
+        if self.tlog is not None:
+            self.tlog.write(buf)
+        for key, writer in list(self._peers.items()):
+            try:
+                if self.endpoint.kind in ("udpin", "udpout"):
+                    self._transport.sendto(buf, None if self.endpoint.kind == "udpout" else key)
+                elif self.endpoint.kind == "serial":
+                    os.write(writer, buf)
+                else:
+                    writer.write(buf)
+            except (BlockingIOError, ConnectionError, OSError) as exc:
+                log.debug("send to %s failed: %s", key, exc)
+
+    def close(self) -> None:
+        self._closed = True
+        if self._transport is not None:
+            self._transport.close()
+        if self._server is not None:
+            self._server.close()
+        for writer in self._peers.values():
+            if hasattr(writer, "close"):
+                writer.close()
+        if self._fd is not None:
+            try:
+                asyncio.get_running_loop().remove_reader(self._fd)
+            except RuntimeError:
+                pass
+            os.close(self._fd)
+            self._fd = None
+        if self.tlog is not None:
+            self.tlog.close()
+            self.tlog = None
+
+
+class _Udp(asyncio.DatagramProtocol):
+    def __init__(self, link: MavlinkLink):
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        if self.link.endpoint.kind == "udpin" and addr not in self.link._peers:
+            if len(self.link._peers) >= 16:  # forget the oldest peer
+                self.link._peers.pop(next(iter(self.link._peers)))
+            self.link._peers[addr] = None
+        self.link.feed(data, addr)
+
+    def error_received(self, exc) -> None:  # ICMP port unreachable on loopback when the peer is not up yet
+        log.debug("udp: %s", exc)

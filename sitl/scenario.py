@@ -1,0 +1,84 @@
+"""SITL scenarios: the world around the simulated vehicle (wind, sensors, start pose, seed), from YAML.
+
+A scenario is a file like ``sitl/scenarios/calm.yaml``; shipped ones are named without the path
+(``calm``, ``wind-moderate``). Everything random is drawn from one generator seeded by ``seed``, so
+a scenario flies the same way every time. The vehicle itself (mass, lags, drag, autopilot
+behaviour) comes from the profile's ``sim`` section. Keys are documented in docs/sitl.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from companion.config import from_mapping, load_yaml_file
+from companion.config.schema import spec
+from companion.config.yamlio import resolve_named_file, shipped_names
+
+SCENARIO_VERSION = 1
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class WindSettings:
+    mean_ned_m_s: tuple[float, float, float] = spec((0.0, 0.0, 0.0), unit="m/s", minimum=-30.0, maximum=30.0,
+                                                    doc="mean wind [north, east, down] (the air moves this way)")
+    gust_std_m_s: float = spec(0.0, unit="m/s", minimum=0.0, maximum=20.0,
+                               doc="standard deviation of the gusts per horizontal axis (Ornstein-Uhlenbeck)")
+    gust_tau_s: float = spec(2.0, unit="s", minimum=0.05, maximum=600.0, doc="correlation time of the gusts")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RangefinderSettings:
+    rate_hz: float = spec(20.0, unit="Hz", minimum=1.0, maximum=200.0, doc="DISTANCE_SENSOR rate")
+    min_range_m: float = spec(0.2, unit="m", minimum=0.0, maximum=10.0, doc="closest valid reading")
+    max_range_m: float = spec(7.0, unit="m", minimum=0.1, maximum=200.0,
+                              doc="farthest valid reading; beyond it the sensor reports max_range + 1 m")
+    noise_m: float = spec(0.02, unit="m", minimum=0.0, maximum=5.0, doc="reading noise, standard deviation")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class OdometrySettings:
+    """A body-velocity sensor like the AR.Drone's navdata: noise, a constant bias and a scale error."""
+
+    rate_hz: float = spec(30.0, unit="Hz", minimum=1.0, maximum=200.0, doc="ODOMETRY rate")
+    noise_m_s: float = spec(0.03, unit="m/s", minimum=0.0, maximum=5.0, doc="white noise per axis")
+    bias_frd_m_s: tuple[float, float] = spec((0.0, 0.0), unit="m/s", minimum=-2.0, maximum=2.0,
+                                             doc="constant bias [forward, right]")
+    scale_error_pct: float = spec(0.0, unit="%", minimum=-50.0, maximum=50.0, doc="reads (1 + this/100) x the truth")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ImuSettings:
+    attitude_rate_hz: float = spec(50.0, unit="Hz", minimum=1.0, maximum=500.0, doc="ATTITUDE / ATTITUDE_QUATERNION rate")
+    imu_rate_hz: float = spec(50.0, unit="Hz", minimum=1.0, maximum=1000.0, doc="HIGHRES_IMU rate")
+    attitude_noise_rad: float = spec(0.0, unit="deg", minimum=0.0, maximum=10.0, doc="roll/pitch/yaw noise")
+    gyro_noise_rad_s: float = spec(0.0, unit="deg/s", minimum=0.0, maximum=100.0, doc="gyro noise per axis")
+    accel_noise_m_s2: float = spec(0.05, unit="m/s^2", minimum=0.0, maximum=10.0, doc="accelerometer noise per axis")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Scenario:
+    scenario_version: int = spec(minimum=1, maximum=SCENARIO_VERSION, doc="format version")
+    name: str = spec("", doc="free text")
+    seed: int = spec(1, minimum=0, maximum=2**31 - 1, doc="seed of every random process")
+    physics_rate_hz: float = spec(400.0, unit="Hz", minimum=200.0, maximum=5000.0, doc="fixed integration rate")
+    start_ned_m: tuple[float, float, float] = spec((0.0, 0.0, 0.0), unit="m", minimum=-1e4, maximum=0.0,
+                                                   doc="true start position; the vehicle starts landed if down = 0")
+    start_yaw_rad: float = spec(0.0, unit="deg", minimum=-360.0, maximum=360.0, doc="true start heading")
+    wind: WindSettings = spec(WindSettings(), doc="wind and gusts")
+    imu: ImuSettings = spec(ImuSettings(), doc="attitude and inertial sensors")
+    rangefinder: RangefinderSettings = spec(RangefinderSettings(), doc="downward rangefinder")
+    odometry: OdometrySettings = spec(OdometrySettings(), doc="body-velocity sensor")
+    battery_initial_pct: float = spec(100.0, unit="%", minimum=1.0, maximum=100.0, doc="charge at start")
+
+
+def shipped_scenarios() -> list[str]:
+    return shipped_names(SCENARIO_DIR)
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load and validate a scenario; raises ConfigError naming the file, key and line of every problem."""
+    path = resolve_named_file(name_or_path, SCENARIO_DIR, "scenario")
+    data, lines = load_yaml_file(path)
+    return from_mapping(Scenario, data, str(path), lines)
