@@ -5,7 +5,8 @@ Tasks:
 - estimator node: fuses each telemetry sample as it arrives (attitude, body velocity, altitude);
 - control loop at the profile's ``control.rate_hz``: planner + mid-level controller -> ``driver.move``,
   and one row of ``flight.csv`` per cycle;
-- mission executor: connect, take off, fly the route, hold, land; progress lines while it flies.
+- mission executor: connect, take off, position mode onto the first waypoint, fly the route (trajectory
+  mode), hold, land; progress lines while it flies.
 
 Failures end in a hover or a landing, never a stale setpoint: a stop request (SIGINT/SIGTERM), an
 error, a vehicle that leaves offboard control or a lost link make the executor land the vehicle
@@ -36,12 +37,16 @@ log = logging.getLogger("companion.app")
 progress_log = logging.getLogger("companion.progress")
 
 HOLD_BEFORE_LANDING_S = 2.0
+TO_START_TIMEOUT_S = 60.0  # position mode onto the first waypoint must settle within this
+SETTLED_SPEED_M_S = 0.3
+TELEMETRY_TIMEOUT_S = 1.0   # no attitude for this long: the estimate is dead reckoning; stop the mission
 PROGRESS_PERIOD_S = 5.0
 
 
 class Phase(enum.Enum):
     CONNECTING = "connecting"
     TAKING_OFF = "taking_off"
+    TO_START = "to_start"
     TRAJECTORY = "trajectory"
     HOLDING = "holding"
     LANDING = "landing"
@@ -135,6 +140,14 @@ class Companion:
                 std = sample.std_m if sample.std_m is not None else est_cfg.altitude_std_m
                 self.estimator.fuse_altitude(sample.altitude_m, sample.stamp_s, max(std / est_cfg.altitude_std_m, 1.0))
 
+    def _settled_at(self, point, clearance_m: float) -> bool:
+        est = self.estimate()
+        error = math.dist(est.position_ned_m, point)
+        return error <= clearance_m and math.hypot(*est.velocity_ned_m_s[:2]) <= SETTLED_SPEED_M_S
+
+    def telemetry_ok(self) -> bool:
+        return self.attitude is not None and self.clock.now_s() - self.attitude.stamp_s <= TELEMETRY_TIMEOUT_S
+
     def estimate(self) -> StateEstimate | None:
         if self.estimator is None:
             return None
@@ -219,27 +232,39 @@ class Companion:
 
         est = self.estimate()
         yaw_ref = self.mission.yaw_rad if self.mission.yaw_mode is YawMode.FIXED else est.yaw_rad
-        self.planner_state = pl.hold(self.plan, est, yaw_ref)
+        self.planner_state = pl.hold(self.plan, est.position_ned_m, yaw_ref)
         self.cycle(1.0 / self.profile.control.rate_hz)
         await driver.start_moving(self.last_command)
+
+        # Position mode onto the first waypoint (take-off may have drifted), then the trajectory.
+        self._set_phase(Phase.TO_START)
+        self.planner_state = pl.hold(self.plan, first, yaw_ref)
+        clearance = self.profile.planner.checkpoint_clearance_m
+        if not await self._until(lambda: self._settled_at(first, clearance) or driver.mode is not DroneMode.MOVING,
+                                 TO_START_TIMEOUT_S, "the first waypoint"):
+            return await self._stopped()
+        if driver.mode is not DroneMode.MOVING:
+            raise DriverError(f"the vehicle left offboard control (now {driver.mode.value})")
         self.planner_state = pl.start(self.plan, self.estimate(), yaw_ref)
         self._set_phase(Phase.TRAJECTORY)
         self.trajectory_started_s = self.clock.now_s()
         flying = asyncio.get_running_loop().create_task(self._report_progress())
         try:
-            ok = await self._until(lambda: self.planner_state.memory.finished or driver.mode is not DroneMode.MOVING,
-                                   None, "the end of the route")
+            ok = await self._until(lambda: (self.planner_state.memory.finished or driver.mode is not DroneMode.MOVING
+                                            or not self.telemetry_ok()), None, "the end of the route")
         finally:
             flying.cancel()
         self.trajectory_ended_s = self.clock.now_s()
         if not ok:
             return await self._stopped()
+        if not self.telemetry_ok():
+            raise DriverError(f"telemetry lost for more than {TELEMETRY_TIMEOUT_S:g} s (link ok: {driver.link_ok})")
         if driver.mode is not DroneMode.MOVING:
             raise DriverError(f"the vehicle left offboard control (now {driver.mode.value})")
         log.info("route finished in %.1f s", self._trajectory_time())
 
         self._set_phase(Phase.HOLDING)
-        self.planner_state = pl.hold(self.plan, self.estimate(), yaw_ref)
+        self.planner_state = pl.hold(self.plan, self.estimate().position_ned_m, yaw_ref)
         hold_until = self.clock.now_s() + HOLD_BEFORE_LANDING_S
         if not await self._until(lambda: self.clock.now_s() >= hold_until, None, "hold"):
             return await self._stopped()

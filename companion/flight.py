@@ -98,8 +98,15 @@ def run_sitl(profile, scenario, connections: list[str], speedup: float, truth_pa
         except asyncio.CancelledError:
             pass
 
+    wall0 = time.monotonic()
     asyncio.run(main())
-    log.info("SITL stopped after %.1f s simulated (%.2fx real time)", sitl.t_s, sitl.achieved_speedup)
+    wall = time.monotonic() - wall0
+    log.info("SITL stopped after %.1f s simulated in %.1f s (%.2fx real time)", sitl.t_s, wall, sitl.achieved_speedup)
+    if truth_path is not None:
+        Path(truth_path).with_name("sitl_stats.json").write_text(json.dumps(
+            {"simulated_s": sitl.t_s, "wall_s": wall, "requested_speedup": speedup,
+             "achieved_speedup": sitl.achieved_speedup, "setpoints_received": sitl.setpoints_received,
+             "rejected_setpoints": sitl.autopilot.rejected_setpoints}, indent=2))
     return sitl.achieved_speedup
 
 

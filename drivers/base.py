@@ -63,6 +63,11 @@ class DroneDriver(abc.ABC):
         self._last_command_s: float | None = None
         self.timeouts = 0
 
+    @property
+    def link_ok(self) -> bool:
+        """False when the vehicle has not been heard from for the driver's link timeout."""
+        return True
+
     # ---- public interface ------------------------------------------------------------------------
     @abc.abstractmethod
     async def connect(self, timeout_s: float) -> None:

@@ -37,9 +37,12 @@ control:
   output_tilt_filter_tr_s: null
   thrust: null              # the AR.Drone takes climb-rate commands
 estimation:
-  tilt_accel_gain: 2.0      # AR.Drone 1 identification (EKF_model_Parrot); no AR.Drone 2 constants were published
-  drag_linear_per_s: 0.97216
-  drag_quadratic_per_m: 0.24304
+  # No AR.Drone 2.0 model constants were published (the AR.Drone 1 identification, EKF_model_Parrot, is in
+  # the ardrone1 profile: gain 2.0, drag 0.97216 / 0.24304). These match the simulated AR.Drone 2.0 below;
+  # identify them on your vehicle (docs/profiles.md).
+  tilt_accel_gain: 1.0
+  drag_linear_per_s: 0.15
+  drag_quadratic_per_m: 0.03
   body_velocity_std_m_s: 0.0667
   altitude_std_m: 0.0667
   yaw_std_deg: 6.67
@@ -47,3 +50,20 @@ estimation:
   max_body_speed_m_s: 3.0   # paper: the AR.Drone 2 measures speed reliably up to about 3 m/s
   altitude_min_m: 0.0
   altitude_max_m: 9.0       # paper: reliable below 9 m outdoors
+sim:                        # the AR.Drone 2.0 as the built-in SITL flies it (not identified values)
+  autopilot: ardupilot      # climb-rate commands, as the AR.Drone takes them (thrust 0.5 = hold)
+  mass_kg: 0.42             # outdoor hull
+  hover_thrust_norm: 0.5
+  attitude_tau_s: 0.12      # ~0.26 s 10-90 % rise time (paper: 200-300 ms)
+  yaw_rate_tau_s: 0.1
+  climb_tau_s: 0.3
+  max_tilt_deg: 21          # firmware euler_angle_max
+  drag_linear_per_s: 0.15   # ~7 m/s at 15 deg of tilt in still air
+  drag_quadratic_per_m: 0.03
+  climb_speed_up_m_s: 1.0   # the AR.Drone's vertical speed command range
+  climb_speed_down_m_s: 1.0
+  takeoff_speed_m_s: 0.7
+  land_speed_m_s: 0.5
+  offboard_timeout_s: 1.0
+  battery_capacity_wh: 11.1 # 1000 mAh 3S
+  hover_power_w: 55         # ~12 min of hover

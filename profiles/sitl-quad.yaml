@@ -41,3 +41,13 @@ estimation:
   max_body_speed_m_s: 4.0
   altitude_min_m: 0.0
   altitude_max_m: 12.0
+sim:
+  autopilot: px4            # SET_ATTITUDE_TARGET thrust = normalised collective thrust
+  mass_kg: 1.0
+  hover_thrust_norm: 0.5    # matches control.thrust.hover_thrust_norm
+  attitude_tau_s: 0.08
+  drag_linear_per_s: 0.3    # matches estimation.drag_*
+  drag_quadratic_per_m: 0.05
+  max_tilt_deg: 35
+  offboard_timeout_s: 1.0   # PX4 COM_OF_LOSS_T default
+  failsafe_land_after_s: 5.0

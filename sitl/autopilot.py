@@ -155,6 +155,8 @@ class SimAutopilot:
                 self.hold_down_m = float(truth.position_ned_m[2])
                 self.mode = FlightMode.HOLD
                 self.events.append(f"Failsafe: no offboard setpoint for {self.sim.offboard_timeout_s:g} s, holding")
+            elif self.setpoint is None or self.setpoint.stamp_s < self.offboard_entered_s - self.sim.offboard_timeout_s:
+                return self._hold_xy(truth, 0.0)  # ArduPilot entered GUIDED_NOGPS before any setpoint: hold
             else:
                 sp = self.setpoint
                 yaw_rate = sp.yaw_rate_rad_s

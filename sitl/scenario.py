@@ -55,6 +55,7 @@ class ImuSettings:
     attitude_noise_rad: float = spec(0.0, unit="deg", minimum=0.0, maximum=10.0, doc="roll/pitch/yaw noise")
     gyro_noise_rad_s: float = spec(0.0, unit="deg/s", minimum=0.0, maximum=100.0, doc="gyro noise per axis")
     accel_noise_m_s2: float = spec(0.05, unit="m/s^2", minimum=0.0, maximum=10.0, doc="accelerometer noise per axis")
+    baro_noise_m: float = spec(0.1, unit="m", minimum=0.0, maximum=10.0, doc="barometric altitude noise (HIGHRES_IMU)")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -34,6 +34,7 @@ from sitl.scenario import Scenario
 log = logging.getLogger("companion.sitl")
 
 TICK_HZ = 100.0
+HIGHRES_IMU_FIELDS = 0b1_1010_0011_1111  # acc, gyro, abs_pressure, pressure_alt, temperature (no magnetometer)
 FULL_CELL_V, EMPTY_CELL_V, CELLS = 4.2, 3.5, 4
 TRUTH_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "roll_rad", "pitch_rad",
                  "yaw_rad", "wind_n_m_s", "wind_e_m_s", "thrust_norm", "armed", "landed", "mode", "battery_pct"]
@@ -217,8 +218,9 @@ class Sitl:
             accel = t.acceleration_ned_m_s2 if t.acceleration_ned_m_s2 is not None else np.zeros(3)
             specific = rot.T @ (accel - np.array([0.0, 0.0, 9.80665]))  # accelerometers measure a - g, body frame
             specific = specific + sc.imu.accel_noise_m_s2 * rng.standard_normal(3)
+            baro_alt = float(-t.position_ned_m[2]) + sc.imu.baro_noise_m * rng.standard_normal()
             self.broadcast(m.MAVLink_highres_imu_message(int(self.t_s * 1e6), *specific, *gyro, 0.0, 0.0, 0.0,
-                                                         1013.25, 0.0, float(-t.position_ned_m[2]), 20.0, 0b1_1100_0111_111))
+                                                         1013.25, 0.0, baro_alt, 20.0, HIGHRES_IMU_FIELDS))
         rf = sc.rangefinder
         if self._due(m.MAVLINK_MSG_ID_DISTANCE_SENSOR):
             tilt_cos = max(math.cos(t.roll_rad) * math.cos(t.pitch_rad), 0.3)

@@ -43,9 +43,9 @@ def start(plan: TrajectoryPlan, estimate: StateEstimate, yaw_reference_rad: floa
     return PlannerState(plan, start_trajectory(plan, estimate.position_ned_m), yaw_reference_rad)
 
 
-def hold(plan: TrajectoryPlan, estimate: StateEstimate, yaw_reference_rad: float) -> PlannerState:
-    """POSITION mode at the current estimated position."""
-    return PlannerState(plan, position_mode(estimate.position_ned_m), yaw_reference_rad)
+def hold(plan: TrajectoryPlan, position_ned_m, yaw_reference_rad: float) -> PlannerState:
+    """POSITION mode at ``position_ned_m`` (the current estimate to hover, a waypoint to go there)."""
+    return PlannerState(plan, position_mode(position_ned_m), yaw_reference_rad)
 
 
 def plan_step(settings: PlannerStageConfig, state: PlannerState, estimate: StateEstimate,

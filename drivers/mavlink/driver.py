@@ -7,8 +7,8 @@
   air and within 10 % of the height.
 - Moving: PX4 needs setpoints streaming before OFFBOARD is accepted, so level setpoints are streamed
   for ``prestream_s`` first; ArduPilot is switched to GUIDED_NOGPS first. Then SET_ATTITUDE_TARGET at
-  the control rate: the quaternion carries roll, pitch and a yaw setpoint integrated from the yaw-rate
-  command (kept within 0.3 rad of the measured yaw), the yaw rate goes as feed-forward, and thrust is
+  the control rate: the quaternion carries roll, pitch and the measured yaw (so the autopilot's own
+  yaw error stays ~0), the yaw-rate command goes as the body yaw-rate feed-forward, and thrust is
   the controller's normalised thrust (PX4) or the climb rate mapped with WPNAV_SPEED_UP/DN (ArduPilot).
 - Hover: AUTO.LOITER (PX4) or GUIDED (ArduPilot). Land: MAV_CMD_NAV_LAND. Emergency: forced disarm.
 - Telemetry: ATTITUDE, ODOMETRY (body-frame velocity -> heading frame), DISTANCE_SENSOR (downward),
@@ -24,6 +24,7 @@ import math
 from pathlib import Path
 
 from companion.clock import Clock
+from companion.estimation.models.mm_altitude import altitude_from_range
 from companion.geometry import frd_to_heading_frame, wrap_pi
 from companion.messages import (AltitudeSample, AttitudeSample, AttitudeTarget, BodyVelocitySample, DroneMode,
                                 VehicleStatus)
@@ -35,11 +36,11 @@ from drivers.mavlink.link import MavlinkLink, TlogWriter
 
 log = logging.getLogger("companion.driver.mavlink")
 
-YAW_SETPOINT_LEAD_MAX_RAD = 0.3
 STREAM_RATES_HZ = {mavlink.MAVLINK_MSG_ID_ATTITUDE: 50, mavlink.MAVLINK_MSG_ID_ODOMETRY: 30,
                    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 20, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 20,
                    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2, mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2}
 BARO_STD_M = 0.3
+HIGHRES_IMU_PRESSURE_ALT = 1 << 11  # fields_updated bit (HIGHRES_IMU_UPDATED_PRESSURE_ALT)
 
 
 class MavlinkDriver(DroneDriver):
@@ -63,12 +64,11 @@ class MavlinkDriver(DroneDriver):
         self.params: dict[str, float] = {}
         self.last_heartbeat_s: float | None = None
         self.attitude: AttitudeSample | None = None
-        self.range_m: float | None = None
+        self.range_m: float | None = None      # the last valid downward range, None when out of range
+        self.altitude_m: float | None = None   # from the rangefinder, else the barometer
         self._acks: dict[int, asyncio.Future] = {}
         self._param_waiters: dict[str, asyncio.Future] = {}
         self._last_statustext = ""
-        self._yaw_setpoint_rad: float | None = None
-        self._last_move_s: float | None = None
         self.capabilities = Capabilities(takes_thrust=True, reports_body_velocity=True, reports_range=True)
 
     @property
@@ -76,17 +76,18 @@ class MavlinkDriver(DroneDriver):
         return self.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 
     # ---- connection --------------------------------------------------------------------------
-    async def connect(self, timeout_s: float = 15.0) -> None:
+    async def open(self) -> None:
+        """Open the link (before ``run`` starts reading it)."""
         await self.link.open()
+
+    async def connect(self, timeout_s: float = 15.0) -> None:
+        """Wait for the autopilot's heartbeat (``run`` must be running: it reads the link)."""
+        if not self.link.is_open:
+            await self.open()
         deadline = self.clock.now_s() + timeout_s
         while self.last_heartbeat_s is None:
             self._send_heartbeat()
-            try:
-                async with asyncio.timeout(self._wall(0.5)):
-                    while self.last_heartbeat_s is None:
-                        self._handle(await self.link.recv())
-            except TimeoutError:
-                pass
+            await self.clock.sleep_until(self.clock.now_s() + 0.5)
             if self.last_heartbeat_s is None and self.clock.now_s() > deadline:
                 raise DriverError(f"no autopilot heartbeat on {self.link.connection} within {timeout_s:g} s")
         kind = "ArduPilot" if self.is_ardupilot else "PX4"
@@ -204,14 +205,13 @@ class MavlinkDriver(DroneDriver):
         if self.is_ardupilot:
             await self.set_flight_mode(FlightMode.TAKEOFF)
         await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, altitude_m)
-        await self._wait_for(lambda: not self.landed and self.range_m is not None and self.range_m >= 0.9 * altitude_m,
-                             60.0, f"take-off to {altitude_m:g} m")
+        await self._wait_for(lambda: (self.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR and self.altitude_m is not None
+                                      and self.altitude_m >= 0.9 * altitude_m), 60.0, f"take-off to {altitude_m:g} m")
 
     async def _hover(self) -> None:
         await self.set_flight_mode(FlightMode.HOLD)
 
     async def _start_moving(self, first: AttitudeTarget) -> None:
-        self._yaw_setpoint_rad = None
         if self.is_ardupilot:
             await self.set_flight_mode(FlightMode.OFFBOARD)
         start = self.clock.now_s()
@@ -222,16 +222,14 @@ class MavlinkDriver(DroneDriver):
             await self.set_flight_mode(FlightMode.OFFBOARD)
 
     def _move(self, target: AttitudeTarget) -> None:
-        yaw = self.attitude.yaw_rad if self.attitude is not None else 0.0
+        # The quaternion's yaw is the latest measured yaw, so the autopilot's yaw error term stays ~0 and
+        # the yaw-rate command acts through the feed-forward alone (integrating it into a yaw setpoint
+        # would put a second integrator around the companion's yaw loop).
         now = self.clock.now_s()
-        if self._yaw_setpoint_rad is None or self._last_move_s is None:
-            self._yaw_setpoint_rad = yaw
-        else:
-            self._yaw_setpoint_rad += target.yaw_rate_rad_s * min(now - self._last_move_s, 0.2)
-            lead = wrap_pi(self._yaw_setpoint_rad - yaw)
-            self._yaw_setpoint_rad = wrap_pi(yaw + max(-YAW_SETPOINT_LEAD_MAX_RAD, min(YAW_SETPOINT_LEAD_MAX_RAD, lead)))
-        self._last_move_s = now
-        q = euler_to_quaternion(target.roll_rad, target.pitch_rad, self._yaw_setpoint_rad)
+        yaw = self.attitude.yaw_rad if self.attitude is not None else 0.0
+        if self.attitude is not None:
+            yaw = wrap_pi(yaw + self.attitude.yaw_rate_rad_s * min(now - self.attitude.stamp_s, 0.1))
+        q = euler_to_quaternion(target.roll_rad, target.pitch_rad, yaw)
         if self.is_ardupilot:
             thrust = climb_rate_to_ardupilot_thrust(target.velocity_down_m_s, self.params.get("WPNAV_SPEED_UP", 250.0) / 100.0,
                                                     self.params.get("WPNAV_SPEED_DN", 150.0) / 100.0)
@@ -300,13 +298,14 @@ class MavlinkDriver(DroneDriver):
                 if msg.min_distance / 100.0 <= distance <= msg.max_distance / 100.0:
                     self.range_m = distance
                     if self.attitude is not None:
-                        tilt = max(math.cos(self.attitude.roll_rad) * math.cos(self.attitude.pitch_rad), 0.3)
-                        self.publish(AltitudeSample(stamp_s=now, altitude_m=distance * tilt))
+                        self.altitude_m = altitude_from_range(distance, self.attitude.roll_rad, self.attitude.pitch_rad)
+                        self.publish(AltitudeSample(stamp_s=now, altitude_m=self.altitude_m))
                 else:
                     self.range_m = None
         elif kind == "HIGHRES_IMU":
-            if self.range_m is None and msg.fields_updated & (1 << 12) and math.isfinite(msg.pressure_alt):
-                self.publish(AltitudeSample(stamp_s=now, altitude_m=msg.pressure_alt, std_m=BARO_STD_M, source="baro"))
+            if self.range_m is None and msg.fields_updated & HIGHRES_IMU_PRESSURE_ALT and math.isfinite(msg.pressure_alt):
+                self.altitude_m = float(msg.pressure_alt)
+                self.publish(AltitudeSample(stamp_s=now, altitude_m=self.altitude_m, std_m=BARO_STD_M, source="baro"))
         elif kind == "EXTENDED_SYS_STATE":
             self.landed_state = msg.landed_state
             self.landed = msg.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND

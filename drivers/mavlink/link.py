@@ -105,6 +105,7 @@ class MavlinkLink:
         self._server = None
         self._fd: int | None = None
         self._closed = False
+        self.is_open = False
 
     # ---- opening -----------------------------------------------------------------------------
     async def open(self) -> "MavlinkLink":
@@ -122,6 +123,7 @@ class MavlinkLink:
             asyncio.get_running_loop().create_task(self._tcp_read(reader, writer))
         else:
             self._open_serial(loop)
+        self.is_open = True
         log.debug("opened %s", self.connection)
         return self
 
