@@ -75,8 +75,11 @@ def rotation_body_to_ned(roll_rad: float, pitch_rad: float, yaw_rad: float) -> n
 def climb_thrust_norm(state: VehicleState, velocity_down_m_s: float, params: VehicleParams) -> float:
     """The vehicle's own climb-rate loop: thrust that makes the vertical speed approach the command with climb_tau."""
     tilt_cos = max(math.cos(state.roll_rad) * math.cos(state.pitch_rad), 0.5)
-    accel_down = (velocity_down_m_s - state.velocity_ned_m_s[2]) / params.climb_tau_s
-    return params.hover_thrust_norm * (1.0 - accel_down / GRAVITY_M_S2) / tilt_cos
+    v = state.velocity_ned_m_s
+    accel_down = (velocity_down_m_s - v[2]) / params.climb_tau_s
+    drag_down = (params.drag_linear_per_s + params.drag_quadratic_per_m * float(np.linalg.norm(v))) * v[2]
+    # thrust so that g - f cos(tilt) - drag_down = accel_down (drag fed forward: no steady-state error)
+    return params.hover_thrust_norm * (1.0 - (accel_down + drag_down) / GRAVITY_M_S2) / tilt_cos
 
 
 def step(state: VehicleState, command: VehicleCommand, params: VehicleParams, dt_s: float,

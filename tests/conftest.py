@@ -23,3 +23,12 @@ def pretest01_path() -> Path:
 def pretest01_records(pretest01_path):
     from companion.replay.mavwork_log import read_mavwork_log
     return read_mavwork_log(pretest01_path)
+
+
+@pytest.fixture
+def free_port() -> int:
+    """A UDP/TCP port free on loopback right now (tests run in parallel with other tools)."""
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

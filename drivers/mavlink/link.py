@@ -106,6 +106,7 @@ class MavlinkLink:
         self._fd: int | None = None
         self._closed = False
         self.is_open = False
+        self._reader_task = None
 
     # ---- opening -----------------------------------------------------------------------------
     async def open(self) -> "MavlinkLink":
@@ -120,7 +121,8 @@ class MavlinkLink:
             self._server = await asyncio.start_server(self._tcp_client, ep.host, ep.port)
         elif ep.kind == "tcp":
             reader, writer = await asyncio.open_connection(ep.host, ep.port)
-            asyncio.get_running_loop().create_task(self._tcp_read(reader, writer))
+            self._peers[writer.get_extra_info("peername")] = writer  # sendable at once
+            self._reader_task = asyncio.get_running_loop().create_task(self._tcp_read(reader, writer))
         else:
             self._open_serial(loop)
         self.is_open = True
@@ -224,6 +226,8 @@ class MavlinkLink:
             self._transport.close()
         if self._server is not None:
             self._server.close()
+        if self._reader_task is not None:
+            self._reader_task.cancel()
         for writer in self._peers.values():
             if hasattr(writer, "close"):
                 writer.close()

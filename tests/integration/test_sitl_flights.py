@@ -1,0 +1,164 @@
+"""The SITL and the companion as separate processes over MAVLink on UDP loopback, as users run them.
+
+Flights run at --speedup 5 (the SITL and the companion both sped up); each takes 10-20 s of wall time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from companion.report import PAPER_TABLE1
+
+pytestmark = pytest.mark.slow
+SPEEDUP = "5"
+
+
+def cli(*args, **kw) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "companion.cli", *args], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, **kw)
+
+
+def last_truth_row(path: Path) -> dict:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return rows[-1]
+
+
+def wait_for(condition, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def flight_phase(log_dir: Path) -> str:
+    path = log_dir / "flight.csv"
+    if not path.exists():
+        return ""
+    with open(path) as f:
+        lines = f.read().splitlines()
+    return lines[-1].split(",")[2] if len(lines) > 1 else ""
+
+
+@pytest.mark.parametrize("mission", ["square", "hexagon", "octagon"])
+def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
+    # The Table 1 setting (ardrone2 profile, moderate wind), one lap each to keep CI short.
+    proc = cli("demo", "--mission", mission, "--profile", "ardrone2", "--scenario", "wind-moderate", "--laps", "1",
+               "--speedup", SPEEDUP, "--log-dir", str(tmp_path))
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    assert "flight COMPLETED" in out and "vs ground truth" in out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    paper = PAPER_TABLE1[mission]
+    assert summary["completed"]
+    # Against ground truth, within the paper's Table 1 errors (its 3 laps, against its estimate): d_max at most
+    # the paper's; d_mean at most 1.5x, as one lap weighs the start and the final stop three times more than
+    # three laps do. benchmarks/table1.py holds the 3-lap flights to the paper's own d_mean.
+    assert summary["truth"]["d_mean_m"] <= 1.5 * paper["d_mean_m"], out
+    assert summary["truth"]["d_max_m"] <= paper["d_max_m"], out
+    # The estimate drifts by the odometry's 1 % scale error and noise only: well under 3 % of the distance.
+    assert summary["drift_pct"] < 3.0, out
+    end = last_truth_row(tmp_path / "truth.csv")
+    assert end["landed"] == "1" and end["armed"] == "0"
+    for name in ("trajectory_3d.png", "top_view.png", "time_series.png", "flight.tlog", "events.log"):
+        assert (tmp_path / name).stat().st_size > 0, name
+
+
+def start_sitl(tmp_path: Path, port: int, *extra: str) -> subprocess.Popen:
+    return cli("sitl", "--connect", f"udpout:127.0.0.1:{port}", "--speedup", SPEEDUP,
+               "--truth", str(tmp_path / "truth.csv"), *extra)
+
+
+def start_run_in_trajectory(log_dir: Path, port: int) -> subprocess.Popen:
+    """``companion run`` on the square, returned once it is flying the trajectory."""
+    run = cli("run", "--profile", "sitl-quad", "--connect", f"mavlink:udpin:127.0.0.1:{port}",
+              "--mission", "square", "--speedup", SPEEDUP, "--log-dir", str(log_dir))
+    wait_for(lambda: flight_phase(log_dir) == "trajectory", 60, "trajectory mode")
+    return run
+
+
+def stop(proc: subprocess.Popen) -> str:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=30)
+    return out
+
+
+def test_sigint_mid_flight_lands_the_vehicle(tmp_path, free_port):
+    sitl = start_sitl(tmp_path, free_port)
+    log_dir = tmp_path / "flight"
+    try:
+        run = start_run_in_trajectory(log_dir, free_port)
+        time.sleep(1.0)
+        run.send_signal(signal.SIGINT)
+        out, _ = run.communicate(timeout=60)
+        outcome = json.loads((log_dir / "outcome.json").read_text())
+        assert not outcome["completed"] and outcome["phase"] == "landed", out
+        assert "SIGINT: ending the flight (landing)" in out
+        end = last_truth_row(tmp_path / "truth.csv")
+        assert end["landed"] == "1" and end["armed"] == "0"
+    finally:
+        stop(sitl)
+
+
+def test_companion_crash_triggers_the_autopilot_failsafe(tmp_path, free_port):
+    sitl = start_sitl(tmp_path, free_port)
+    log_dir = tmp_path / "flight"
+    try:
+        run = start_run_in_trajectory(log_dir, free_port)
+        run.kill()  # no clean-up at all: the setpoint stream just stops
+        run.communicate(timeout=10)
+        wait_for(lambda: last_truth_row(tmp_path / "truth.csv")["mode"] == "hold", 10, "failsafe hold")
+        wait_for(lambda: last_truth_row(tmp_path / "truth.csv")["armed"] == "0", 60, "failsafe landing")
+        assert last_truth_row(tmp_path / "truth.csv")["landed"] == "1"
+    finally:
+        out = stop(sitl)
+    assert "Failsafe: no offboard setpoint for 1 s, holding" in out
+    assert "Failsafe: landing" in out
+
+
+def test_mavsdk_discovers_the_sitl_and_reads_its_telemetry(tmp_path, free_port):
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    sitl = start_sitl(tmp_path, free_port)
+
+    async def read():
+        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{free_port}")
+            system = await mavsdk.first_autopilot(timeout_s=15.0)
+            assert system is not None, "MAVSDK found no autopilot"
+            telemetry = TelemetryAsync(system)
+
+            async def first(generator):
+                async for item in generator:
+                    return item
+
+            attitude = await asyncio.wait_for(first(telemetry.subscribe_attitude_euler()), 10)
+            battery = await asyncio.wait_for(first(telemetry.subscribe_battery()), 10)
+            armed = await asyncio.wait_for(first(telemetry.subscribe_armed()), 10)
+            landed = await asyncio.wait_for(first(telemetry.subscribe_landed_state()), 10)
+            return await system.has_autopilot(), attitude, battery, armed, landed
+
+    try:
+        has_autopilot, attitude, battery, armed, landed = asyncio.run(read())
+    finally:
+        stop(sitl)
+    assert has_autopilot
+    assert abs(attitude.roll_deg) < 1.0 and abs(attitude.pitch_deg) < 1.0
+    assert battery.remaining_percent == pytest.approx(100.0) and battery.voltage_v == pytest.approx(16.8, abs=0.01)
+    assert armed is False
+    assert landed.name == "ON_GROUND"
