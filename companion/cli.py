@@ -172,11 +172,24 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str) -> None:
+def _positive(kind):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        return value
+    return parse
+
+
+def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, default_speedup: float = 1.0) -> None:
     p.add_argument("--profile", default=default_profile, help=f"vehicle profile (default {default_profile})")
-    p.add_argument("--laps", type=int, help="override the mission's number of laps (periodic missions)")
-    p.add_argument("--speedup", type=float, default=1.0,
-                   help="run this many times faster than real time (simulation only; default 1)")
+    p.add_argument("--laps", type=_positive(int), help="override the mission's number of laps (periodic missions)")
+    p.add_argument("--speedup", type=_positive(float), default=default_speedup,
+                   help="run this many times faster than real time (simulation only: the SITL must run with the "
+                        f"same --speedup; default {default_speedup:g}; 10 is sustained on 2 cores)")
     p.add_argument("--log-dir", help="flight log directory (default flights/DATE-TIME-MISSION)")
 
 
@@ -241,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--connect", action="append", metavar="CONNECTION",
                       help="a MAVLink link (udpin:/udpout:/tcpin:/tcp:HOST:PORT or a serial device); repeatable; "
                            "default udpout:127.0.0.1:14540 and udpout:127.0.0.1:14550")
-    sitl.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    sitl.add_argument("--speedup", type=_positive(float), default=1.0, help="simulated seconds per wall second (default 1)")
     sitl.add_argument("--truth", metavar="CSV", help="write ground truth here (one row per 10 ms tick)")
     sitl.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     sitl.set_defaults(func=_cmd_sitl)
@@ -267,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "and against ground truth and writes the plots into the log directory.")
     demo.add_argument("--mission", default="square", help="square, hexagon, octagon, or a mission file (default square)")
     demo.add_argument("--scenario", default="calm", help="SITL scenario (default calm)")
-    _add_flight_arguments(demo, "sitl-quad")
+    _add_flight_arguments(demo, "sitl-quad", default_speedup=5.0)
     demo.set_defaults(func=_cmd_demo)
 
     report = sub.add_parser("report", help="Table 1 metrics and plots of a flight log directory",

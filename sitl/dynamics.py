@@ -31,12 +31,19 @@ class VehicleParams:
     max_tilt_rad: float = math.radians(30.0)
 
     @classmethod
-    def from_sim(cls, sim) -> "VehicleParams":
-        """From a profile's ``sim`` section (profiles.schema.SimSettings)."""
+    def from_sim(cls, sim, payload_kg: float = 0.0) -> "VehicleParams":
+        """From a profile's ``sim`` section (profiles.schema.SimSettings), plus a payload.
+
+        The profile gives the vehicle at ``mass_kg``; a payload makes it heavier with the same motors
+        and the same air friction force: the true hover thrust rises by (m + payload) / m and the
+        friction deceleration falls by m / (m + payload). A controller tuned for the nominal hover
+        thrust then has to find the difference with its thrust integrator.
+        """
+        heavier = (sim.mass_kg + payload_kg) / sim.mass_kg
         return cls(attitude_tau_s=sim.attitude_tau_s, yaw_rate_tau_s=sim.yaw_rate_tau_s, thrust_tau_s=sim.thrust_tau_s,
-                   climb_tau_s=sim.climb_tau_s, hover_thrust_norm=sim.hover_thrust_norm,
-                   drag_linear_per_s=sim.drag_linear_per_s, drag_quadratic_per_m=sim.drag_quadratic_per_m,
-                   max_tilt_rad=sim.max_tilt_rad)
+                   climb_tau_s=sim.climb_tau_s, hover_thrust_norm=min(sim.hover_thrust_norm * heavier, 0.95),
+                   drag_linear_per_s=sim.drag_linear_per_s / heavier,
+                   drag_quadratic_per_m=sim.drag_quadratic_per_m / heavier, max_tilt_rad=sim.max_tilt_rad)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -71,6 +71,8 @@ class Scenario:
     imu: ImuSettings = spec(ImuSettings(), doc="attitude and inertial sensors")
     rangefinder: RangefinderSettings = spec(RangefinderSettings(), doc="downward rangefinder")
     odometry: OdometrySettings = spec(OdometrySettings(), doc="body-velocity sensor")
+    payload_kg: float = spec(0.0, unit="kg", minimum=0.0, maximum=50.0,
+                             doc="extra mass carried: the true hover thrust rises above the profile's")
     battery_initial_pct: float = spec(100.0, unit="%", minimum=1.0, maximum=100.0, doc="charge at start")
 
 

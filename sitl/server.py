@@ -50,7 +50,7 @@ class Sitl:
     def __init__(self, profile: Profile, scenario: Scenario, connections: list[str], speedup: float = 1.0,
                  truth_path: Path | None = None, system_id: int = 1):
         self.profile, self.scenario, self.sim = profile, scenario, profile.sim
-        self.params = VehicleParams.from_sim(profile.sim)
+        self.params = VehicleParams.from_sim(profile.sim, scenario.payload_kg)
         self.autopilot = SimAutopilot(profile.sim)
         self.kind = mavlink.MAV_AUTOPILOT_PX4 if self.sim.autopilot is AutopilotKind.PX4 else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
         self.connections = connections

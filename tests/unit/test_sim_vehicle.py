@@ -149,3 +149,11 @@ def test_arming_rules():
         ap.takeoff(500.0, airborne(z=0.0, landed=True))
     with pytest.raises(Refused, match="in the air"):
         ap.arm(False, airborne())
+
+
+def test_payload_raises_the_true_hover_thrust():
+    sim = load_profile("sitl-quad").sim
+    heavy = VehicleParams.from_sim(sim, payload_kg=0.25 * sim.mass_kg)
+    assert heavy.hover_thrust_norm == pytest.approx(1.25 * sim.hover_thrust_norm)
+    s = fly(airborne(), VehicleCommand(0.0, 0.0, 0.0, thrust_norm=sim.hover_thrust_norm), 1.0, params=heavy)
+    assert s.velocity_ned_m_s[2] > 1.0  # the nominal hover thrust no longer holds it: it sinks
