@@ -22,6 +22,8 @@ import logging
 import math
 import signal
 
+import numpy as np
+
 from companion.clock import Clock
 from companion.control.cascade import ControllerConfig, ControllerState, control
 from companion.estimation.estimator import Estimator
@@ -82,6 +84,8 @@ class Companion:
         self.trajectory_started_s: float | None = None
         self.trajectory_ended_s: float | None = None
         self._move_errors = 0
+        self.bad_samples = 0
+        self.control_errors = 0
 
     # ---- the process --------------------------------------------------------------------------
     async def run(self) -> FlightOutcome:
@@ -99,6 +103,10 @@ class Companion:
                 outcome = await tg.create_task(self.execute(), name="executor")
                 for task in helpers:
                     task.cancel()
+            if self.estimator is not None and self.estimator.rejections:
+                log.info("estimator rejections: %s", ", ".join(f"{name} {why.value if hasattr(why, 'value') else why}: "
+                                                              f"{count}" for (name, why), count in
+                                                              sorted(self.estimator.rejections.items(), key=str)))
         finally:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 try:
@@ -119,26 +127,37 @@ class Companion:
 
     # ---- estimator node ------------------------------------------------------------------------
     async def estimator_node(self) -> None:
-        est_cfg = self.profile.estimation
         while True:
             sample = await self.driver.telemetry.get()
-            if isinstance(sample, AttitudeSample):
-                self.attitude = sample
-                if self.estimator is None:
-                    self.estimator = Estimator.from_profile(self.profile, sample.stamp_s, yaw_rad=sample.yaw_rad)
-                    log.info("estimator started at the odometry origin, yaw %.1f deg", math.degrees(sample.yaw_rad))
-                self.estimator.predict_to(sample.stamp_s, sample.yaw_rate_rad_s)
-                self.estimator.fuse_attitude(sample.roll_rad, sample.pitch_rad, sample.stamp_s)
-                self.estimator.fuse_yaw(sample.yaw_rad, sample.stamp_s)
-            elif self.estimator is None:
-                continue
-            elif isinstance(sample, BodyVelocitySample):
-                std = sample.std_m_s if sample.std_m_s is not None else est_cfg.body_velocity_std_m_s
-                scale = max(std / est_cfg.body_velocity_std_m_s, 1.0) / max(sample.quality_norm, 0.05)
-                self.estimator.fuse_body_velocity(sample.forward_m_s, sample.right_m_s, sample.stamp_s, scale)
-            elif isinstance(sample, AltitudeSample):
-                std = sample.std_m if sample.std_m is not None else est_cfg.altitude_std_m
-                self.estimator.fuse_altitude(sample.altitude_m, sample.stamp_s, max(std / est_cfg.altitude_std_m, 1.0))
+            try:
+                self.fuse(sample)
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+                # One bad sample must not end the flight; a persistent fault shows in the log and the rejections.
+                self.bad_samples += 1
+                if self.bad_samples in (1, 10, 100, 1000):
+                    log.error("estimator: %s sample not fused (%d so far): %s", type(sample).__name__,
+                              self.bad_samples, exc)
+
+    def fuse(self, sample) -> None:
+        """Fuse one telemetry sample (the estimator starts at the odometry origin on the first attitude)."""
+        est_cfg = self.profile.estimation
+        if isinstance(sample, AttitudeSample):
+            self.attitude = sample
+            if self.estimator is None:
+                self.estimator = Estimator.from_profile(self.profile, sample.stamp_s, yaw_rad=sample.yaw_rad)
+                log.info("estimator started at the odometry origin, yaw %.1f deg", math.degrees(sample.yaw_rad))
+            self.estimator.predict_to(sample.stamp_s, sample.yaw_rate_rad_s)
+            self.estimator.fuse_attitude(sample.roll_rad, sample.pitch_rad, sample.stamp_s)
+            self.estimator.fuse_yaw(sample.yaw_rad, sample.stamp_s)
+        elif self.estimator is None:
+            return
+        elif isinstance(sample, BodyVelocitySample):
+            std = sample.std_m_s if sample.std_m_s is not None else est_cfg.body_velocity_std_m_s
+            scale = max(std / est_cfg.body_velocity_std_m_s, 1.0) / max(sample.quality_norm, 0.05)
+            self.estimator.fuse_body_velocity(sample.forward_m_s, sample.right_m_s, sample.stamp_s, scale)
+        elif isinstance(sample, AltitudeSample):
+            std = sample.std_m if sample.std_m is not None else est_cfg.altitude_std_m
+            self.estimator.fuse_altitude(sample.altitude_m, sample.stamp_s, max(std / est_cfg.altitude_std_m, 1.0))
 
     def _settled_at(self, point, clearance_m: float) -> bool:
         est = self.estimate()
@@ -164,7 +183,15 @@ class Companion:
             now = self.clock.now_s()
             if now - next_t > 5 * dt:  # fell behind (a stall): do not try to catch up in a burst
                 next_t = now
-            self.cycle(dt)
+            try:
+                self.cycle(dt)
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+                # No command goes out this cycle (the driver's timeout hovers the vehicle if it persists);
+                # the flight ends safely.
+                self.control_errors += 1
+                if self.control_errors == 1:
+                    log.exception("control cycle failed: %s", exc)
+                self.request_stop("control cycle failed")
 
     def cycle(self, dt_s: float) -> None:
         est = self.estimate()

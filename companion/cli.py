@@ -100,6 +100,10 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     from sitl.scenario import load_scenario
 
     profile, scenario = load_profile(args.profile), load_scenario(args.scenario)
+    if args.autopilot:
+        import dataclasses
+        from profiles.schema import AutopilotKind
+        profile = dataclasses.replace(profile, sim=dataclasses.replace(profile.sim, autopilot=AutopilotKind(args.autopilot)))
     connections = args.connect or ["udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550"]
     for c in connections:
         _check_connection(c)
@@ -150,7 +154,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from companion.flight import demo
 
     outcome, log_dir, wall_s = demo(args.profile, args.mission, args.scenario, args.speedup,
-                                    Path(args.log_dir) if args.log_dir else None, args.laps)
+                                    Path(args.log_dir) if args.log_dir else None, args.laps, args.autopilot)
     code = _print_outcome(outcome, log_dir)
     print(f"wall-clock time {wall_s:.1f} s")
     return code
@@ -256,7 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
                            "default udpout:127.0.0.1:14540 and udpout:127.0.0.1:14550")
     sitl.add_argument("--speedup", type=_positive(float), default=1.0, help="simulated seconds per wall second (default 1)")
     sitl.add_argument("--truth", metavar="CSV", help="write ground truth here (one row per 10 ms tick)")
-    sitl.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    sitl.add_argument("--duration", type=_positive(float), help="stop after this many simulated seconds")
+    sitl.add_argument("--autopilot", choices=["px4", "ardupilot"],
+                      help="override the profile's sim.autopilot: PX4 (thrust) or ArduPilot (climb-rate) semantics")
     sitl.set_defaults(func=_cmd_sitl)
 
     run = sub.add_parser(
@@ -280,6 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "and against ground truth and writes the plots into the log directory.")
     demo.add_argument("--mission", default="square", help="square, hexagon, octagon, or a mission file (default square)")
     demo.add_argument("--scenario", default="calm", help="SITL scenario (default calm)")
+    demo.add_argument("--autopilot", choices=["px4", "ardupilot"],
+                      help="simulate this autopilot instead of the profile's sim.autopilot (the driver adapts)")
     _add_flight_arguments(demo, "sitl-quad", default_speedup=5.0)
     demo.set_defaults(func=_cmd_demo)
 

@@ -111,10 +111,12 @@ def run_sitl(profile, scenario, connections: list[str], speedup: float, truth_pa
 
 
 def start_sitl_process(profile_name: str, scenario: str, connection: str, speedup: float, truth_path: Path,
-                       stderr_path: Path) -> subprocess.Popen:
+                       stderr_path: Path, autopilot: str | None = None) -> subprocess.Popen:
     """The SITL as its own process (``python -m companion.cli sitl``), as a user would start it."""
     cmd = [sys.executable, "-m", "companion.cli", "sitl", "--profile", profile_name, "--scenario", scenario,
            "--connect", connection, "--speedup", f"{speedup:g}", "--truth", str(truth_path)]
+    if autopilot:
+        cmd += ["--autopilot", autopilot]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(stderr_path, "w"), env=env)
 
@@ -130,18 +132,18 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
 
 
 def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, log_dir: Path | None,
-         laps: int | None):
+         laps: int | None, autopilot: str | None = None):
     """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report."""
     profile, mission = load_flight_inputs(profile_name, mission_name, laps)
     log_dir = log_dir or default_log_dir(mission.name or Path(mission_name).stem)
     log_dir.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
     proc = start_sitl_process(profile_name, scenario, f"udpout:127.0.0.1:{port}", speedup, log_dir / "truth.csv",
-                              log_dir / "sitl.log")
+                              log_dir / "sitl.log", autopilot)
     wall0 = time.monotonic()
     try:
         outcome = run_companion(profile, mission, f"udpin:127.0.0.1:{port}", log_dir, speedup,
-                                meta_extra={"scenario": scenario, "simulated": True})
+                                meta_extra={"scenario": scenario, "simulated": True, "sitl_autopilot": autopilot})
     finally:
         stop_process(proc)
     return outcome, log_dir, time.monotonic() - wall0

@@ -77,6 +77,16 @@ def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
         assert (tmp_path / name).stat().st_size > 0, name
 
 
+def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):
+    # 25 % payload: the profile's hover thrust (0.5) is wrong by 25 %; the thrust stage's integrator finds it.
+    proc = cli("demo", "--scenario", "payload", "--laps", "1", "--speedup", SPEEDUP, "--log-dir", str(tmp_path))
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    # never farther from the path than the state machine's 1 m safety zone (profile straight_safety_cross_track_m)
+    assert summary["truth"]["d_max_m"] < 1.0, out
+
+
 def start_sitl(tmp_path: Path, port: int, *extra: str) -> subprocess.Popen:
     return cli("sitl", "--connect", f"udpout:127.0.0.1:{port}", "--speedup", SPEEDUP,
                "--truth", str(tmp_path / "truth.csv"), *extra)
@@ -128,6 +138,20 @@ def test_companion_crash_triggers_the_autopilot_failsafe(tmp_path, free_port):
         out = stop(sitl)
     assert "Failsafe: no offboard setpoint for 1 s, holding" in out
     assert "Failsafe: landing" in out
+
+
+def test_lost_link_ends_the_mission_with_a_clear_error(tmp_path, free_port):
+    sitl = start_sitl(tmp_path, free_port)
+    log_dir = tmp_path / "flight"
+    run = start_run_in_trajectory(log_dir, free_port)
+    sitl.kill()  # the vehicle's link goes silent mid-flight
+    sitl.communicate(timeout=10)
+    out, _ = run.communicate(timeout=60)
+    assert run.returncode == 1, out
+    assert "flight aborted: telemetry lost for more than 1 s" in out
+    assert "its own failsafe takes over" in out  # the land command could not be delivered
+    outcome = json.loads((log_dir / "outcome.json").read_text())
+    assert not outcome["completed"] and outcome["phase"] in ("aborted", "landing")
 
 
 def test_mavsdk_discovers_the_sitl_and_reads_its_telemetry(tmp_path, free_port):
