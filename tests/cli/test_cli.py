@@ -41,3 +41,33 @@ def test_profile_commands():
 def test_help_teaches():
     result = run("plan", "--help")
     assert result.returncode == 0 and "R = (R_conf/2)" in " ".join(result.stdout.split())
+
+
+def test_sitl_rejects_a_bad_scenario_with_file_key_and_line(tmp_path):
+    bad = tmp_path / "windy.yaml"
+    bad.write_text("scenario_version: 1\nwind:\n  mean_ned_m_s: [1, 2, 0]\n  gust_std_m_s: -1\n  gusts: 3\n")
+    result = run("sitl", "--scenario", str(bad), "--duration", "1")
+    assert result.returncode == 2
+    assert f"{bad}:4: wind.gust_std_m_s: must be >= 0.0 m/s, got -1" in result.stderr
+    assert f"{bad}:5: wind.gusts: unknown key" in result.stderr
+
+
+def test_flight_commands_reject_bad_arguments_before_starting(tmp_path):
+    bad_connection = run("run", "--mission", "square", "--connect", "mavlink:udpin:127.0.0.1:notaport")
+    assert bad_connection.returncode == 2 and "port 'notaport' is not a number" in bad_connection.stderr
+    not_mavlink = run("run", "--mission", "square", "--profile", "ardrone2")
+    assert not_mavlink.returncode == 2 and "pass --connect mavlink:" in not_mavlink.stderr
+    laps = run("demo", "--mission", "pretest01-square", "--laps", "0")
+    assert laps.returncode == 2 and "must be positive" in laps.stderr
+    not_a_log = run("report", str(tmp_path))
+    assert not_a_log.returncode == 2 and "not a flight log directory" in not_a_log.stderr
+
+
+def test_sitl_runs_for_a_duration_and_reports_its_real_time_factor(tmp_path):
+    truth = tmp_path / "truth.csv"
+    result = run("sitl", "--connect", "udpout:127.0.0.1:9", "--speedup", "10", "--duration", "2", "--truth", str(truth))
+    assert result.returncode == 0, result.stderr
+    assert "SITL stopped after 2.0 s simulated" in result.stderr
+    rows = truth.read_text().splitlines()
+    assert rows[0].startswith("t_s,north_m") and len(rows) == 201  # header + one row per 10 ms tick
+    assert (tmp_path / "sitl_stats.json").exists()

@@ -88,3 +88,11 @@ def test_docs_profiles_lists_every_key():
     text = (REPO / "docs" / "profiles.md").read_text()
     missing = [key for key, *_ in describe(Profile) if f"`{key}`" not in text]
     assert not missing, f"docs/profiles.md lacks {missing}"
+
+
+def test_docs_sitl_lists_every_scenario_key():
+    from companion.config.schema import describe
+    from sitl.scenario import Scenario
+    text = (REPO / "docs" / "sitl.md").read_text()
+    missing = [key for key, *_ in describe(Scenario) if f"`{key}`" not in text]
+    assert not missing, f"docs/sitl.md lacks {missing}"

@@ -75,6 +75,12 @@ def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
     assert end["landed"] == "1" and end["armed"] == "0"
     for name in ("trajectory_3d.png", "top_view.png", "time_series.png", "flight.tlog", "events.log"):
         assert (tmp_path / name).stat().st_size > 0, name
+    # A real flight has no ground truth: the report then gives the estimate's columns only.
+    (tmp_path / "truth.csv").rename(tmp_path / "truth.csv.hidden")
+    report = cli("report", str(tmp_path), "--no-plots")
+    text, _ = report.communicate(timeout=60)
+    assert report.returncode == 0, text
+    assert "vs estimate" in text and "vs ground truth" not in text
 
 
 def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):
