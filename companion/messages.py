@@ -176,3 +176,25 @@ class VehicleStatus:
     battery_v: float | None = None
     link_ok: bool = True
     source: str = "vehicle"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FlowSample:
+    """Optical-flow velocity over one frame interval, in the heading frame (forward, right; level).
+
+    ``std_m_s`` is the spread of the per-feature estimates over sqrt(inliers); ``quality_norm`` falls
+    with few inliers, a large outlier share, low texture, darkness or blur. ``stamp_s`` is the
+    middle of the frame interval.
+    """
+
+    stamp_s: float
+    forward_m_s: float
+    right_m_s: float
+    std_m_s: float
+    quality_norm: float
+    inliers: int
+    features: int
+    source: str = "flow"
+
+    def __post_init__(self) -> None:
+        _check_finite(self)

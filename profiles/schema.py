@@ -231,6 +231,49 @@ class SimSettings:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class CameraSettings:
+    """The down-facing camera: pinhole intrinsics, distortion, rate and mounting (image top = vehicle front)."""
+
+    width_px: int = spec(320, minimum=16, maximum=8192, doc="image width")
+    height_px: int = spec(240, minimum=16, maximum=8192, doc="image height")
+    fx_px: float = spec(256.0, unit="px", minimum=1.0, maximum=100000.0, doc="focal length along x (64 deg HFOV at 320 px)")
+    fy_px: float = spec(256.0, unit="px", minimum=1.0, maximum=100000.0, doc="focal length along y")
+    cx_px: float | None = spec(None, unit="px", minimum=0.0, maximum=8192.0, doc="principal point x; null = image centre")
+    cy_px: float | None = spec(None, unit="px", minimum=0.0, maximum=8192.0, doc="principal point y; null = image centre")
+    distortion: tuple[float, float, float, float, float] = spec((0.0, 0.0, 0.0, 0.0, 0.0), minimum=-10.0, maximum=10.0,
+                                                                doc="OpenCV distortion k1, k2, p1, p2, k3")
+    rate_hz: float = spec(30.0, unit="Hz", minimum=1.0, maximum=500.0, doc="frame rate")
+    mount_yaw_rad: float = spec(0.0, unit="deg", minimum=-180.0, maximum=180.0,
+                                doc="rotation of the image about the optical axis: 0 = image top towards the nose")
+
+    @property
+    def principal_point_px(self) -> tuple[float, float]:
+        return (self.cx_px if self.cx_px is not None else (self.width_px - 1) / 2.0,
+                self.cy_px if self.cy_px is not None else (self.height_px - 1) / 2.0)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FlowSettings:
+    """The optical-flow tracker (Shi-Tomasi features, pyramidal Lucas-Kanade)."""
+
+    max_features: int = spec(150, minimum=8, maximum=5000, doc="features tracked at most")
+    min_features: int = spec(60, minimum=4, maximum=5000, doc="re-detect when fewer survive")
+    feature_quality_norm: float = spec(0.01, unit="0..1", minimum=1e-5, maximum=1.0, doc="Shi-Tomasi quality level")
+    min_feature_distance_px: float = spec(8.0, unit="px", minimum=1.0, maximum=500.0, doc="spacing between features")
+    window_px: int = spec(21, minimum=5, maximum=101, doc="Lucas-Kanade window size")
+    pyramid_levels: int = spec(3, minimum=0, maximum=8, doc="Lucas-Kanade pyramid levels above the full image")
+    forward_backward_px: float = spec(0.5, unit="px", minimum=0.01, maximum=20.0,
+                                      doc="a track is kept if tracking it back lands this close to its start")
+    max_flow_px: float = spec(25.0, unit="px", minimum=1.0, maximum=500.0,
+                              doc="largest displacement per frame the tracker follows reliably (the envelope uses it)")
+
+    def problems(self) -> list[tuple[str, str]]:
+        if self.min_features > self.max_features:
+            return [("min_features", "must not exceed max_features")]
+        return []
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Profile:
     """Everything vehicle-specific. Load with ``profiles.load_profile``."""
 
@@ -242,6 +285,8 @@ class Profile:
     planner: PlannerSettings = spec(PlannerSettings(), doc="trajectory state machine")
     control: ControlSettings = spec(doc="mid-level controller")
     estimation: EstimationSettings = spec(EstimationSettings(), doc="state estimator")
+    camera: CameraSettings = spec(CameraSettings(), doc="the down-facing camera")
+    flow: FlowSettings = spec(FlowSettings(), doc="the optical-flow tracker")
     sim: SimSettings = spec(SimSettings(), doc="the vehicle as simulated by the built-in SITL")
 
     def problems(self) -> list[tuple[str, str]]:

@@ -40,7 +40,7 @@ def test_message_float_fields_carry_units(cls):
     assert cls.__dataclass_params__.frozen
 
 
-EXEMPT_PROFILE_KEYS = {"kp", "ki", "kd", "tilt_accel_gain"}  # gains: unit documented per loop (docs/profiles.md)
+EXEMPT_PROFILE_KEYS = {"kp", "ki", "kd", "tilt_accel_gain", "distortion"}  # gains: unit per loop (docs/profiles.md); OpenCV distortion coefficients are dimensionless
 
 
 def test_profile_float_keys_carry_units():

@@ -1,0 +1,84 @@
+"""Metric body velocity from tracked features, range and gyro: the flow estimator (one per camera).
+
+``FlowEstimator.process(gray, stamp_s, motion)`` turns each new frame into a :class:`FlowSample` (or
+None for the first frame). ``motion`` carries what the vehicle knows about the frame interval: roll
+and pitch at the previous frame, the mean body rates over the interval (gyro), and the height above
+the ground at both frames (rangefinder). Robust: the velocity is the median of the per-feature
+estimates; features farther than ``OUTLIER_K`` median absolute deviations are outliers (the
+original Pelican code used the same kind of robust median).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from companion.flow.geometry import ground_displacements, normalized_points
+from companion.flow.tracker import FeatureTracker
+from companion.messages import FlowSample
+
+OUTLIER_K = 3.0
+MIN_SPREAD_M_S = 0.005          # floor of the per-feature spread (noise-free renders)
+DARK_MEAN = 20.0                # grey level below which the image counts as dark
+SHARP_LAPLACIAN_VAR = 30.0      # variance of the Laplacian of a sharp textured frame
+TEXTURE_RESPONSE = 1e-3         # Shi-Tomasi response of good texture (cornerMinEigenVal, 7 px block)
+
+
+@dataclass(frozen=True, slots=True)
+class FrameMotion:
+    roll_rad: float               # at the previous frame
+    pitch_rad: float
+    rates_rad_s: tuple[float, float, float]  # mean body rates over the interval
+    height0_m: float              # above the ground at the previous frame
+    height1_m: float              # at this frame
+
+
+def image_quality(gray: np.ndarray) -> tuple[float, float]:
+    """(brightness factor, sharpness factor), each 0..1."""
+    mean = float(np.mean(gray))
+    brightness = min(1.0, mean / (2 * DARK_MEAN)) if mean < 2 * DARK_MEAN else 1.0
+    sharp = float(cv2.Laplacian(gray, cv2.CV_32F).var())
+    return brightness, min(1.0, sharp / SHARP_LAPLACIAN_VAR)
+
+
+class FlowEstimator:
+    def __init__(self, camera, settings):
+        self.camera, self.settings = camera, settings
+        self.tracker = FeatureTracker(settings)
+        self._previous_stamp_s: float | None = None
+
+    def process(self, gray: np.ndarray, stamp_s: float, motion: FrameMotion) -> FlowSample | None:
+        tracks = self.tracker.track(gray)
+        previous, self._previous_stamp_s = self._previous_stamp_s, stamp_s
+        if tracks is None or previous is None:
+            return None
+        dt = stamp_s - previous
+        mid = previous + dt / 2
+        if dt <= 0.0 or len(tracks.current_px) < 3:
+            return FlowSample(stamp_s=mid, forward_m_s=0.0, right_m_s=0.0, std_m_s=10.0, quality_norm=0.0,
+                              inliers=0, features=tracks.attempted)
+        n0 = normalized_points(tracks.previous_px, self.camera)
+        n1 = normalized_points(tracks.current_px, self.camera)
+        d = ground_displacements(n0, n1, motion.roll_rad, motion.pitch_rad, motion.rates_rad_s, dt,
+                                 motion.height0_m, motion.height1_m, self.camera.mount_yaw_rad)
+        v = d[:, :2] / dt
+        v = v[np.all(np.isfinite(v), axis=1)]
+        if len(v) < 3:
+            return FlowSample(stamp_s=mid, forward_m_s=0.0, right_m_s=0.0, std_m_s=10.0, quality_norm=0.0,
+                              inliers=0, features=tracks.attempted)
+        median = np.median(v, axis=0)
+        dev = np.linalg.norm(v - median, axis=1)
+        mad = max(float(np.median(dev)), MIN_SPREAD_M_S)
+        inlier = dev <= OUTLIER_K * mad * 1.4826
+        estimate = np.mean(v[inlier], axis=0)
+        spread = max(float(np.std(v[inlier] - estimate)), MIN_SPREAD_M_S)
+        n_in = int(inlier.sum())
+        brightness, sharpness = image_quality(gray)
+        quality = (min(1.0, n_in / self.settings.min_features) * (n_in / len(v)) * brightness * sharpness
+                   * min(1.0, tracks.texture / TEXTURE_RESPONSE))
+        return FlowSample(stamp_s=mid, forward_m_s=float(estimate[0]), right_m_s=float(estimate[1]),
+                          std_m_s=spread / math.sqrt(n_in), quality_norm=float(max(0.0, min(1.0, quality))),
+                          inliers=n_in, features=tracks.attempted)

@@ -1,0 +1,132 @@
+"""The SITL's down-facing camera: a perspective view of a textured ground plane from the true pose.
+
+Textures are procedural and seeded, periodic (they tile without seams) and multi-scale, so they
+hold trackable detail from 1 m to 10 m of altitude: ``grass`` (1/f noise with fine blades),
+``gravel`` (stones of 1-6 cm on 1/f shading), ``tiles`` (30 cm tiles with grout and per-tile shade)
+and ``uniform`` (a textureless floor with sensor-level noise only). One texture pixel is
+``TEXTURE_RESOLUTION_M``; the renderer picks the mip level whose resolution matches the ground
+sampling distance, so distant floors do not alias.
+
+For every output pixel the (distorted) lens ray is precomputed; each frame rotates the rays by the
+true attitude, intersects them with the ground (z = 0) and samples the texture with ``cv2.remap``
+(wrapping at the tile edges), then applies exposure gain and sensor noise.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import cv2
+import numpy as np
+
+from companion.flow.geometry import camera_matrix, camera_to_body
+from sitl.dynamics import rotation_body_to_ned
+
+TEXTURE_RESOLUTION_M = 0.005
+TEXTURE_SIZE_PX = 2048            # 10.24 m of floor per tile
+TEXTURES = ("grass", "gravel", "tiles", "uniform")
+
+
+def _pink_noise(rng: np.random.Generator, size: int, beta: float) -> np.ndarray:
+    """Periodic noise with a 1/f^beta amplitude spectrum, scaled to zero mean and unit std."""
+    white = rng.standard_normal((size, size))
+    f = np.fft.fftfreq(size)
+    radius = np.sqrt(f[:, None] ** 2 + f[None, :] ** 2)
+    radius[0, 0] = 1.0
+    spectrum = np.fft.fft2(white) / radius ** beta
+    spectrum[0, 0] = 0.0
+    noise = np.real(np.fft.ifft2(spectrum))
+    return (noise - noise.mean()) / noise.std()
+
+
+@functools.lru_cache(maxsize=8)
+def make_texture(kind: str, seed: int = 0, size_px: int = TEXTURE_SIZE_PX) -> np.ndarray:
+    """A periodic grey texture (uint8, size x size) of one of ``TEXTURES``."""
+    if kind not in TEXTURES:
+        raise ValueError(f"unknown texture {kind!r}; one of {', '.join(TEXTURES)}")
+    rng = np.random.default_rng(seed)
+    if kind == "uniform":
+        image = 128.0 + 1.0 * rng.standard_normal((size_px, size_px))
+    elif kind == "grass":
+        base = _pink_noise(rng, size_px, 1.0)
+        blades = _pink_noise(rng, size_px, 0.3)
+        image = 110.0 + 28.0 * base + 18.0 * blades
+    elif kind == "gravel":
+        image = 120.0 + 20.0 * _pink_noise(rng, size_px, 1.2)
+        count = int(size_px * size_px / 600)
+        centres = rng.integers(0, size_px, (count, 2))
+        radii = rng.uniform(1.0, 6.0, count) * 0.01 / TEXTURE_RESOLUTION_M / 2.0
+        shades = rng.uniform(-60.0, 60.0, count)
+        for (x, y), r, shade in zip(centres, radii, shades):
+            for dx in (-size_px, 0, size_px):  # draw wrapped copies near the edges
+                for dy in (-size_px, 0, size_px):
+                    cx, cy = x + dx, y + dy
+                    if -r <= cx < size_px + r and -r <= cy < size_px + r:
+                        cv2.circle(image, (int(cx), int(cy)), int(max(r, 1)), float(120.0 + shade), -1, cv2.LINE_AA)
+        image += 6.0 * rng.standard_normal((size_px, size_px))
+    else:  # tiles
+        tile = int(round(0.30 / TEXTURE_RESOLUTION_M))
+        n = size_px // tile
+        shades = rng.uniform(90.0, 170.0, (n, n))
+        image = np.kron(shades, np.ones((tile, tile)))
+        image = np.pad(image, ((0, size_px - image.shape[0]), (0, size_px - image.shape[1])), mode="wrap")
+        grout = np.zeros(size_px, dtype=bool)
+        grout[(np.arange(size_px) % tile) < 3] = True
+        image[grout, :] = 60.0
+        image[:, grout] = 60.0
+        image += 10.0 * _pink_noise(rng, size_px, 0.8) + 4.0 * rng.standard_normal((size_px, size_px))
+    return np.clip(image, 0, 255).astype(np.uint8)
+
+
+@functools.lru_cache(maxsize=8)
+def _mip_levels(kind: str, seed: int) -> tuple[np.ndarray, ...]:
+    levels = [make_texture(kind, seed)]
+    while levels[-1].shape[0] > 64:
+        levels.append(cv2.pyrDown(levels[-1], borderType=cv2.BORDER_WRAP if hasattr(cv2, "BORDER_WRAP") else cv2.BORDER_REFLECT))
+    return tuple(levels)
+
+
+class GroundCamera:
+    """Renders what the down-facing camera sees from a pose; deterministic for a given ``rng``."""
+
+    def __init__(self, camera, texture: str = "gravel", seed: int = 0, noise_std: float = 2.0,
+                 rng: np.random.Generator | None = None):
+        self.camera = camera
+        self.texture, self.seed = texture, seed
+        self.noise_std = noise_std
+        self.rng = rng if rng is not None else np.random.default_rng(seed)
+        h, w = camera.height_px, camera.width_px
+        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        pixels = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+        normalized = cv2.undistortPoints(pixels, camera_matrix(camera), np.asarray(camera.distortion, dtype=np.float64))
+        n = normalized.reshape(-1, 2)
+        self._rays_camera = np.hstack([n, np.ones((len(n), 1))])     # (h*w, 3), z = 1
+        self._camera_to_body = camera_to_body(camera.mount_yaw_rad)
+        self._levels = _mip_levels(texture, seed)
+
+    def render(self, position_ned_m, roll_rad: float, pitch_rad: float, yaw_rad: float, gain: float = 1.0) -> np.ndarray:
+        """The grey image (uint8, height x width) seen from this pose; above the horizon is white sky."""
+        cam = self.camera
+        rot = rotation_body_to_ned(roll_rad, pitch_rad, yaw_rad) @ self._camera_to_body
+        rays = self._rays_camera @ rot.T
+        height = -float(position_ned_m[2])
+        down = rays[:, 2]
+        ground = down > 0.05
+        distance = np.where(ground, height / np.where(ground, down, 1.0), 0.0)
+        north = position_ned_m[0] + distance * rays[:, 0]
+        east = position_ned_m[1] + distance * rays[:, 1]
+        # mip level: texture resolution close to the ground sampling distance at the image centre
+        gsd = max(height, 1e-3) / cam.fx_px
+        level = int(np.clip(math.floor(math.log2(max(gsd / TEXTURE_RESOLUTION_M, 1.0))), 0, len(self._levels) - 1))
+        tex = self._levels[level]
+        res = TEXTURE_RESOLUTION_M * (2 ** level)
+        size = tex.shape[0]
+        map_x = np.mod(east / res, size).astype(np.float32).reshape(cam.height_px, cam.width_px)
+        map_y = np.mod(-north / res, size).astype(np.float32).reshape(cam.height_px, cam.width_px)
+        image = cv2.remap(tex, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).astype(np.float32)
+        image = image * gain
+        if self.noise_std > 0.0:
+            image += self.noise_std * self.rng.standard_normal(image.shape).astype(np.float32)
+        image[~ground.reshape(image.shape)] = 255.0
+        return np.clip(image, 0, 255).astype(np.uint8)

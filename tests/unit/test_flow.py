@@ -1,0 +1,115 @@
+"""Optical flow on rendered sequences with known motion (companion/flow/, sitl/camera.py).
+
+The SITL camera renders the true pose over a procedural floor; the flow estimator sees only the
+images, the attitude at the previous frame, the gyro rates and the height, as on a vehicle.
+"""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from companion.flow.geometry import ground_displacements, pixel_speed_limit_m_s
+from companion.flow.velocity import FlowEstimator, FrameMotion
+from profiles import load_profile
+from sitl.camera import GroundCamera
+
+PROFILE = load_profile("ardrone2")      # default camera: 320x240, 30 fps, 64 deg HFOV
+DT = 1.0 / PROFILE.camera.rate_hz
+RMS_LIMIT_M_S = 0.05                    # issue 4: velocity error RMS <= 0.05 m/s at 0.5-3 m/s, 1-6 m
+
+
+def fly(camera, pose_and_rates, frames=40, post=None):
+    """Run the estimator over a rendered sequence; returns the samples (per frame after the first)."""
+    estimator = FlowEstimator(PROFILE.camera, PROFILE.flow)
+    samples, previous = [], None
+    for i in range(frames):
+        t = i * DT
+        position, roll, pitch, yaw, _ = pose_and_rates(t)
+        image = camera.render(position, roll, pitch, yaw)
+        if post is not None:
+            image = post(image)
+        rates = pose_and_rates(t - DT / 2)[4]
+        h0 = -previous[0][2] if previous else -position[2]
+        motion = FrameMotion(previous[1] if previous else roll, previous[2] if previous else pitch, rates, h0, -position[2])
+        sample = estimator.process(image, t, motion)
+        if sample is not None:
+            samples.append(sample)
+        previous = (position, roll, pitch)
+    return samples
+
+
+def rms(samples, forward, right=0.0):
+    e = np.array([(s.forward_m_s - forward, s.right_m_s - right) for s in samples])
+    return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+
+
+@pytest.fixture(scope="module")
+def gravel():
+    return GroundCamera(PROFILE.camera, "gravel", seed=1, noise_std=2.0)
+
+
+@pytest.mark.parametrize("height_m", [1.0, 3.0, 6.0])
+@pytest.mark.parametrize("speed_m_s", [0.5, 1.0, 2.0, 3.0])
+def test_velocity_error_rms_on_rendered_motion(gravel, height_m, speed_m_s):
+    heading = 0.4  # flying forward with a heading of 23 deg: the result is in the heading frame
+    samples = fly(gravel, lambda t: (np.array([speed_m_s * t * math.cos(heading), speed_m_s * t * math.sin(heading),
+                                               -height_m]), 0.0, 0.0, heading, (0.0, 0.0, 0.0)))
+    assert len(samples) == 39
+    assert rms(samples, speed_m_s) <= RMS_LIMIT_M_S
+    assert min(s.quality_norm for s in samples) > 0.5 and min(s.inliers for s in samples) >= 20
+
+
+def test_sideways_climbing_and_tilted_flight(gravel):
+    # 1.5 m/s to the right while climbing 0.5 m/s, rolled 8 deg into the motion
+    roll = math.radians(8)
+    samples = fly(gravel, lambda t: (np.array([0.0, 1.5 * t, -2.0 - 0.5 * t]), roll, 0.0, 0.0, (0.0, 0.0, 0.0)))
+    assert rms(samples, 0.0, 1.5) <= RMS_LIMIT_M_S
+
+
+@pytest.mark.parametrize("axis", ["yaw", "roll", "pitch"])
+def test_derotation_pure_rotation_gives_no_translation(gravel, axis):
+    def pose(t):
+        angle, rate = 0.15 * math.sin(2 * t), 0.3 * math.cos(2 * t)
+        if axis == "yaw":
+            return np.array([0.0, 0.0, -3.0]), 0.0, 0.0, 0.6 * t, (0.0, 0.0, 0.6)
+        if axis == "roll":
+            return np.array([0.0, 0.0, -3.0]), angle, 0.0, 0.0, (rate, 0.0, 0.0)
+        return np.array([0.0, 0.0, -3.0]), 0.0, angle, 0.0, (0.0, rate, 0.0)
+
+    assert rms(fly(gravel, pose, frames=60), 0.0) <= 0.02
+
+    def no_gyro(t):
+        position, roll, pitch, yaw, _ = pose(t)
+        return position, roll, pitch, yaw, (0.0, 0.0, 0.0)
+
+    # Without the gyro the rotation reads as motion (at 3 m, 0.3 rad/s of roll is ~0.9 m/s): derotation matters.
+    assert rms(fly(gravel, no_gyro, frames=60), 0.0) > (0.02 if axis == "yaw" else 0.3)
+
+
+def test_quality_falls_on_a_textureless_floor_in_the_dark_and_with_blur(gravel):
+    def hover(t):
+        return np.array([0.5 * t, 0.0, -2.0]), 0.0, 0.0, 0.0, (0.0, 0.0, 0.0)
+
+    good = np.mean([s.quality_norm for s in fly(gravel, hover, frames=15)])
+    uniform = GroundCamera(PROFILE.camera, "uniform", seed=1, noise_std=2.0)
+    blank = fly(uniform, hover, frames=15)
+    dark = fly(gravel, hover, frames=15, post=lambda img: (img * 0.08).astype(np.uint8))
+    blurred = fly(gravel, hover, frames=15, post=lambda img: cv2.GaussianBlur(img, (0, 0), 4.0))
+    assert good > 0.8
+    assert np.mean([s.quality_norm for s in blank]) < 0.2
+    assert np.mean([s.quality_norm for s in dark]) < 0.5 * good
+    assert np.mean([s.quality_norm for s in blurred]) < 0.5 * good
+
+
+def test_ground_displacement_geometry_exact_case():
+    # A point straight below at t0 seen at normalised (0.1, 0) (image right = body right) at t1 from the same
+    # height: the camera moved 0.1 h to the left.
+    d = ground_displacements(np.array([[0.0, 0.0]]), np.array([[0.1, 0.0]]), 0.0, 0.0, (0, 0, 0), 0.1, 2.0, 2.0)
+    assert d[0] == pytest.approx([0.0, -0.2, 0.0])
+
+
+def test_pixel_speed_limit():
+    # 25 px per frame at 30 fps, f = 256 px, 2 m up: 25 * 2 * 30 / 256 = 5.86 m/s
+    assert pixel_speed_limit_m_s(25.0, 256.0, 2.0, 30.0) == pytest.approx(5.859375)
