@@ -28,8 +28,10 @@ from companion.clock import Clock
 from companion.control.cascade import ControllerConfig, ControllerState, control
 from companion.estimation.estimator import Estimator
 from companion.logs import FlightLog
+from companion.flow.geometry import pixel_speed_limit_m_s
+from companion.flow.node import AttitudeHistory, FlowNode
 from companion.messages import (AltitudeSample, AttitudeSample, AttitudeTarget, BodyVelocitySample, DroneMode,
-                                Setpoint, StateEstimate)
+                                FlowSample, Setpoint, StateEstimate)
 from companion.mission.mission_file import Mission, YawMode
 from companion.planning import planner as pl
 from companion.planning.trajectory import PlannerConfig, plan_trajectory
@@ -41,7 +43,10 @@ progress_log = logging.getLogger("companion.progress")
 HOLD_BEFORE_LANDING_S = 2.0
 TO_START_TIMEOUT_S = 60.0  # position mode onto the first waypoint must settle within this
 SETTLED_SPEED_M_S = 0.3
-TELEMETRY_TIMEOUT_S = 1.0   # no attitude for this long: the estimate is dead reckoning; stop the mission
+TELEMETRY_TIMEOUT_S = 1.0
+FLOW_LOST_S = 0.5           # no flow sample for this long: the envelope drops to zero (hold)
+ENVELOPE_MARGIN = 0.8       # fly at most this fraction of the fastest speed the flow can measure
+MIN_QUALITY_FACTOR = 0.3    # low flow quality lowers the envelope down to this fraction   # no attitude for this long: the estimate is dead reckoning; stop the mission
 PROGRESS_PERIOD_S = 5.0
 
 
@@ -66,9 +71,20 @@ class FlightOutcome:
 
 class Companion:
     def __init__(self, profile, driver: DroneDriver, clock: Clock, mission: Mission, flight_log: FlightLog | None,
-                 on_stop: str = "land"):
+                 on_stop: str = "land", odometry: str = "vehicle", frame_source=None):
+        """``odometry``: "vehicle" fuses the vehicle's own body velocity; "flow" the camera's optical flow
+        from ``frame_source`` (and ignores the vehicle's), with the odometry envelope on the speed."""
         self.profile, self.driver, self.clock, self.mission, self.flight_log = profile, driver, clock, mission, flight_log
         self.on_stop = on_stop
+        if odometry not in ("vehicle", "flow"):
+            raise ValueError(f"odometry must be 'vehicle' or 'flow', got {odometry!r}")
+        if odometry == "flow" and frame_source is None:
+            raise ValueError("odometry 'flow' needs a frame source")
+        self.odometry = odometry
+        self.history = AttitudeHistory()
+        self.flow_node = (FlowNode(profile, frame_source, self.history, self._height_m, self.fuse_flow)
+                          if odometry == "flow" else None)
+        self.speed_limit_m_s: float | None = None
         self.planner_settings = pl.PlannerStageConfig.from_profile(profile)
         self.controller_config = ControllerConfig.from_profile(profile)
         points, periodic = mission.route()
@@ -100,9 +116,15 @@ class Companion:
                 helpers = [tg.create_task(self.driver_task(), name="driver"),
                            tg.create_task(self.estimator_node(), name="estimator"),
                            tg.create_task(self.control_loop(), name="control")]
+                if self.flow_node is not None:
+                    helpers.append(tg.create_task(self.flow_node.run(), name="flow"))
                 outcome = await tg.create_task(self.execute(), name="executor")
                 for task in helpers:
                     task.cancel()
+            if self.flow_node is not None:
+                n = self.flow_node
+                log.info("flow: %d frames in, %d processed, %d dropped while the worker was busy",
+                         n.frames_in, n.frames_processed, n.frames_dropped)
             if self.estimator is not None and self.estimator.rejections:
                 log.info("estimator rejections: %s", ", ".join(f"{name} {why.value if hasattr(why, 'value') else why}: "
                                                               f"{count}" for (name, why), count in
@@ -143,6 +165,7 @@ class Companion:
         est_cfg = self.profile.estimation
         if isinstance(sample, AttitudeSample):
             self.attitude = sample
+            self.history.add(sample)
             if self.estimator is None:
                 self.estimator = Estimator.from_profile(self.profile, sample.stamp_s, yaw_rad=sample.yaw_rad)
                 log.info("estimator started at the odometry origin, yaw %.1f deg", math.degrees(sample.yaw_rad))
@@ -152,12 +175,46 @@ class Companion:
         elif self.estimator is None:
             return
         elif isinstance(sample, BodyVelocitySample):
+            if self.odometry == "flow" and sample.source != "flow":
+                return  # flying on the camera: the vehicle's own velocity is not used
             std = sample.std_m_s if sample.std_m_s is not None else est_cfg.body_velocity_std_m_s
             scale = max(std / est_cfg.body_velocity_std_m_s, 1.0) / max(sample.quality_norm, 0.05)
             self.estimator.fuse_body_velocity(sample.forward_m_s, sample.right_m_s, sample.stamp_s, scale)
         elif isinstance(sample, AltitudeSample):
             std = sample.std_m if sample.std_m is not None else est_cfg.altitude_std_m
             self.estimator.fuse_altitude(sample.altitude_m, sample.stamp_s, max(std / est_cfg.altitude_std_m, 1.0))
+
+    def fuse_flow(self, sample: FlowSample) -> None:
+        """A FlowSample from the flow node: fused as body velocity, its noise widened as its quality falls."""
+        offset = self.history.vehicle_offset_s()
+        if self.flight_log is not None and offset is not None:
+            self.flight_log.flow_row(sample.stamp_s - offset, sample, self.flow_node.last_frame_time_s,
+                                     self.flow_node.last_motion)
+        try:
+            self.fuse(BodyVelocitySample(stamp_s=sample.stamp_s, forward_m_s=sample.forward_m_s,
+                                         right_m_s=sample.right_m_s, std_m_s=sample.std_m_s,
+                                         quality_norm=sample.quality_norm, source="flow"))
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            self.bad_samples += 1
+            log.error("estimator: flow sample not fused: %s", exc)
+
+    def _height_m(self) -> float | None:
+        if self.estimator is None:
+            return None
+        return max(-float(self.estimator.x[2]), 0.05)
+
+    def envelope_limit_m_s(self) -> float | None:
+        """The odometry envelope: the fastest speed the camera flow can measure at this height and frame rate,
+        lowered when the flow's quality falls. None when flying on the vehicle's odometry."""
+        if self.flow_node is None:
+            return None
+        height = self._height_m()
+        last = self.flow_node.last_sample
+        if height is None or last is None or self.clock.now_s() - last.stamp_s > FLOW_LOST_S:
+            return 0.0  # no measurable flow: hold (the estimate is dead reckoning)
+        cam, flow = self.profile.camera, self.profile.flow
+        limit = ENVELOPE_MARGIN * pixel_speed_limit_m_s(flow.max_flow_px, min(cam.fx_px, cam.fy_px), height, cam.rate_hz)
+        return limit * max(min(last.quality_norm, 1.0), MIN_QUALITY_FACTOR)
 
     def _settled_at(self, point, clearance_m: float) -> bool:
         est = self.estimate()
@@ -199,7 +256,9 @@ class Companion:
             return
         setpoint = command = None
         if self.planner_state is not None:
-            self.planner_state, setpoint, event = pl.plan_step(self.planner_settings, self.planner_state, est, dt_s)
+            self.speed_limit_m_s = self.envelope_limit_m_s()
+            self.planner_state, setpoint, event = pl.plan_step(self.planner_settings, self.planner_state, est, dt_s,
+                                                               self.speed_limit_m_s)
             if event:
                 log.info("planner: %s", event)
             self.controller_state, command, _ = control(self.controller_config, self.controller_state, setpoint, est, dt_s)
@@ -215,8 +274,9 @@ class Companion:
             vehicle_t = None
             if self.attitude is not None and self.attitude.vehicle_time_s is not None:
                 vehicle_t = self.attitude.vehicle_time_s + (self.clock.now_s() - self.attitude.stamp_s)
+            flow = self.flow_node.last_sample if self.flow_node is not None else None
             self.flight_log.row(self.clock.now_s(), vehicle_t, self.phase.value, self.driver.mode.value, est,
-                                setpoint, command)
+                                setpoint, command, self.speed_limit_m_s, flow.quality_norm if flow else None)
 
     # ---- mission executor ----------------------------------------------------------------------
     def _set_phase(self, phase: Phase) -> None:

@@ -107,7 +107,10 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     connections = args.connect or ["udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550"]
     for c in connections:
         _check_connection(c)
-    run_sitl(profile, scenario, connections, args.speedup, Path(args.truth) if args.truth else None, args.duration)
+    if args.camera:
+        _check_connection(args.camera)
+    run_sitl(profile, scenario, connections, args.speedup, Path(args.truth) if args.truth else None, args.duration,
+             args.camera)
     return EXIT_OK
 
 
@@ -146,7 +149,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                                     "this build drives MAVLink autopilots: pass --connect mavlink:...")])
     _check_connection(connection)
     log_dir = Path(args.log_dir) if args.log_dir else default_log_dir(mission.name or Path(args.mission).stem)
-    outcome = run_companion(profile, mission, connection, log_dir, args.speedup, args.on_stop)
+    if args.odometry == "flow" and not args.camera:
+        raise ConfigError("--odometry", [Problem("", "flow needs --camera tcp:HOST:PORT (a frame stream)")])
+    if args.camera:
+        _check_connection(args.camera)
+    outcome = run_companion(profile, mission, connection, log_dir, args.speedup, args.on_stop,
+                            odometry=args.odometry, camera=args.camera)
     return _print_outcome(outcome, log_dir)
 
 
@@ -154,7 +162,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from companion.flight import demo
 
     outcome, log_dir, wall_s = demo(args.profile, args.mission, args.scenario, args.speedup,
-                                    Path(args.log_dir) if args.log_dir else None, args.laps, args.autopilot)
+                                    Path(args.log_dir) if args.log_dir else None, args.laps, args.autopilot,
+                                    args.odometry)
     code = _print_outcome(outcome, log_dir)
     print(f"wall-clock time {wall_s:.1f} s")
     return code
@@ -190,6 +199,9 @@ def _positive(kind):
 
 def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, default_speedup: float = 1.0) -> None:
     p.add_argument("--profile", default=default_profile, help=f"vehicle profile (default {default_profile})")
+    p.add_argument("--odometry", choices=["vehicle", "flow"], default="vehicle",
+                   help="velocity source: the vehicle's own ODOMETRY (default), or the down-facing camera's optical "
+                        "flow with the odometry envelope on the speed")
     p.add_argument("--laps", type=_positive(int), help="override the mission's number of laps (periodic missions)")
     p.add_argument("--speedup", type=_positive(float), default=default_speedup,
                    help="run this many times faster than real time (simulation only: the SITL must run with the "
@@ -261,6 +273,8 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--speedup", type=_positive(float), default=1.0, help="simulated seconds per wall second (default 1)")
     sitl.add_argument("--truth", metavar="CSV", help="write ground truth here (one row per 10 ms tick)")
     sitl.add_argument("--duration", type=_positive(float), help="stop after this many simulated seconds")
+    sitl.add_argument("--camera", metavar="tcpin:HOST:PORT",
+                      help="also render the down-facing camera and serve its frames over TCP (docs/sitl.md)")
     sitl.add_argument("--autopilot", choices=["px4", "ardupilot"],
                       help="override the profile's sim.autopilot: PX4 (thrust) or ArduPilot (climb-rate) semantics")
     sitl.set_defaults(func=_cmd_sitl)
@@ -274,6 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--connect", help="MAVLink connection, e.g. mavlink:udpin:0.0.0.0:14540, "
                                        "mavlink:/dev/ttyAMA0:921600 (default: the profile's driver_uri)")
     run.add_argument("--mission", required=True, help="mission YAML file or shipped mission name")
+    run.add_argument("--camera", metavar="tcp:HOST:PORT", help="down-facing camera frames (the SITL's --camera stream)")
     run.add_argument("--on-stop", choices=["land", "hover"], default="land",
                      help="what the vehicle does when the flight is stopped early (default land)")
     _add_flight_arguments(run, "sitl-quad")

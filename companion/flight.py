@@ -47,7 +47,7 @@ def load_flight_inputs(profile_name: str, mission_name: str, laps: int | None):
 
 
 def run_companion(profile, mission, connection: str, log_dir: Path, speedup: float = 1.0, on_stop: str = "land",
-                  meta_extra: dict | None = None):
+                  meta_extra: dict | None = None, odometry: str = "vehicle", camera: str | None = None):
     """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome."""
     from companion.app import Companion
     from drivers.mavlink.driver import MavlinkDriver
@@ -57,7 +57,8 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
     meta = {"command": sys.argv, "profile": profile.name, "mission": mission.name, "laps": mission.laps,
             "connection": connection, "speedup": speedup, "started": _dt.datetime.now().isoformat(timespec="seconds"),
             "profile_data": _profile_data(profile), "route_ned_m": [list(p) for p in mission.route()[0]],
-            "route_periodic": mission.route()[1], "yaw_mode": mission.yaw_mode.value}
+            "route_periodic": mission.route()[1], "yaw_mode": mission.yaw_mode.value, "odometry": odometry,
+            "camera": camera}
     meta.update(meta_extra or {})
     flight_log = FlightLog(log_dir, meta)
 
@@ -65,8 +66,9 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
         clock = RealClock(speedup)
         hover = profile.control.thrust.hover_thrust_norm if profile.control.thrust else None
         driver = MavlinkDriver(connection, clock, hover_thrust_norm=hover, tlog_path=flight_log.tlog_path)
+        source = frame_source(camera) if camera else None
         try:
-            return await Companion(profile, driver, clock, mission, flight_log, on_stop).run()
+            return await Companion(profile, driver, clock, mission, flight_log, on_stop, odometry, source).run()
         finally:
             driver.close()
 
@@ -77,17 +79,28 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
     return outcome
 
 
+def frame_source(camera: str):
+    """A frame source from ``tcp:HOST:PORT`` (the SITL camera stream)."""
+    from companion.flow.frames import TcpFrameSource
+    from drivers.mavlink.link import parse_connection
+
+    endpoint = parse_connection(camera)
+    if endpoint.kind != "tcp":
+        raise ValueError(f"--camera {camera!r}: use tcp:HOST:PORT (the SITL's camera stream)")
+    return TcpFrameSource(endpoint.host, endpoint.port)
+
+
 def _profile_data(profile) -> dict:
     from companion.config.schema import to_mapping
     return to_mapping(profile)
 
 
 def run_sitl(profile, scenario, connections: list[str], speedup: float, truth_path: Path | None,
-             duration_s: float | None = None) -> float:
+             duration_s: float | None = None, camera: str | None = None) -> float:
     """Run the simulator until SIGINT/SIGTERM (or ``duration_s`` of simulated time); returns the achieved speedup."""
     from sitl.server import Sitl
 
-    sitl = Sitl(profile, scenario, connections, speedup, truth_path)
+    sitl = Sitl(profile, scenario, connections, speedup, truth_path, camera_connection=camera)
 
     async def main():
         task = asyncio.get_running_loop().create_task(sitl.run(duration_s))
@@ -106,17 +119,20 @@ def run_sitl(profile, scenario, connections: list[str], speedup: float, truth_pa
         Path(truth_path).with_name("sitl_stats.json").write_text(json.dumps(
             {"simulated_s": sitl.t_s, "wall_s": wall, "requested_speedup": speedup,
              "achieved_speedup": sitl.achieved_speedup, "setpoints_received": sitl.setpoints_received,
-             "rejected_setpoints": sitl.autopilot.rejected_setpoints}, indent=2))
+             "rejected_setpoints": sitl.autopilot.rejected_setpoints, "frames_sent": sitl.frames_sent,
+             "frames_dropped": sitl.frames_dropped}, indent=2))
     return sitl.achieved_speedup
 
 
 def start_sitl_process(profile_name: str, scenario: str, connection: str, speedup: float, truth_path: Path,
-                       stderr_path: Path, autopilot: str | None = None) -> subprocess.Popen:
+                       stderr_path: Path, autopilot: str | None = None, camera: str | None = None) -> subprocess.Popen:
     """The SITL as its own process (``python -m companion.cli sitl``), as a user would start it."""
     cmd = [sys.executable, "-m", "companion.cli", "sitl", "--profile", profile_name, "--scenario", scenario,
            "--connect", connection, "--speedup", f"{speedup:g}", "--truth", str(truth_path)]
     if autopilot:
         cmd += ["--autopilot", autopilot]
+    if camera:
+        cmd += ["--camera", camera]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(stderr_path, "w"), env=env)
 
@@ -132,18 +148,21 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
 
 
 def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, log_dir: Path | None,
-         laps: int | None, autopilot: str | None = None):
+         laps: int | None, autopilot: str | None = None, odometry: str = "vehicle"):
     """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report."""
     profile, mission = load_flight_inputs(profile_name, mission_name, laps)
     log_dir = log_dir or default_log_dir(mission.name or Path(mission_name).stem)
     log_dir.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
+    camera_port = free_udp_port() if odometry == "flow" else None
     proc = start_sitl_process(profile_name, scenario, f"udpout:127.0.0.1:{port}", speedup, log_dir / "truth.csv",
-                              log_dir / "sitl.log", autopilot)
+                              log_dir / "sitl.log", autopilot,
+                              f"tcpin:127.0.0.1:{camera_port}" if camera_port else None)
     wall0 = time.monotonic()
     try:
         outcome = run_companion(profile, mission, f"udpin:127.0.0.1:{port}", log_dir, speedup,
-                                meta_extra={"scenario": scenario, "simulated": True, "sitl_autopilot": autopilot})
+                                meta_extra={"scenario": scenario, "simulated": True, "sitl_autopilot": autopilot},
+                                odometry=odometry, camera=f"tcp:127.0.0.1:{camera_port}" if camera_port else None)
     finally:
         stop_process(proc)
     return outcome, log_dir, time.monotonic() - wall0

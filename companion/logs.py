@@ -3,6 +3,7 @@
     LOGDIR/
       meta.json     what flew: profile, mission, connection, versions, start time, the command line
       flight.csv    one row per control cycle: phase, estimate, setpoint, command (columns below)
+      flow.csv      flights on the camera: one row per optical-flow sample (FLOW_COLUMNS)
       events.log    the flight's log lines (mode changes, planner events, warnings)
       flight.tlog   every MAVLink packet in and out (MAVProxy / QGroundControl / pymavlink read it)
       truth.csv     simulated flights only: the SITL's ground truth (sitl/server.py TRUTH_COLUMNS)
@@ -27,7 +28,11 @@ FLIGHT_COLUMNS = ["t_s", "vehicle_t_s", "phase", "drone_mode", "north_m", "east_
                   "vd_m_s", "roll_rad", "pitch_rad", "yaw_rad", "position_std_m", "control_mode", "fsm_state",
                   "ref_north_m", "ref_east_m", "ref_down_m", "ff_vn_m_s", "ff_ve_m_s", "ff_vd_m_s", "yaw_ref_rad",
                   "planned_speed_m_s", "target_waypoint", "cmd_roll_rad", "cmd_pitch_rad", "cmd_yaw_rate_rad_s",
-                  "cmd_vd_m_s", "cmd_thrust_norm"]
+                  "cmd_vd_m_s", "cmd_thrust_norm", "speed_limit_m_s", "flow_quality_norm"]
+
+
+FLOW_COLUMNS = ["t_s", "vehicle_t_s", "forward_m_s", "right_m_s", "std_m_s", "quality_norm", "inliers", "features",
+                "frame_vehicle_t_s", "roll0_rad", "pitch0_rad", "p_rad_s", "q_rad_s", "r_rad_s", "height0_m", "height1_m"]
 
 
 def _f(value: float | None, digits: int = 4) -> str:
@@ -46,6 +51,7 @@ class FlightLog:
         self._handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
         logging.getLogger("companion").addHandler(self._handler)
         self.rows = 0
+        self._flow = None
 
     @property
     def tlog_path(self) -> Path:
@@ -56,7 +62,8 @@ class FlightLog:
         return self.directory / "truth.csv"
 
     def row(self, t_s: float, vehicle_t_s: float | None, phase: str, drone_mode: str, est: StateEstimate,
-            sp: Setpoint | None, cmd: AttitudeTarget | None) -> None:
+            sp: Setpoint | None, cmd: AttitudeTarget | None, speed_limit_m_s: float | None = None,
+            flow_quality_norm: float | None = None) -> None:
         r = [_f(t_s, 3), _f(vehicle_t_s, 3), phase, drone_mode, *(_f(v) for v in est.position_ned_m),
              *(_f(v) for v in est.velocity_ned_m_s), _f(est.roll_rad, 5), _f(est.pitch_rad, 5), _f(est.yaw_rad, 5),
              _f(est.position_std_m)]
@@ -71,11 +78,26 @@ class FlightLog:
                   _f(cmd.thrust_norm)]
         else:
             r += [""] * 5
+        r += [_f(speed_limit_m_s, 3), _f(flow_quality_norm, 3)]
         self._csv.writerow(r)
         self.rows += 1
 
+    def flow_row(self, vehicle_t_s: float, sample, frame_vehicle_t_s: float | None = None, motion=None) -> None:
+        """One optical-flow sample (flow.csv, written only when flying on the camera)."""
+        if self._flow is None:
+            self._flow_file = open(self.directory / "flow.csv", "w", newline="", buffering=64 * 1024)
+            self._flow = csv.writer(self._flow_file)
+            self._flow.writerow(FLOW_COLUMNS)
+        self._flow.writerow([_f(sample.stamp_s, 3), _f(vehicle_t_s, 4), _f(sample.forward_m_s), _f(sample.right_m_s),
+                             _f(sample.std_m_s), _f(sample.quality_norm, 3), sample.inliers, sample.features,
+                             _f(frame_vehicle_t_s, 4)]
+                            + ([_f(motion.roll_rad, 5), _f(motion.pitch_rad, 5), *(_f(r, 5) for r in motion.rates_rad_s),
+                                _f(motion.height0_m), _f(motion.height1_m)] if motion is not None else [""] * 7))
+
     def close(self) -> None:
         self._file.close()
+        if self._flow is not None:
+            self._flow_file.close()
         logging.getLogger("companion").removeHandler(self._handler)
         self._handler.close()
 

@@ -24,10 +24,10 @@ control:
   yaw_rate_max_deg_s: 50
   position_xy: {kp: 0.8, ki: 0.0, kd: 0.2}
   position_z: {kp: 1.0, ki: 0.0, kd: 0.1}
-  velocity_xy: {kp: 0.12, ki: 0.04, kd: 0.01}
+  velocity_xy: {kp: 0.12, ki: 0.04, kd: 0.0}
   yaw: {kp: 1.0, ki: 0.0, kd: 0.1}
   friction_linearisation: null
-  output_tilt_filter_tr_s: null
+  output_tilt_filter_tr_s: 0.25     # smooths the tilt commands: optical-flow odometry is noisier than navdata
   thrust:
     hover_thrust_norm: 0.5
     kp_per_m_s: 0.15

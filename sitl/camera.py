@@ -100,33 +100,38 @@ class GroundCamera:
         u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
         pixels = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
         normalized = cv2.undistortPoints(pixels, camera_matrix(camera), np.asarray(camera.distortion, dtype=np.float64))
-        n = normalized.reshape(-1, 2)
-        self._rays_camera = np.hstack([n, np.ones((len(n), 1))])     # (h*w, 3), z = 1
+        n = normalized.reshape(h, w, 2).astype(np.float32)
+        self._x, self._y = n[..., 0].copy(), n[..., 1].copy()   # undistorted normalised ray of every pixel
         self._camera_to_body = camera_to_body(camera.mount_yaw_rad)
         self._levels = _mip_levels(texture, seed)
 
     def render(self, position_ned_m, roll_rad: float, pitch_rad: float, yaw_rad: float, gain: float = 1.0) -> np.ndarray:
         """The grey image (uint8, height x width) seen from this pose; above the horizon is white sky."""
         cam = self.camera
-        rot = rotation_body_to_ned(roll_rad, pitch_rad, yaw_rad) @ self._camera_to_body
-        rays = self._rays_camera @ rot.T
+        rot = (rotation_body_to_ned(roll_rad, pitch_rad, yaw_rad) @ self._camera_to_body).astype(np.float32)
         height = -float(position_ned_m[2])
-        down = rays[:, 2]
+        x, y = self._x, self._y
+        # ray r = rot @ (x, y, 1); it meets the ground at distance h / r_down: a homography of (x, y)
+        down = rot[2, 0] * x + rot[2, 1] * y + rot[2, 2]
         ground = down > 0.05
-        distance = np.where(ground, height / np.where(ground, down, 1.0), 0.0)
-        north = position_ned_m[0] + distance * rays[:, 0]
-        east = position_ned_m[1] + distance * rays[:, 1]
+        scale = np.float32(height) / np.where(ground, down, np.float32(1.0))
+        north = np.float32(position_ned_m[0]) + scale * (rot[0, 0] * x + rot[0, 1] * y + rot[0, 2])
+        east = np.float32(position_ned_m[1]) + scale * (rot[1, 0] * x + rot[1, 1] * y + rot[1, 2])
         # mip level: texture resolution close to the ground sampling distance at the image centre
         gsd = max(height, 1e-3) / cam.fx_px
         level = int(np.clip(math.floor(math.log2(max(gsd / TEXTURE_RESOLUTION_M, 1.0))), 0, len(self._levels) - 1))
         tex = self._levels[level]
         res = TEXTURE_RESOLUTION_M * (2 ** level)
         size = tex.shape[0]
-        map_x = np.mod(east / res, size).astype(np.float32).reshape(cam.height_px, cam.width_px)
-        map_y = np.mod(-north / res, size).astype(np.float32).reshape(cam.height_px, cam.width_px)
+        # Shift by whole tiles near the camera (cv2.remap wraps the rest; its fixed-point maps need small values).
+        off_x = np.float32(size * math.floor(position_ned_m[1] / res / size))
+        off_y = np.float32(size * math.floor(-position_ned_m[0] / res / size))
+        map_x = east * np.float32(1.0 / res) - off_x
+        map_y = north * np.float32(-1.0 / res) - off_y
         image = cv2.remap(tex, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).astype(np.float32)
-        image = image * gain
+        if gain != 1.0:
+            image *= np.float32(gain)
         if self.noise_std > 0.0:
-            image += self.noise_std * self.rng.standard_normal(image.shape).astype(np.float32)
-        image[~ground.reshape(image.shape)] = 255.0
+            image += np.float32(self.noise_std) * self.rng.standard_normal(image.shape, dtype=np.float32)
+        image[~ground] = 255.0
         return np.clip(image, 0, 255).astype(np.uint8)

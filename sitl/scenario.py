@@ -8,6 +8,7 @@ behaviour) comes from the profile's ``sim`` section. Keys are documented in docs
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,6 +59,23 @@ class ImuSettings:
     baro_noise_m: float = spec(0.1, unit="m", minimum=0.0, maximum=10.0, doc="barometric altitude noise (HIGHRES_IMU)")
 
 
+class FloorTexture(enum.Enum):
+    GRASS = "grass"
+    GRAVEL = "gravel"
+    TILES = "tiles"
+    UNIFORM = "uniform"   # textureless: optical flow has nothing to track
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CameraSimSettings:
+    """The rendered down-facing camera (its intrinsics and rate are the profile's ``camera`` section)."""
+
+    floor: FloorTexture = spec(FloorTexture.GRAVEL, doc="procedural floor texture: grass, gravel, tiles, uniform")
+    floor_seed: int = spec(0, minimum=0, maximum=2**31 - 1, doc="seed of the floor texture")
+    noise_grey: float = spec(2.0, unit="grey", minimum=0.0, maximum=100.0, doc="sensor noise, grey levels (0-255)")
+    gain: float = spec(1.0, unit="1", minimum=0.01, maximum=10.0, doc="exposure gain (below 1 darker)")
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Scenario:
     scenario_version: int = spec(minimum=1, maximum=SCENARIO_VERSION, doc="format version")
@@ -71,6 +89,7 @@ class Scenario:
     imu: ImuSettings = spec(ImuSettings(), doc="attitude and inertial sensors")
     rangefinder: RangefinderSettings = spec(RangefinderSettings(), doc="downward rangefinder")
     odometry: OdometrySettings = spec(OdometrySettings(), doc="body-velocity sensor")
+    camera: CameraSimSettings = spec(CameraSimSettings(), doc="the rendered down-facing camera")
     payload_kg: float = spec(0.0, unit="kg", minimum=0.0, maximum=50.0,
                              doc="extra mass carried: the true hover thrust rises above the profile's")
     battery_initial_pct: float = spec(100.0, unit="%", minimum=1.0, maximum=100.0, doc="charge at start")

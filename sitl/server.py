@@ -25,9 +25,11 @@ import numpy as np
 from companion.clock import RealClock
 from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, FlightMode, custom_from_set_mode_params,
                                          euler_to_quaternion, mavlink, mode_from_custom, mode_to_custom)
-from drivers.mavlink.link import MavlinkLink
+from companion.flow.frames import encode_frame
+from drivers.mavlink.link import MavlinkLink, parse_connection
 from profiles.schema import AutopilotKind, Profile
 from sitl.autopilot import Refused, SimAutopilot
+from sitl.camera import GroundCamera
 from sitl.dynamics import VehicleParams, VehicleState, rotation_body_to_ned, step
 from sitl.scenario import Scenario
 
@@ -46,9 +48,20 @@ def ou_step(value: np.ndarray, rng: np.random.Generator, dt_s: float, std: float
     return value * a + std * math.sqrt(1.0 - a * a) * rng.standard_normal(value.shape)
 
 
+def euler_rates_to_body(before: VehicleState, after: VehicleState, dt_s: float) -> np.ndarray:
+    """Body rates (p, q, r) from the change of the ZYX Euler angles over ``dt_s``."""
+    roll, pitch = after.roll_rad, after.pitch_rad
+    droll = (after.roll_rad - before.roll_rad) / dt_s
+    dpitch = (after.pitch_rad - before.pitch_rad) / dt_s
+    dyaw = math.remainder(after.yaw_rad - before.yaw_rad, 2 * math.pi) / dt_s
+    return np.array([droll - dyaw * math.sin(pitch),
+                     dpitch * math.cos(roll) + dyaw * math.cos(pitch) * math.sin(roll),
+                     -dpitch * math.sin(roll) + dyaw * math.cos(pitch) * math.cos(roll)])
+
+
 class Sitl:
     def __init__(self, profile: Profile, scenario: Scenario, connections: list[str], speedup: float = 1.0,
-                 truth_path: Path | None = None, system_id: int = 1):
+                 truth_path: Path | None = None, system_id: int = 1, camera_connection: str | None = None):
         self.profile, self.scenario, self.sim = profile, scenario, profile.sim
         self.params = VehicleParams.from_sim(profile.sim, scenario.payload_kg)
         self.autopilot = SimAutopilot(profile.sim)
@@ -65,6 +78,7 @@ class Sitl:
         self.wind = np.array(scenario.wind.mean_ned_m_s, dtype=float)
         self.energy_used_wh = (1.0 - scenario.battery_initial_pct / 100.0) * self.sim.battery_capacity_wh
         self.t_s = 0.0
+        self.body_rates = np.zeros(3)  # true body rates p, q, r at the end of the tick (the gyro's truth)
         self.links: list[MavlinkLink] = []
         sensors = scenario
         self.intervals_s = {  # message id -> period (s); <= 0 disables
@@ -80,6 +94,12 @@ class Sitl:
         self.params_table = self._parameters()
         self.achieved_speedup = 0.0
         self.setpoints_received = 0
+        self.camera_connection = camera_connection
+        self.camera: GroundCamera | None = None
+        self._camera_clients: list[asyncio.StreamWriter] = []
+        self._camera_server = None
+        self._next_frame_s = 0.0
+        self.frames_sent = self.frames_dropped = 0
 
     # ---- parameters the autopilot exposes (read-only) -----------------------------------------
     def _parameters(self) -> dict[str, float]:
@@ -97,6 +117,8 @@ class Sitl:
             link = MavlinkLink(connection, self.system_id, AUTOPILOT_COMPONENT_ID)
             await link.open()
             self.links.append(link)
+        if self.camera_connection:
+            await self._open_camera()
         truth_file = open(self.truth_path, "w", newline="") if self.truth_path else None
         writer = csv.writer(truth_file) if truth_file else None
         if writer:
@@ -123,6 +145,9 @@ class Sitl:
                     if writer:
                         self._write_truth(writer)
                     self._publish()
+                    if self.camera is not None and self.t_s + 1e-9 >= self._next_frame_s:
+                        self._next_frame_s += 1.0 / self.profile.camera.rate_hz
+                        self._send_frame()
                     elapsed = self.clock.now_s() - wall0
                     self.achieved_speedup = self.clock.speedup * self.t_s / elapsed if elapsed > 0 else 0.0
                 raise _Done
@@ -133,6 +158,10 @@ class Sitl:
                 truth_file.close()
             for link in self.links:
                 link.close()
+            if self._camera_server is not None:
+                self._camera_server.close()
+            for client in self._camera_clients:
+                client.close()
 
     async def _receive(self, link: MavlinkLink) -> None:
         while True:
@@ -141,6 +170,40 @@ class Sitl:
                 self.handle(msg, link)
             except Exception:  # a bad message must never stop the vehicle
                 log.exception("error handling %s", msg.get_type())
+
+    # ---- the down-facing camera -----------------------------------------------------------------
+    async def _open_camera(self) -> None:
+        endpoint = parse_connection(self.camera_connection)
+        if endpoint.kind != "tcpin":
+            raise ValueError(f"--camera {self.camera_connection!r}: the camera stream is served over TCP (tcpin:HOST:PORT)")
+        cam = self.scenario.camera
+        self.camera = GroundCamera(self.profile.camera, cam.floor.value, cam.floor_seed, cam.noise_grey,
+                                   np.random.default_rng(self.scenario.seed + 1))
+
+        async def client(reader, writer):
+            self._camera_clients.append(writer)
+            try:
+                await reader.read()  # until the client goes away
+            finally:
+                self._camera_clients.remove(writer)
+                writer.close()
+
+        self._camera_server = await asyncio.start_server(client, endpoint.host, endpoint.port)
+        log.info("camera %dx%d at %g Hz on %s (floor %s)", self.profile.camera.width_px, self.profile.camera.height_px,
+                 self.profile.camera.rate_hz, self.camera_connection, cam.floor.value)
+
+    def _send_frame(self) -> None:
+        if not self._camera_clients:
+            return
+        t = self.truth
+        image = self.camera.render(t.position_ned_m, t.roll_rad, t.pitch_rad, t.yaw_rad, self.scenario.camera.gain)
+        packet = encode_frame(self.frames_sent, self.t_s, image)
+        for writer in self._camera_clients:
+            if writer.transport.get_write_buffer_size() > 4 * len(packet):  # a slow reader: drop, never queue
+                self.frames_dropped += 1
+                continue
+            writer.write(packet)
+        self.frames_sent += 1
 
     # ---- physics and sensors --------------------------------------------------------------------
     def _tick(self, tick_s: float, substeps: int) -> None:
@@ -151,7 +214,9 @@ class Sitl:
         self.wind = np.array(w.mean_ned_m_s, dtype=float) + np.array([self.gust[0], self.gust[1], 0.0])
         command = ap.command(self.truth, self.t_s)
         for _ in range(substeps):
+            before = self.truth
             self.truth = step(self.truth, command, self.params, dt, self.wind)
+        self.body_rates = euler_rates_to_body(before, self.truth, dt)  # over the last substep: ~instantaneous
         if ap.armed:
             ratio = max(self.truth.thrust_norm, 0.0) / self.sim.hover_thrust_norm
             self.energy_used_wh += self.sim.hover_power_w * ratio ** 1.5 * tick_s / 3600.0
@@ -208,7 +273,7 @@ class Sitl:
         roll = t.roll_rad + noise_att * rng.standard_normal()
         pitch = t.pitch_rad + noise_att * rng.standard_normal()
         yaw = math.remainder(t.yaw_rad + noise_att * rng.standard_normal(), 2 * math.pi)
-        gyro = np.array([0.0, 0.0, t.yaw_rate_rad_s]) + sc.imu.gyro_noise_rad_s * rng.standard_normal(3)
+        gyro = self.body_rates + sc.imu.gyro_noise_rad_s * rng.standard_normal(3)
         if self._due(m.MAVLINK_MSG_ID_ATTITUDE):
             self.broadcast(m.MAVLink_attitude_message(boot_ms, roll, pitch, yaw, *gyro))
         if self._due(m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):

@@ -36,7 +36,7 @@ from drivers.mavlink.link import MavlinkLink, TlogWriter
 
 log = logging.getLogger("companion.driver.mavlink")
 
-STREAM_RATES_HZ = {mavlink.MAVLINK_MSG_ID_ATTITUDE: 50, mavlink.MAVLINK_MSG_ID_ODOMETRY: 30,
+STREAM_RATES_HZ = {mavlink.MAVLINK_MSG_ID_ATTITUDE: 100, mavlink.MAVLINK_MSG_ID_ODOMETRY: 30,
                    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 20, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 20,
                    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2, mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2}
 BARO_STD_M = 0.3

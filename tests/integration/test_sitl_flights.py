@@ -93,6 +93,21 @@ def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):
     assert summary["truth"]["d_max_m"] < 1.0, out
 
 
+def test_flight_on_camera_optical_flow_only(tmp_path):
+    # The SITL renders the down-facing camera and streams it over TCP; the companion ignores the vehicle's
+    # ODOMETRY and fuses its own optical flow. Issue 4's target: drift <= 3 % of the distance travelled.
+    proc = cli("demo", "--odometry", "flow", "--laps", "1", "--speedup", SPEEDUP, "--log-dir", str(tmp_path))
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["drift_pct"] <= 3.0, out
+    assert summary["truth"]["d_max_m"] <= PAPER_TABLE1["square"]["d_max_m"], out
+    with open(tmp_path / "flow.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) > 500 and all(int(r["inliers"]) >= 0 for r in rows)
+    assert "frames in" in (tmp_path / "events.log").read_text()
+
+
 def start_sitl(tmp_path: Path, port: int, *extra: str) -> subprocess.Popen:
     return cli("sitl", "--connect", f"udpout:127.0.0.1:{port}", "--speedup", SPEEDUP,
                "--truth", str(tmp_path / "truth.csv"), *extra)

@@ -1,0 +1,152 @@
+"""The flow node: frames in, FlowSamples out, with the OpenCV work in a worker thread.
+
+The reader keeps only the newest frame waiting (a one-slot mailbox): when the worker is still busy
+with the previous one, the older waiting frame is dropped and counted, never queued without bound,
+so the control loop never waits on the camera. Frame stamps are the vehicle's clock; they are
+mapped to the companion's clock with the offset measured on the attitude telemetry.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import bisect
+import dataclasses
+import logging
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from companion.flow.velocity import FlowEstimator, FrameMotion
+from companion.messages import AttitudeSample, FlowSample
+
+log = logging.getLogger("companion.flow")
+
+HISTORY_S = 2.0
+ATTITUDE_WAIT_POLL_S = 0.002
+ATTITUDE_WAIT_POLLS = 25          # wall time: at most 50 ms
+
+
+class AttitudeHistory:
+    """Recent attitude samples on the vehicle's clock: the attitude at a frame's capture time (interpolated)
+    and the mean gyro rates over a frame interval (trapezoidal, interpolated at the ends). Frames carry the
+    vehicle's capture time, so both sit on one time base and network latency does not enter."""
+
+    def __init__(self):
+        self._t: deque[float] = deque()
+        self._samples: deque[AttitudeSample] = deque()
+
+    def add(self, sample: AttitudeSample) -> None:
+        t = sample.vehicle_time_s if sample.vehicle_time_s is not None else sample.stamp_s
+        if self._t and t <= self._t[-1]:
+            return  # duplicate or reordered
+        self._t.append(t)
+        self._samples.append(sample)
+        while self._t and t - self._t[0] > HISTORY_S:
+            self._t.popleft()
+            self._samples.popleft()
+
+    @property
+    def latest_time_s(self) -> float | None:
+        """Vehicle time of the newest sample."""
+        return self._t[-1] if self._t else None
+
+    @property
+    def latest(self) -> AttitudeSample | None:
+        return self._samples[-1] if self._samples else None
+
+    def _values(self, t: float, fields) -> np.ndarray | None:
+        if not self._t:
+            return None
+        times = self._t
+        i = bisect.bisect_left(times, t)
+        if i <= 0 or i >= len(times):
+            s = self._samples[0 if i <= 0 else -1]
+            return np.array([getattr(s, f) for f in fields])
+        a, b = self._samples[i - 1], self._samples[i]
+        w = (t - times[i - 1]) / (times[i] - times[i - 1])
+        return np.array([(1 - w) * getattr(a, f) + w * getattr(b, f) for f in fields])
+
+    def attitude_at(self, vehicle_time_s: float) -> tuple[float, float] | None:
+        """(roll, pitch) at a vehicle time, interpolated."""
+        v = self._values(vehicle_time_s, ("roll_rad", "pitch_rad"))
+        return None if v is None else (float(v[0]), float(v[1]))
+
+    def mean_rates(self, t0_s: float, t1_s: float) -> tuple[float, float, float]:
+        """Mean body rates over [t0, t1] (vehicle time)."""
+        fields = ("roll_rate_rad_s", "pitch_rate_rad_s", "yaw_rate_rad_s")
+        if not self._t or t1_s <= t0_s:
+            return (0.0, 0.0, 0.0)
+        knots = [t0_s] + [t for t in self._t if t0_s < t < t1_s] + [t1_s]
+        values = [self._values(t, fields) for t in knots]
+        area = sum(0.5 * (values[k] + values[k + 1]) * (knots[k + 1] - knots[k]) for k in range(len(knots) - 1))
+        mean = area / (t1_s - t0_s)
+        return (float(mean[0]), float(mean[1]), float(mean[2]))
+
+    def vehicle_offset_s(self) -> float | None:
+        """companion clock - vehicle clock, from the latest attitude sample."""
+        s = self.latest
+        return None if s is None or s.vehicle_time_s is None else s.stamp_s - s.vehicle_time_s
+
+
+class FlowNode:
+    def __init__(self, profile, source, history: AttitudeHistory, height_m, on_sample):
+        """``height_m()`` gives the current height above the ground; ``on_sample(FlowSample)`` consumes results."""
+        self.estimator = FlowEstimator(profile.camera, profile.flow)
+        self.source, self.history, self.height_m, self.on_sample = source, history, height_m, on_sample
+        self.frames_in = self.frames_dropped = self.frames_processed = 0
+        self.last_sample: FlowSample | None = None
+        self.last_motion: FrameMotion | None = None
+        self.last_frame_time_s: float | None = None
+        self._mailbox: asyncio.Queue = asyncio.Queue(maxsize=1)
+        self._previous: tuple[float, float, float, float] | None = None  # stamp, roll, pitch, height
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flow")
+
+    async def run(self) -> None:
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._read())
+                tg.create_task(self._process())
+        finally:
+            self._worker.shutdown(wait=False, cancel_futures=True)
+
+    async def _read(self) -> None:
+        async for frame in self.source.frames():
+            self.frames_in += 1
+            if self._mailbox.full():
+                self._mailbox.get_nowait()
+                self.frames_dropped += 1
+            self._mailbox.put_nowait(frame)
+
+    async def _process(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            frame = await self._mailbox.get()
+            # Frames and attitude arrive on different links: wait (briefly) until the attitude covers the
+            # frame's capture time, so derotation never extrapolates.
+            for _ in range(ATTITUDE_WAIT_POLLS):
+                latest = self.history.latest_time_s
+                if latest is not None and latest >= frame.vehicle_time_s - 1e-6:
+                    break
+                await asyncio.sleep(ATTITUDE_WAIT_POLL_S)
+            offset = self.history.vehicle_offset_s()
+            attitude = self.history.attitude_at(frame.vehicle_time_s)
+            height = self.height_m()
+            if offset is None or attitude is None or height is None:
+                continue  # no attitude yet: the frame cannot be placed in time
+            t = frame.vehicle_time_s
+            if self._previous is None:
+                motion = FrameMotion(attitude[0], attitude[1], (0.0, 0.0, 0.0), height, height)
+            else:
+                t0, roll0, pitch0, h0 = self._previous
+                motion = FrameMotion(roll0, pitch0, self.history.mean_rates(t0, t), h0, height)
+            self._previous = (t, attitude[0], attitude[1], height)
+            self.last_motion, self.last_frame_time_s = motion, t
+            # Intervals on the vehicle's clock (capture times); only the result moves to the companion's clock
+            # (its offset jitters with the link's latency, which must not enter the frame interval).
+            sample = await loop.run_in_executor(self._worker, self.estimator.process, frame.image, t, motion)
+            self.frames_processed += 1
+            if sample is not None:
+                sample = dataclasses.replace(sample, stamp_s=sample.stamp_s + offset)
+                self.last_sample = sample
+                self.on_sample(sample)
