@@ -1,6 +1,6 @@
 """The paper's Table 1 experiment in the SITL: square, hexagon and octagon, 3 laps, ardrone2 profile, wind.
 
-    python benchmarks/table1.py [--speedup 5] [--laps 3] [--missions square hexagon octagon]
+    python benchmarks/table1.py [--speedup 5] [--laps 3] [--missions square hexagon octagon] [--odometry flow]
 
 Each polygon is flown by ``companion demo`` machinery: the SITL as its own process (profile
 ``ardrone2``: the AR.Drone 2.0's envelope, climb-rate commands with ArduPilot GUIDED_NOGPS
@@ -8,6 +8,8 @@ semantics; scenario ``wind-moderate``: ~2 m/s mean wind with gusts, seeded), the
 MAVLink on UDP loopback. For each flight: the Table 1 columns against the estimate (as the paper)
 and against ground truth, the final estimate drift, the flown time against the time-optimal speed
 profile on the same path and limits, and the SITL's real-time factor with the companion in the loop.
+With ``--odometry flow`` the companion ignores the vehicle's odometry and flies on the optical flow of
+the SITL's rendered down-facing camera (benchmarks/out/table1-flow.json).
 Writes benchmarks/out/table1.json; docs/results.md summarises it.
 """
 
@@ -34,17 +36,21 @@ def main() -> int:
     parser.add_argument("--profile", default="ardrone2")
     parser.add_argument("--scenario", default="wind-moderate")
     parser.add_argument("--missions", nargs="+", default=["square", "hexagon", "octagon"])
+    parser.add_argument("--odometry", choices=["vehicle", "flow"], default="vehicle",
+                        help="fly on the vehicle's odometry (default) or on the rendered camera's optical flow")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     results = {}
     for mission in args.missions:
-        log_dir = OUT_DIR / "table1" / mission
+        name = "table1" if args.odometry == "vehicle" else "table1-flow"
+        log_dir = OUT_DIR / name / mission
         if log_dir.exists():
             for f in log_dir.iterdir():
                 f.unlink()
         print(f"flying {mission} ({args.laps} laps, {args.profile}, {args.scenario}, speedup {args.speedup:g}) ...",
               flush=True)
-        outcome, log_dir, wall_s = demo(args.profile, mission, args.scenario, args.speedup, log_dir, args.laps)
+        outcome, log_dir, wall_s = demo(args.profile, mission, args.scenario, args.speedup, log_dir, args.laps,
+                                        odometry=args.odometry)
         report, arrays = analyse(log_dir)
         write_summary(report, log_dir)
         plot_report(report, arrays, log_dir)
@@ -54,8 +60,8 @@ def main() -> int:
               f"wall {wall_s:.1f} s\n", flush=True)
         results[mission] = {"completed": outcome.completed, "report": asdict(report), "paper": PAPER_TABLE1[mission],
                             "sitl": stats, "wall_s": wall_s, "log_dir": str(log_dir)}
-    path = write_result("table1", {"profile": args.profile, "scenario": args.scenario, "laps": args.laps,
-                                   "speedup": args.speedup, "results": results})
+    path = write_result(name, {"profile": args.profile, "scenario": args.scenario, "laps": args.laps,
+                               "speedup": args.speedup, "odometry": args.odometry, "results": results})
     print(f"\n{'':9}{'d_mean est/true/paper':>24}{'d_max est/true/paper':>24}{'v_mean est/true/paper':>24}"
           f"{'v_max true':>11}{'t[s]':>7}{'t/t_min':>8}")
     for mission, r in results.items():

@@ -205,16 +205,31 @@ class Companion:
 
     def envelope_limit_m_s(self) -> float | None:
         """The odometry envelope: the fastest speed the camera flow can measure at this height and frame rate,
-        lowered when the flow's quality falls. None when flying on the vehicle's odometry."""
+        scaled by the flow's quality; ``flow.low_quality_speed_m_s`` while the flow is poor; 0 (hold) with no
+        flow at all. None when flying on the vehicle's odometry."""
         if self.flow_node is None:
             return None
         height = self._height_m()
         last = self.flow_node.last_sample
-        if height is None or last is None or self.clock.now_s() - last.stamp_s > FLOW_LOST_S:
+        flow = self.profile.flow
+        if height is None or last is None or self.clock.now_s() - last.stamp_s > flow.lost_timeout_s:
             return 0.0  # no measurable flow: hold (the estimate is dead reckoning)
-        cam, flow = self.profile.camera, self.profile.flow
-        limit = ENVELOPE_MARGIN * pixel_speed_limit_m_s(flow.max_flow_px, min(cam.fx_px, cam.fy_px), height, cam.rate_hz)
-        return limit * max(min(last.quality_norm, 1.0), MIN_QUALITY_FACTOR)
+        cam = self.profile.camera
+        limit = flow.envelope_margin_norm * pixel_speed_limit_m_s(flow.max_flow_px, min(cam.fx_px, cam.fy_px), height,
+                                                                  cam.rate_hz)
+        quality = self.flow_node.quality_norm  # smoothed over ~0.2 s: one poor frame does not brake the vehicle
+        if quality < flow.low_quality_norm:
+            return min(limit, flow.low_quality_speed_m_s)
+        return max(limit * quality, min(limit, flow.low_quality_speed_m_s))
+
+    def flow_ok(self) -> bool:
+        """False once no good flow sample came for ``flow.lost_land_after_s`` (the mission then ends)."""
+        if self.flow_node is None:
+            return True
+        if self.flow_node.last_good_s is None:
+            return self.trajectory_started_s is None or \
+                self.clock.now_s() - self.trajectory_started_s < self.profile.flow.lost_land_after_s
+        return self.clock.now_s() - self.flow_node.last_good_s < self.profile.flow.lost_land_after_s
 
     def _settled_at(self, point, clearance_m: float) -> bool:
         est = self.estimate()
@@ -338,7 +353,7 @@ class Companion:
         flying = asyncio.get_running_loop().create_task(self._report_progress())
         try:
             ok = await self._until(lambda: (self.planner_state.memory.finished or driver.mode is not DroneMode.MOVING
-                                            or not self.telemetry_ok()), None, "the end of the route")
+                                            or not self.telemetry_ok() or not self.flow_ok()), None, "the end of the route")
         finally:
             flying.cancel()
         self.trajectory_ended_s = self.clock.now_s()
@@ -346,6 +361,8 @@ class Companion:
             return await self._stopped()
         if not self.telemetry_ok():
             raise DriverError(f"telemetry lost for more than {TELEMETRY_TIMEOUT_S:g} s (link ok: {driver.link_ok})")
+        if not self.flow_ok():
+            raise DriverError(f"no good optical flow for {self.profile.flow.lost_land_after_s:g} s")
         if driver.mode is not DroneMode.MOVING:
             raise DriverError(f"the vehicle left offboard control (now {driver.mode.value})")
         log.info("route finished in %.1f s", self._trajectory_time())

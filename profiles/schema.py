@@ -266,6 +266,16 @@ class FlowSettings:
                                       doc="a track is kept if tracking it back lands this close to its start")
     max_flow_px: float = spec(25.0, unit="px", minimum=1.0, maximum=500.0,
                               doc="largest displacement per frame the tracker follows reliably (the envelope uses it)")
+    envelope_margin_norm: float = spec(0.8, unit="0..1", minimum=0.1, maximum=1.0,
+                                       doc="fly at most this fraction of the fastest speed the flow can measure")
+    low_quality_norm: float = spec(0.2, unit="0..1", minimum=0.0, maximum=1.0,
+                                   doc="samples below this quality count as poor (a textureless, dark or blurred floor)")
+    low_quality_speed_m_s: float = spec(0.3, unit="m/s", minimum=0.05, maximum=10.0,
+                                        doc="speed limit while the flow is poor: cross the bad patch slowly")
+    lost_timeout_s: float = spec(0.5, unit="s", minimum=0.05, maximum=10.0,
+                                 doc="no flow sample at all for this long: hold (speed limit 0)")
+    lost_land_after_s: float = spec(15.0, unit="s", minimum=0.5, maximum=600.0,
+                                    doc="no good flow sample for this long: end the mission and land")
 
     def problems(self) -> list[tuple[str, str]]:
         if self.min_features > self.max_features:

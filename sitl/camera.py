@@ -91,7 +91,8 @@ class GroundCamera:
     """Renders what the down-facing camera sees from a pose; deterministic for a given ``rng``."""
 
     def __init__(self, camera, texture: str = "gravel", seed: int = 0, noise_std: float = 2.0,
-                 rng: np.random.Generator | None = None):
+                 rng: np.random.Generator | None = None, zones=()):
+        """``zones``: sitl.scenario.FloorZone rectangles rendered textureless, reflective or dark."""
         self.camera = camera
         self.texture, self.seed = texture, seed
         self.noise_std = noise_std
@@ -104,6 +105,7 @@ class GroundCamera:
         self._x, self._y = n[..., 0].copy(), n[..., 1].copy()   # undistorted normalised ray of every pixel
         self._camera_to_body = camera_to_body(camera.mount_yaw_rad)
         self._levels = _mip_levels(texture, seed)
+        self.zones = tuple(zones)
 
     def render(self, position_ned_m, roll_rad: float, pitch_rad: float, yaw_rad: float, gain: float = 1.0) -> np.ndarray:
         """The grey image (uint8, height x width) seen from this pose; above the horizon is white sky."""
@@ -129,6 +131,18 @@ class GroundCamera:
         map_x = east * np.float32(1.0 / res) - off_x
         map_y = north * np.float32(-1.0 / res) - off_y
         image = cv2.remap(tex, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).astype(np.float32)
+        for zone in self.zones:
+            (cn, ce), (sn, se) = zone.center_ne_m, zone.size_ne_m
+            inside = (np.abs(north - cn) <= sn / 2) & (np.abs(east - ce) <= se / 2)
+            if not inside.any():
+                continue
+            kind = zone.kind.value
+            if kind == "uniform":
+                image[inside] = 128.0
+            elif kind == "reflective":  # glare: most of the light is a bright, structureless sheen
+                image[inside] = 200.0 + 0.1 * (image[inside] - 128.0)
+            else:
+                image[inside] *= np.float32(zone.light)
         if gain != 1.0:
             image *= np.float32(gain)
         if self.noise_std > 0.0:

@@ -66,6 +66,22 @@ class FloorTexture(enum.Enum):
     UNIFORM = "uniform"   # textureless: optical flow has nothing to track
 
 
+class ZoneKind(enum.Enum):
+    UNIFORM = "uniform"        # a textureless patch (fresh concrete, a tarpaulin)
+    REFLECTIVE = "reflective"  # a glossy floor: washed-out, low-contrast, bright
+    DARK = "dark"              # a lighting change: the zone is lit by ``light`` times the normal light
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FloorZone:
+    """A rectangle of the floor, axis-aligned in the local frame, that looks different."""
+
+    kind: ZoneKind = spec(doc="uniform, reflective or dark")
+    center_ne_m: tuple[float, float] = spec(unit="m", minimum=-1e4, maximum=1e4, doc="centre [north, east]")
+    size_ne_m: tuple[float, float] = spec(unit="m", minimum=0.01, maximum=1e4, doc="extent [north, east]")
+    light: float = spec(0.15, unit="1", minimum=0.0, maximum=10.0, doc="dark zones: relative illumination")
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class CameraSimSettings:
     """The rendered down-facing camera (its intrinsics and rate are the profile's ``camera`` section)."""
@@ -74,6 +90,7 @@ class CameraSimSettings:
     floor_seed: int = spec(0, minimum=0, maximum=2**31 - 1, doc="seed of the floor texture")
     noise_grey: float = spec(2.0, unit="grey", minimum=0.0, maximum=100.0, doc="sensor noise, grey levels (0-255)")
     gain: float = spec(1.0, unit="1", minimum=0.01, maximum=10.0, doc="exposure gain (below 1 darker)")
+    zones: tuple[FloorZone, ...] = spec((), doc="floor zones that look different (textureless, reflective, dark)")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -178,7 +178,7 @@ class Sitl:
             raise ValueError(f"--camera {self.camera_connection!r}: the camera stream is served over TCP (tcpin:HOST:PORT)")
         cam = self.scenario.camera
         self.camera = GroundCamera(self.profile.camera, cam.floor.value, cam.floor_seed, cam.noise_grey,
-                                   np.random.default_rng(self.scenario.seed + 1))
+                                   np.random.default_rng(self.scenario.seed + 1), cam.zones)
 
         async def client(reader, writer):
             self._camera_clients.append(writer)

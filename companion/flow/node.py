@@ -12,6 +12,7 @@ import asyncio
 import bisect
 import dataclasses
 import logging
+import math
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
@@ -25,6 +26,7 @@ log = logging.getLogger("companion.flow")
 HISTORY_S = 2.0
 ATTITUDE_WAIT_POLL_S = 0.002
 ATTITUDE_WAIT_POLLS = 25          # wall time: at most 50 ms
+QUALITY_TAU_S = 0.2
 
 
 class AttitudeHistory:
@@ -97,6 +99,10 @@ class FlowNode:
         self.frames_in = self.frames_dropped = self.frames_processed = 0
         self.last_sample: FlowSample | None = None
         self.last_motion: FrameMotion | None = None
+        self.last_good_s: float | None = None
+        self.quality_norm = 0.0            # smoothed sample quality
+        self._quality_t: float | None = None
+        self.low_quality_norm = profile.flow.low_quality_norm
         self.last_frame_time_s: float | None = None
         self._mailbox: asyncio.Queue = asyncio.Queue(maxsize=1)
         self._previous: tuple[float, float, float, float] | None = None  # stamp, roll, pitch, height
@@ -148,5 +154,13 @@ class FlowNode:
             self.frames_processed += 1
             if sample is not None:
                 sample = dataclasses.replace(sample, stamp_s=sample.stamp_s + offset)
+                if self._quality_t is None:
+                    self.quality_norm = sample.quality_norm
+                else:  # first-order smoothing with time constant QUALITY_TAU_S
+                    a = 1.0 - math.exp(-max(sample.stamp_s - self._quality_t, 0.0) / QUALITY_TAU_S)
+                    self.quality_norm += a * (sample.quality_norm - self.quality_norm)
+                self._quality_t = sample.stamp_s
+                if sample.quality_norm >= self.low_quality_norm:
+                    self.last_good_s = sample.stamp_s
                 self.last_sample = sample
                 self.on_sample(sample)

@@ -19,7 +19,7 @@ class Tracks:
     previous_px: np.ndarray   # (N, 2)
     current_px: np.ndarray    # (N, 2)
     attempted: int            # features that were tracked from the previous frame
-    texture: float            # median Shi-Tomasi response of the detected features (0 = none)
+    texture: float            # median Shi-Tomasi response at the tracked features in this frame (0 = none)
 
 
 class FeatureTracker:
@@ -27,7 +27,6 @@ class FeatureTracker:
         self.s = settings
         self._previous: np.ndarray | None = None
         self._points: np.ndarray | None = None   # (N, 1, 2) float32 in the previous frame
-        self.texture = 0.0
         self._lk = dict(winSize=(settings.window_px, settings.window_px), maxLevel=settings.pyramid_levels,
                         criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
 
@@ -39,12 +38,18 @@ class FeatureTracker:
         points = cv2.goodFeaturesToTrack(gray, maxCorners=s.max_features, qualityLevel=s.feature_quality_norm,
                                          minDistance=s.min_feature_distance_px, blockSize=7)
         if points is None:
-            self.texture = 0.0
             return None
-        eig = cv2.cornerMinEigenVal(gray, 7)
-        xy = points.reshape(-1, 2).astype(int)
-        self.texture = float(np.median(eig[xy[:, 1], xy[:, 0]]))
         return points.astype(np.float32)
+
+    @staticmethod
+    def texture_at(gray: np.ndarray, points_px: np.ndarray) -> float:
+        """Median Shi-Tomasi response (minimum eigenvalue, 7 px block) at the points; 0 without points."""
+        if len(points_px) == 0:
+            return 0.0
+        eig = cv2.cornerMinEigenVal(gray, 7)
+        h, w = gray.shape[:2]
+        xy = np.clip(np.rint(points_px).astype(int), 0, [w - 1, h - 1])
+        return float(np.median(eig[xy[:, 1], xy[:, 0]]))
 
     def track(self, gray: np.ndarray) -> Tracks | None:
         """Match features from the previous frame into ``gray``; None for the first frame."""
@@ -58,8 +63,9 @@ class FeatureTracker:
             h, w = gray.shape[:2]
             inside = (p1[:, 0, 0] >= 0) & (p1[:, 0, 0] < w) & (p1[:, 0, 1] >= 0) & (p1[:, 0, 1] < h)
             good &= inside
-            result = Tracks(p0[good].reshape(-1, 2).astype(np.float64), p1[good].reshape(-1, 2).astype(np.float64),
-                            len(p0), self.texture)
+            current = p1[good].reshape(-1, 2).astype(np.float64)
+            result = Tracks(p0[good].reshape(-1, 2).astype(np.float64), current, len(p0),
+                            self.texture_at(gray, current))
             self._points = p1[good].reshape(-1, 1, 2)
         if self._points is None or len(self._points) < self.s.min_features:
             self._points = self._detect(gray)

@@ -108,6 +108,23 @@ def test_flight_on_camera_optical_flow_only(tmp_path):
     assert "frames in" in (tmp_path / "events.log").read_text()
 
 
+def test_textureless_patch_slows_recovers_and_stays_in_the_corridor(tmp_path):
+    proc = cli("demo", "--mission", "corridor", "--scenario", "textureless-patch", "--odometry", "flow",
+               "--speedup", SPEEDUP, "--log-dir", str(tmp_path))
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out  # completed and landed
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["truth"]["d_max_m"] < 2.0, out  # issue 4: never leaves a 2 m corridor
+    with open(tmp_path / "flight.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["phase"] == "trajectory"]
+    over_patch = [r for r in rows if 8.0 <= float(r["north_m"]) <= 10.0]   # the patch spans 7.5-10.5 m north
+    beyond = [r for r in rows if 12.0 <= float(r["north_m"]) <= 16.0]
+    low_quality_speed = 0.3  # profile flow.low_quality_speed_m_s
+    assert min(float(r["speed_limit_m_s"]) for r in over_patch) <= low_quality_speed   # it slowed down there
+    assert min(float(r["flow_quality_norm"]) for r in over_patch) < 0.2
+    assert min(float(r["flow_quality_norm"]) for r in beyond) > 0.5                     # and recovered after
+
+
 def start_sitl(tmp_path: Path, port: int, *extra: str) -> subprocess.Popen:
     return cli("sitl", "--connect", f"udpout:127.0.0.1:{port}", "--speedup", SPEEDUP,
                "--truth", str(tmp_path / "truth.csv"), *extra)

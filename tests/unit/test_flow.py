@@ -113,3 +113,37 @@ def test_ground_displacement_geometry_exact_case():
 def test_pixel_speed_limit():
     # 25 px per frame at 30 fps, f = 256 px, 2 m up: 25 * 2 * 30 / 256 = 5.86 m/s
     assert pixel_speed_limit_m_s(25.0, 256.0, 2.0, 30.0) == pytest.approx(5.859375)
+
+
+def test_floor_zones_change_what_the_camera_sees():
+    from sitl.scenario import FloorZone, ZoneKind
+    zones = (FloorZone(kind=ZoneKind.UNIFORM, center_ne_m=(0.0, 0.0), size_ne_m=(20.0, 20.0)),
+             FloorZone(kind=ZoneKind.DARK, center_ne_m=(50.0, 0.0), size_ne_m=(20.0, 20.0), light=0.1))
+    camera = GroundCamera(PROFILE.camera, "gravel", seed=1, noise_std=0.0, zones=zones)
+    plain = GroundCamera(PROFILE.camera, "gravel", seed=1, noise_std=0.0)
+    inside = camera.render(np.array([0.0, 0.0, -2.0]), 0.0, 0.0, 0.0)
+    assert inside.std() == 0.0 and plain.render(np.array([0.0, 0.0, -2.0]), 0.0, 0.0, 0.0).std() > 10.0
+    dark = camera.render(np.array([50.0, 0.0, -2.0]), 0.0, 0.0, 0.0)
+    assert dark.mean() < 0.15 * plain.render(np.array([50.0, 0.0, -2.0]), 0.0, 0.0, 0.0).mean()
+
+
+def test_frame_wire_format_round_trip_and_errors():
+    import asyncio
+
+    from companion.flow.frames import FrameError, decode_header, encode_frame, read_frame
+
+    image = (np.arange(12 * 10) % 251).astype(np.uint8).reshape(10, 12)
+    packet = encode_frame(7, 12.345, image)
+
+    async def read(data):
+        reader = asyncio.StreamReader()
+        reader.feed_data(data)
+        reader.feed_eof()
+        return await read_frame(reader)
+
+    frame = asyncio.run(read(packet))
+    assert frame.seq == 7 and frame.vehicle_time_s == 12.345 and np.array_equal(frame.image, image)
+    with pytest.raises(FrameError, match="bad frame magic"):
+        decode_header(b"XXXX" + packet[4:25])
+    with pytest.raises(FrameError, match="bad frame size"):
+        decode_header(packet[:21] + (999).to_bytes(4, "little"))
