@@ -150,9 +150,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _check_connection(connection)
     log_dir = Path(args.log_dir) if args.log_dir else default_log_dir(mission.name or Path(args.mission).stem)
     if args.odometry == "flow" and not args.camera:
-        raise ConfigError("--odometry", [Problem("", "flow needs --camera tcp:HOST:PORT (a frame stream)")])
+        raise ConfigError("--odometry", [Problem("", "flow needs --camera (tcp:HOST:PORT, v4l2:/dev/video0, video:FILE, "
+                                                     "cv:URL or dir:PATH)")])
     if args.camera:
-        _check_connection(args.camera)
+        from companion.clock import RealClock
+        from companion.flow.frames import open_frame_source
+        try:
+            open_frame_source(args.camera, RealClock(), profile.camera.rate_hz)
+        except (ValueError, OSError) as exc:
+            raise ConfigError("--camera", [Problem("", str(exc))]) from None
     outcome = run_companion(profile, mission, connection, log_dir, args.speedup, args.on_stop,
                             odometry=args.odometry, camera=args.camera)
     return _print_outcome(outcome, log_dir)
@@ -288,7 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--connect", help="MAVLink connection, e.g. mavlink:udpin:0.0.0.0:14540, "
                                        "mavlink:/dev/ttyAMA0:921600 (default: the profile's driver_uri)")
     run.add_argument("--mission", required=True, help="mission YAML file or shipped mission name")
-    run.add_argument("--camera", metavar="tcp:HOST:PORT", help="down-facing camera frames (the SITL's --camera stream)")
+    run.add_argument("--camera", metavar="SOURCE",
+                     help="down-facing camera for --odometry flow: tcp:HOST:PORT (the SITL's --camera stream), "
+                          "v4l2:/dev/video0, video:FILE, cv:URL-or-GStreamer-pipeline, dir:PATH (docs/flow.md)")
     run.add_argument("--on-stop", choices=["land", "hover"], default="land",
                      help="what the vehicle does when the flight is stopped early (default land)")
     _add_flight_arguments(run, "sitl-quad")

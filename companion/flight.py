@@ -50,6 +50,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
                   meta_extra: dict | None = None, odometry: str = "vehicle", camera: str | None = None):
     """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome."""
     from companion.app import Companion
+    from companion.flow.frames import open_frame_source
     from drivers.mavlink.driver import MavlinkDriver
     from drivers.mavlink.link import parse_connection
 
@@ -66,7 +67,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
         clock = RealClock(speedup)
         hover = profile.control.thrust.hover_thrust_norm if profile.control.thrust else None
         driver = MavlinkDriver(connection, clock, hover_thrust_norm=hover, tlog_path=flight_log.tlog_path)
-        source = frame_source(camera) if camera else None
+        source = open_frame_source(camera, clock, profile.camera.rate_hz) if camera else None
         try:
             return await Companion(profile, driver, clock, mission, flight_log, on_stop, odometry, source).run()
         finally:
@@ -77,17 +78,6 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
         {"completed": outcome.completed, "phase": outcome.phase.value, "message": outcome.message,
          "trajectory_s": outcome.duration_s}, indent=2))
     return outcome
-
-
-def frame_source(camera: str):
-    """A frame source from ``tcp:HOST:PORT`` (the SITL camera stream)."""
-    from companion.flow.frames import TcpFrameSource
-    from drivers.mavlink.link import parse_connection
-
-    endpoint = parse_connection(camera)
-    if endpoint.kind != "tcp":
-        raise ValueError(f"--camera {camera!r}: use tcp:HOST:PORT (the SITL's camera stream)")
-    return TcpFrameSource(endpoint.host, endpoint.port)
 
 
 def _profile_data(profile) -> dict:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from pathlib import Path
 
-from companion.config import from_mapping, load_yaml_file
+from companion.config import ConfigError, Problem, from_mapping, load_yaml_file
 from companion.config.yamlio import resolve_named_file, shipped_names
 from profiles.schema import Profile
 
@@ -22,10 +24,53 @@ def resolve_profile_path(name_or_path: str | Path) -> Path:
 
 
 def load_profile(name_or_path: str | Path) -> Profile:
-    """Load and validate a profile; raises ConfigError naming the file, key and line of every problem."""
+    """Load and validate a profile; raises ConfigError naming the file, key and line of every problem.
+
+    A ``camera.calibration_file`` is read here and its intrinsics replace the profile's.
+    """
     path = resolve_profile_path(name_or_path)
     data, lines = load_yaml_file(path)
-    return from_mapping(Profile, data, str(path), lines)
+    profile = from_mapping(Profile, data, str(path), lines)
+    if profile.camera.calibration_file:
+        calibration = Path(profile.camera.calibration_file)
+        if not calibration.is_absolute():
+            calibration = path.parent / calibration
+        camera = apply_calibration(profile.camera, calibration, f"{path}:{lines.get('camera.calibration_file', '?')}")
+        profile = dataclasses.replace(profile, camera=camera)
+    return profile
+
+
+def apply_calibration(camera, path: Path, where: str):
+    """Intrinsics from an OpenCV calibration file (cv2.FileStorage: camera_matrix 3x3, distortion_coefficients
+    with 4, 5 or more values, image_width, image_height)."""
+    import cv2
+    import numpy as np
+
+    def fail(message):
+        raise ConfigError(str(path), [Problem("", f"{message} (calibration_file at {where})")])
+
+    if not path.is_file():
+        fail("no such calibration file")
+    storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    try:
+        if not storage.isOpened():
+            fail("not an OpenCV calibration file")
+        k = storage.getNode("camera_matrix").mat()
+        dist = storage.getNode("distortion_coefficients").mat()
+        width, height = storage.getNode("image_width").real(), storage.getNode("image_height").real()
+    finally:
+        storage.release()
+    if k is None or k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
+        fail("camera_matrix must be a finite 3x3 matrix with positive focal lengths")
+    coefficients = [] if dist is None else [float(v) for v in dist.ravel()]
+    if len(coefficients) < 4 or not all(math.isfinite(v) for v in coefficients):
+        fail("distortion_coefficients must hold at least k1, k2, p1, p2")
+    coefficients = (coefficients + [0.0])[:5]
+    if not (width > 0 and height > 0):
+        fail("image_width and image_height are required")
+    return dataclasses.replace(camera, width_px=int(width), height_px=int(height), fx_px=float(k[0, 0]),
+                               fy_px=float(k[1, 1]), cx_px=float(k[0, 2]), cy_px=float(k[1, 2]),
+                               distortion=tuple(coefficients))
 
 
 __all__ = ["Profile", "load_profile", "shipped_profiles", "resolve_profile_path", "PROFILE_DIR"]

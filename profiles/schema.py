@@ -245,6 +245,9 @@ class CameraSettings:
     rate_hz: float = spec(30.0, unit="Hz", minimum=1.0, maximum=500.0, doc="frame rate")
     mount_yaw_rad: float = spec(0.0, unit="deg", minimum=-180.0, maximum=180.0,
                                 doc="rotation of the image about the optical axis: 0 = image top towards the nose")
+    calibration_file: str | None = spec(None, doc="an OpenCV calibration file (camera_matrix, distortion_coefficients, "
+                                                  "image_width, image_height; YAML or XML, relative to the profile); "
+                                                  "it replaces the intrinsics above")
 
     @property
     def principal_point_px(self) -> tuple[float, float]:

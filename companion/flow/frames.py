@@ -20,7 +20,9 @@ from __future__ import annotations
 import asyncio
 import struct
 from dataclasses import dataclass
+from pathlib import Path
 
+import cv2
 import numpy as np
 
 MAGIC = b"CFRM"
@@ -36,8 +38,9 @@ class FrameError(Exception):
 @dataclass(frozen=True, slots=True)
 class Frame:
     seq: int
-    vehicle_time_s: float
-    image: np.ndarray  # (height, width) uint8
+    vehicle_time_s: float  # capture time; on the companion's clock instead when ``companion_clock``
+    image: np.ndarray      # (height, width) uint8
+    companion_clock: bool = False
 
 
 def encode_frame(seq: int, vehicle_time_s: float, image: np.ndarray) -> bytes:
@@ -87,3 +90,97 @@ class TcpFrameSource:
             finally:
                 writer.close()
             await asyncio.sleep(0.2)
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 2:
+        return image if image.dtype == np.uint8 else np.clip(image, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+class VideoCaptureSource:
+    """Any OpenCV ``VideoCapture``: a V4L2 device (``/dev/video0`` or an index), a URL, a GStreamer
+    pipeline or a video file. Frames are stamped on the companion's clock when read (the capture call
+    runs in a thread, so the event loop never blocks on the camera). A file is paced at ``rate_hz``
+    (its own frame rate if not given) and ends; a live device runs at its own pace."""
+
+    def __init__(self, target: str, clock, rate_hz: float | None = None):
+        self.target, self.clock, self.rate_hz = target, clock, rate_hz
+        self.frames_read = 0
+
+    def _open(self):
+        target = int(self.target) if self.target.isdigit() else self.target
+        capture = cv2.VideoCapture(target)
+        if not capture.isOpened():
+            raise FrameError(f"cannot open video source {self.target!r}")
+        return capture
+
+    async def frames(self):
+        loop = asyncio.get_running_loop()
+        capture = await loop.run_in_executor(None, self._open)
+        is_file = Path(self.target).is_file()
+        rate = self.rate_hz or (capture.get(cv2.CAP_PROP_FPS) if is_file else None) or None
+        next_t = self.clock.now_s()
+        try:
+            while True:
+                ok, image = await loop.run_in_executor(None, capture.read)
+                if not ok:
+                    if is_file:
+                        return
+                    raise FrameError(f"video source {self.target!r} stopped delivering frames")
+                if rate and is_file:
+                    next_t += 1.0 / rate
+                    await self.clock.sleep_until(next_t)
+                self.frames_read += 1
+                yield Frame(self.frames_read, self.clock.now_s(), to_grey(image), companion_clock=True)
+        finally:
+            capture.release()
+
+
+class DirectorySource:
+    """Image files of a directory (PNG, JPEG, ...), in name order, paced at ``rate_hz`` (replays, datasets)."""
+
+    def __init__(self, directory: str | Path, clock, rate_hz: float):
+        self.directory, self.clock, self.rate_hz = Path(directory), clock, rate_hz
+        files = sorted(p for p in self.directory.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp", ".pgm"))
+        if not files:
+            raise FrameError(f"{self.directory}: no image files")
+        self.files = files
+
+    async def frames(self):
+        loop = asyncio.get_running_loop()
+        next_t = self.clock.now_s()
+        for seq, path in enumerate(self.files):
+            image = await loop.run_in_executor(None, cv2.imread, str(path), cv2.IMREAD_GRAYSCALE)
+            if image is None:
+                raise FrameError(f"{path}: not a readable image")
+            next_t += 1.0 / self.rate_hz
+            await self.clock.sleep_until(next_t)
+            yield Frame(seq, self.clock.now_s(), image, companion_clock=True)
+
+
+def open_frame_source(spec: str, clock, rate_hz: float):
+    """A frame source from a ``--camera`` value:
+
+    - ``tcp:HOST:PORT``: the SITL camera stream (frames stamped on the vehicle's clock);
+    - ``v4l2:/dev/video0`` or ``v4l2:0``: a V4L2 device; ``video:FILE``: a video file;
+      ``cv:ANYTHING``: any OpenCV VideoCapture URL or GStreamer pipeline;
+    - ``dir:PATH``: the images of a directory, at the profile's camera rate.
+    """
+    kind, _, rest = spec.partition(":")
+    if kind == "tcp":
+        host, _, port = rest.rpartition(":")
+        if not port.isdigit():
+            raise ValueError(f"--camera {spec!r}: port {port!r} is not a number")
+        return TcpFrameSource(host or "127.0.0.1", int(port))
+    if kind in ("v4l2", "video", "cv"):
+        if not rest:
+            raise ValueError(f"--camera {spec!r}: nothing after '{kind}:'")
+        if kind == "video" and not Path(rest).is_file():
+            raise ValueError(f"--camera {spec!r}: no such video file")
+        return VideoCaptureSource(rest, clock, rate_hz if kind == "video" else None)
+    if kind == "dir":
+        if not Path(rest).is_dir():
+            raise ValueError(f"--camera {spec!r}: no such directory")
+        return DirectorySource(rest, clock, rate_hz)
+    raise ValueError(f"--camera {spec!r}: unknown source kind {kind!r}; use tcp:, v4l2:, video:, cv: or dir:")

@@ -130,6 +130,11 @@ class FlowNode:
             frame = await self._mailbox.get()
             # Frames and attitude arrive on different links: wait (briefly) until the attitude covers the
             # frame's capture time, so derotation never extrapolates.
+            offset = self.history.vehicle_offset_s()
+            if frame.companion_clock:  # a camera read by the companion: its stamp is the companion's clock
+                if offset is None:
+                    continue
+                frame = dataclasses.replace(frame, vehicle_time_s=frame.vehicle_time_s - offset, companion_clock=False)
             for _ in range(ATTITUDE_WAIT_POLLS):
                 latest = self.history.latest_time_s
                 if latest is not None and latest >= frame.vehicle_time_s - 1e-6:

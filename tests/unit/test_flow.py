@@ -147,3 +147,61 @@ def test_frame_wire_format_round_trip_and_errors():
         decode_header(b"XXXX" + packet[4:25])
     with pytest.raises(FrameError, match="bad frame size"):
         decode_header(packet[:21] + (999).to_bytes(4, "little"))
+
+
+def _motion_frames(n=30, speed=1.0, height=3.0):
+    renderer = GroundCamera(PROFILE.camera, "gravel", seed=2, noise_std=2.0)
+    return [renderer.render(np.array([speed * k * DT, 0.0, -height]), 0.0, 0.0, 0.0) for k in range(n)]
+
+
+def _velocities_from_source(source, height=3.0):
+    import asyncio
+
+    async def collect():
+        estimator, out, k = FlowEstimator(PROFILE.camera, PROFILE.flow), [], 0
+        async for frame in source.frames():
+            # the recorded motion's own time base: frame k was captured at k * DT
+            sample = estimator.process(frame.image, k * DT, FrameMotion(0.0, 0.0, (0.0, 0.0, 0.0), height, height))
+            k += 1
+            if sample is not None:
+                out.append(sample)
+        return out
+
+    return asyncio.run(collect())
+
+
+def test_directory_source_replays_image_files(tmp_path):
+    from companion.clock import RealClock
+    from companion.flow.frames import DirectorySource
+
+    for k, image in enumerate(_motion_frames()):
+        cv2.imwrite(str(tmp_path / f"frame{k:04d}.png"), image)
+    samples = _velocities_from_source(DirectorySource(tmp_path, RealClock(speedup=50.0), PROFILE.camera.rate_hz))
+    assert len(samples) == 29 and rms(samples, 1.0) <= RMS_LIMIT_M_S
+
+
+def test_video_file_source_decodes_with_opencv(tmp_path):
+    from companion.clock import RealClock
+    from companion.flow.frames import open_frame_source
+
+    path = tmp_path / "flight.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), PROFILE.camera.rate_hz,
+                             (PROFILE.camera.width_px, PROFILE.camera.height_px), False)
+    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 95)
+    for image in _motion_frames():
+        writer.write(image)
+    writer.release()
+    source = open_frame_source(f"video:{path}", RealClock(speedup=50.0), PROFILE.camera.rate_hz)
+    samples = _velocities_from_source(source)
+    assert len(samples) == 29
+    assert rms(samples, 1.0) <= RMS_LIMIT_M_S  # JPEG compression included
+
+
+def test_frame_source_specs_are_checked():
+    from companion.clock import RealClock
+    from companion.flow.frames import open_frame_source
+
+    for spec, message in (("video:/no/such.avi", "no such video file"), ("dir:/no/such", "no such directory"),
+                          ("tcp:host:x", "is not a number"), ("usb:3", "unknown source kind")):
+        with pytest.raises(ValueError, match=message):
+            open_frame_source(spec, RealClock(), 30.0)

@@ -1,5 +1,6 @@
 import math
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -93,3 +94,29 @@ def test_every_problem_is_reported_at_once(tmp_path):
 def test_non_finite_numbers_are_rejected(tmp_path):
     with pytest.raises(ConfigError, match="must be finite"):
         load_profile(variant(tmp_path, "r_conf_m: 0.25", "r_conf_m: .nan"))
+
+
+def test_opencv_calibration_file_replaces_the_intrinsics(tmp_path):
+    import cv2
+    import numpy as np
+
+    from companion.config import ConfigError
+
+    calibration = tmp_path / "bottom_camera.yaml"
+    storage = cv2.FileStorage(str(calibration), cv2.FILE_STORAGE_WRITE)
+    storage.write("image_width", 640)
+    storage.write("image_height", 480)
+    storage.write("camera_matrix", np.array([[500.0, 0.0, 321.5], [0.0, 505.0, 239.0], [0.0, 0.0, 1.0]]))
+    storage.write("distortion_coefficients", np.array([[-0.1, 0.02, 0.001, -0.002]]))
+    storage.release()
+    base = Path(load_profile.__globals__["PROFILE_DIR"]) / "sitl-quad.yaml"
+    text = base.read_text() + "camera:\n  calibration_file: bottom_camera.yaml\n"
+    profile_path = tmp_path / "quad.yaml"
+    profile_path.write_text(text)
+    camera = load_profile(profile_path).camera
+    assert (camera.width_px, camera.height_px, camera.fx_px, camera.fy_px) == (640, 480, 500.0, 505.0)
+    assert camera.principal_point_px == (321.5, 239.0)
+    assert camera.distortion == (-0.1, 0.02, 0.001, -0.002, 0.0)
+    (tmp_path / "bottom_camera.yaml").write_text("%YAML:1.0\n---\nimage_width: 640\n")
+    with pytest.raises(ConfigError, match="camera_matrix must be"):
+        load_profile(profile_path)
