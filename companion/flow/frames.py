@@ -165,7 +165,9 @@ def open_frame_source(spec: str, clock, rate_hz: float):
     - ``tcp:HOST:PORT``: the SITL camera stream (frames stamped on the vehicle's clock);
     - ``v4l2:/dev/video0`` or ``v4l2:0``: a V4L2 device; ``video:FILE``: a video file;
       ``cv:ANYTHING``: any OpenCV VideoCapture URL or GStreamer pipeline;
-    - ``dir:PATH``: the images of a directory, at the profile's camera rate.
+    - ``dir:PATH``: the images of a directory, at the profile's camera rate;
+    - ``ardrone:HOST``: the AR.Drone 2.0's video on TCP 5555 (PaVE-framed H.264), decoded by OpenCV's
+      FFmpeg, whose H.264 parser skips the PaVE headers (protocols.md A.4, verified on real captures).
     """
     kind, _, rest = spec.partition(":")
     if kind == "tcp":
@@ -179,8 +181,12 @@ def open_frame_source(spec: str, clock, rate_hz: float):
         if kind == "video" and not Path(rest).is_file():
             raise ValueError(f"--camera {spec!r}: no such video file")
         return VideoCaptureSource(rest, clock, rate_hz if kind == "video" else None)
+    if kind == "ardrone":
+        if not rest:
+            raise ValueError(f"--camera {spec!r}: give the drone's address, e.g. ardrone:192.168.1.1")
+        return VideoCaptureSource(f"tcp://{rest}:5555", clock, None)
     if kind == "dir":
         if not Path(rest).is_dir():
             raise ValueError(f"--camera {spec!r}: no such directory")
         return DirectorySource(rest, clock, rate_hz)
-    raise ValueError(f"--camera {spec!r}: unknown source kind {kind!r}; use tcp:, v4l2:, video:, cv: or dir:")
+    raise ValueError(f"--camera {spec!r}: unknown source kind {kind!r}; use tcp:, v4l2:, video:, cv:, dir: or ardrone:")

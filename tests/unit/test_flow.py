@@ -202,6 +202,7 @@ def test_frame_source_specs_are_checked():
     from companion.flow.frames import open_frame_source
 
     for spec, message in (("video:/no/such.avi", "no such video file"), ("dir:/no/such", "no such directory"),
-                          ("tcp:host:x", "is not a number"), ("usb:3", "unknown source kind")):
+                          ("tcp:host:x", "is not a number"), ("usb:3", "unknown source kind"),
+                          ("ardrone:", "give the drone's address")):
         with pytest.raises(ValueError, match=message):
             open_frame_source(spec, RealClock(), 30.0)
