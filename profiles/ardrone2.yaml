@@ -34,7 +34,7 @@ control:
   velocity_xy: {kp: 0.0674, ki: 0.0674, kd: 0.0146} # DeltaKp 0.045 x (7.1521, 7.1521, 1.5534) x 12 deg
   yaw: {kp: 0.838, ki: 0.0, kd: 0.351}             # DeltaKp 0.30 x (Kp 1.60, Kd 0.67) x 100 deg/s
   friction_linearisation: null
-  output_tilt_filter_tr_s: null
+  output_tilt_filter_tr_s: 0.30    # the original's pitch/roll output LPF (Controller_Multirotor, tr 0.30 s)
   thrust: null              # the AR.Drone takes climb-rate commands
 estimation:
   # No AR.Drone 2.0 model constants were published (the AR.Drone 1 identification, EKF_model_Parrot, is in

@@ -27,7 +27,7 @@ control:
   velocity_xy: {kp: 0.12, ki: 0.04, kd: 0.0}
   yaw: {kp: 1.0, ki: 0.0, kd: 0.1}
   friction_linearisation: null
-  output_tilt_filter_tr_s: 0.25     # smooths the tilt commands: optical-flow odometry is noisier than navdata
+  output_tilt_filter_tr_s: 0.25     # as the original's output LPF: keeps odometry noise out of the attitude
   thrust:
     hover_thrust_norm: 0.5
     kp_per_m_s: 0.15
