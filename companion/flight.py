@@ -46,6 +46,27 @@ def load_flight_inputs(profile_name: str, mission_name: str, laps: int | None):
     return profile, mission
 
 
+def flow_altitude_band_m(profile) -> tuple[float, float]:
+    """Heights where the optical flow works: [flow.min_height_m, flow.max_height_m], the top also capped by
+    the estimator's highest valid altitude (where the rangefinder or barometer still give a height)."""
+    flow = profile.flow
+    return flow.min_height_m, min(flow.max_height_m, profile.estimation.altitude_max_m)
+
+
+def check_flow_altitude_band(profile, mission, source: str) -> None:
+    """Flying on optical flow, every waypoint must lie in the flow's altitude band; else a ConfigError
+    naming the waypoints (the mission is rejected before anything flies)."""
+    from companion.config import ConfigError, Problem
+
+    low, high = flow_altitude_band_m(profile)
+    problems = [Problem(f"waypoints[{i % len(mission.waypoints_ned_m)}]",
+                        f"altitude {-p[2]:g} m is outside the optical flow's band {low:g}-{high:g} m "
+                        f"(profile {profile.name}: flow.min_height_m, flow.max_height_m, estimation.altitude_max_m)")
+                for i, p in enumerate(mission.waypoints_ned_m) if not low <= -p[2] <= high]
+    if problems:
+        raise ConfigError(source, problems)
+
+
 def run_companion(profile, mission, connection: str, log_dir: Path, speedup: float = 1.0, on_stop: str = "land",
                   meta_extra: dict | None = None, odometry: str = "vehicle", camera: str | None = None):
     """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome."""
@@ -55,6 +76,8 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
     from drivers.mavlink.link import parse_connection
 
     parse_connection(connection)  # a bad connection string fails before anything starts
+    if odometry == "flow":
+        check_flow_altitude_band(profile, mission, mission.name or "mission")
     meta = {"command": sys.argv, "profile": profile.name, "mission": mission.name, "laps": mission.laps,
             "connection": connection, "speedup": speedup, "started": _dt.datetime.now().isoformat(timespec="seconds"),
             "profile_data": _profile_data(profile), "route_ned_m": [list(p) for p in mission.route()[0]],
@@ -141,6 +164,8 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, lo
          laps: int | None, autopilot: str | None = None, odometry: str = "vehicle"):
     """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report."""
     profile, mission = load_flight_inputs(profile_name, mission_name, laps)
+    if odometry == "flow":
+        check_flow_altitude_band(profile, mission, str(mission_name))
     log_dir = log_dir or default_log_dir(mission.name or Path(mission_name).stem)
     log_dir.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()

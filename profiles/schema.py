@@ -277,13 +277,20 @@ class FlowSettings:
                                         doc="speed limit while the flow is poor: cross the bad patch slowly")
     lost_timeout_s: float = spec(0.5, unit="s", minimum=0.05, maximum=10.0,
                                  doc="no flow sample at all for this long: hold (speed limit 0)")
+    min_height_m: float = spec(0.3, unit="m", minimum=0.0, maximum=100.0,
+                               doc="lowest height at which the flow (and the rangefinder) work: the altitude band's floor")
+    max_height_m: float = spec(10.0, unit="m", minimum=0.1, maximum=1000.0,
+                               doc="highest height for the flow (also capped by estimation.altitude_max_m)")
     lost_land_after_s: float = spec(15.0, unit="s", minimum=0.5, maximum=600.0,
                                     doc="no good flow sample for this long: end the mission and land")
 
     def problems(self) -> list[tuple[str, str]]:
+        out = []
         if self.min_features > self.max_features:
-            return [("min_features", "must not exceed max_features")]
-        return []
+            out.append(("min_features", "must not exceed max_features"))
+        if self.min_height_m >= self.max_height_m:
+            out.append(("min_height_m", "must be smaller than max_height_m"))
+        return out
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

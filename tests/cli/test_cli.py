@@ -71,3 +71,11 @@ def test_sitl_runs_for_a_duration_and_reports_its_real_time_factor(tmp_path):
     rows = truth.read_text().splitlines()
     assert rows[0].startswith("t_s,north_m") and len(rows) == 201  # header + one row per 10 ms tick
     assert (tmp_path / "sitl_stats.json").exists()
+
+
+def test_flow_flight_rejects_waypoints_outside_the_flow_altitude_band(tmp_path):
+    high = tmp_path / "high.yaml"
+    high.write_text("mission_version: 1\nwaypoints:\n  - [0, 0, -2]\n  - [6, 0, -12]\n")
+    result = run("demo", "--mission", str(high), "--odometry", "flow")
+    assert result.returncode == 2
+    assert "waypoints[1]: altitude 12 m is outside the optical flow's band 0.3-10 m" in result.stderr
