@@ -149,3 +149,24 @@ class GroundCamera:
             image += np.float32(self.noise_std) * self.rng.standard_normal(image.shape, dtype=np.float32)
         image[~ground] = 255.0
         return np.clip(image, 0, 255).astype(np.uint8)
+
+    def render_exposure(self, position_ned_m, velocity_ned_m_s, roll_rad: float, pitch_rad: float, yaw_rad: float,
+                        euler_rates_rad_s, exposure_s: float, gain: float = 1.0, samples: int = 4) -> np.ndarray:
+        """Motion blur: the mean of ``samples`` renders over the exposure that ends now (the pose moved back
+        along the velocity and the attitude rates). ``exposure_s = 0`` is one sharp render."""
+        if exposure_s <= 0.0:
+            return self.render(position_ned_m, roll_rad, pitch_rad, yaw_rad, gain)
+        noise, self.noise_std = self.noise_std, 0.0
+        try:
+            acc = np.zeros((self.camera.height_px, self.camera.width_px), dtype=np.float32)
+            for k in range(samples):
+                tau = exposure_s * k / max(samples - 1, 1)
+                acc += self.render(np.asarray(position_ned_m) - tau * np.asarray(velocity_ned_m_s),
+                                   roll_rad - tau * euler_rates_rad_s[0], pitch_rad - tau * euler_rates_rad_s[1],
+                                   yaw_rad - tau * euler_rates_rad_s[2], gain)
+        finally:
+            self.noise_std = noise
+        image = acc / samples
+        if noise > 0.0:
+            image += np.float32(noise) * self.rng.standard_normal(image.shape, dtype=np.float32)
+        return np.clip(image, 0, 255).astype(np.uint8)

@@ -90,6 +90,7 @@ class CameraSimSettings:
     floor_seed: int = spec(0, minimum=0, maximum=2**31 - 1, doc="seed of the floor texture")
     noise_grey: float = spec(2.0, unit="grey", minimum=0.0, maximum=100.0, doc="sensor noise, grey levels (0-255)")
     gain: float = spec(1.0, unit="1", minimum=0.01, maximum=10.0, doc="exposure gain (below 1 darker)")
+    exposure_s: float = spec(0.0, unit="s", minimum=0.0, maximum=0.5, doc="exposure time: motion blur; 0 = sharp")
     zones: tuple[FloorZone, ...] = spec((), doc="floor zones that look different (textureless, reflective, dark)")
 
 

@@ -79,6 +79,7 @@ class Sitl:
         self.energy_used_wh = (1.0 - scenario.battery_initial_pct / 100.0) * self.sim.battery_capacity_wh
         self.t_s = 0.0
         self.body_rates = np.zeros(3)  # true body rates p, q, r at the end of the tick (the gyro's truth)
+        self._euler_rates = (0.0, 0.0, 0.0)
         self.links: list[MavlinkLink] = []
         sensors = scenario
         self.intervals_s = {  # message id -> period (s); <= 0 disables
@@ -184,6 +185,8 @@ class Sitl:
             self._camera_clients.append(writer)
             try:
                 await reader.read()  # until the client goes away
+            except ConnectionError:
+                pass
             finally:
                 self._camera_clients.remove(writer)
                 writer.close()
@@ -196,9 +199,14 @@ class Sitl:
         if not self._camera_clients:
             return
         t = self.truth
-        image = self.camera.render(t.position_ned_m, t.roll_rad, t.pitch_rad, t.yaw_rad, self.scenario.camera.gain)
+        cam = self.scenario.camera
+        rates = (self._euler_rates if cam.exposure_s > 0 else (0.0, 0.0, 0.0))
+        image = self.camera.render_exposure(t.position_ned_m, t.velocity_ned_m_s, t.roll_rad, t.pitch_rad, t.yaw_rad,
+                                            rates, cam.exposure_s, cam.gain)
         packet = encode_frame(self.frames_sent, self.t_s, image)
-        for writer in self._camera_clients:
+        for writer in list(self._camera_clients):
+            if writer.is_closing():
+                continue
             if writer.transport.get_write_buffer_size() > 4 * len(packet):  # a slow reader: drop, never queue
                 self.frames_dropped += 1
                 continue
@@ -217,6 +225,8 @@ class Sitl:
             before = self.truth
             self.truth = step(self.truth, command, self.params, dt, self.wind)
         self.body_rates = euler_rates_to_body(before, self.truth, dt)  # over the last substep: ~instantaneous
+        self._euler_rates = ((self.truth.roll_rad - before.roll_rad) / dt, (self.truth.pitch_rad - before.pitch_rad) / dt,
+                             math.remainder(self.truth.yaw_rad - before.yaw_rad, 2 * math.pi) / dt)
         if ap.armed:
             ratio = max(self.truth.thrust_norm, 0.0) / self.sim.hover_thrust_norm
             self.energy_used_wh += self.sim.hover_power_w * ratio ** 1.5 * tick_s / 3600.0

@@ -40,6 +40,7 @@ STREAM_RATES_HZ = {mavlink.MAVLINK_MSG_ID_ATTITUDE: 100, mavlink.MAVLINK_MSG_ID_
                    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 20, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 20,
                    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2, mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2}
 BARO_STD_M = 0.3
+WALL_TIMEOUT_FLOOR_S = 0.3
 HIGHRES_IMU_PRESSURE_ALT = 1 << 11  # fields_updated bit (HIGHRES_IMU_UPDATED_PRESSURE_ALT)
 
 
@@ -104,8 +105,9 @@ class MavlinkDriver(DroneDriver):
                 self.params[name] = await self.read_param(name, default_cm_s)
 
     def _wall(self, clock_s: float) -> float:
-        """Clock seconds -> wall seconds (for asyncio timeouts when the clock runs sped up)."""
-        return clock_s / getattr(self.clock, "speedup", 1.0)
+        """Clock seconds -> wall seconds (for asyncio timeouts when the clock runs sped up), never below
+        WALL_TIMEOUT_FLOOR_S: an answer's network and processing time does not shrink with the speedup."""
+        return max(clock_s / getattr(self.clock, "speedup", 1.0), min(clock_s, WALL_TIMEOUT_FLOOR_S))
 
     async def run(self) -> None:
         async with asyncio.TaskGroup() as tg:

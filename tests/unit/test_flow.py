@@ -206,3 +206,12 @@ def test_frame_source_specs_are_checked():
                           ("ardrone:", "give the drone's address")):
         with pytest.raises(ValueError, match=message):
             open_frame_source(spec, RealClock(), 30.0)
+
+
+def test_motion_blur_smears_the_image():
+    camera = GroundCamera(PROFILE.camera, "gravel", seed=1, noise_std=2.0)
+    pose = (np.array([0.0, 0.0, -1.5]), np.array([3.0, 0.0, 0.0]), 0.0, 0.0, 0.0, (0.0, 0.0, 0.0))
+    sharp = camera.render_exposure(*pose, exposure_s=0.0)
+    blurred = camera.render_exposure(*pose, exposure_s=0.03)  # 9 cm of travel: ~15 px at 1.5 m
+    assert cv2.Laplacian(blurred, cv2.CV_32F).var() < 0.5 * cv2.Laplacian(sharp, cv2.CV_32F).var()
+    assert abs(float(blurred.mean()) - float(sharp.mean())) < 5.0  # blur, not a change of exposure
