@@ -166,8 +166,8 @@ def open_frame_source(spec: str, clock, rate_hz: float):
     - ``v4l2:/dev/video0`` or ``v4l2:0``: a V4L2 device; ``video:FILE``: a video file;
       ``cv:ANYTHING``: any OpenCV VideoCapture URL or GStreamer pipeline;
     - ``dir:PATH``: the images of a directory, at the profile's camera rate;
-    - ``ardrone:HOST``: the AR.Drone 2.0's video on TCP 5555 (PaVE-framed H.264), decoded by OpenCV's
-      FFmpeg, whose H.264 parser skips the PaVE headers (protocols.md A.4, verified on real captures).
+    - ``ardrone:HOST[:PORT]``: the AR.Drone 2.0's video on TCP 5555: PaVE parsed by ``companion.flow.pave``,
+      the H.264 (or MPEG-4) payloads decoded by OpenCV's FFmpeg from the first key frame on.
     """
     kind, _, rest = spec.partition(":")
     if kind == "tcp":
@@ -184,7 +184,11 @@ def open_frame_source(spec: str, clock, rate_hz: float):
     if kind == "ardrone":
         if not rest:
             raise ValueError(f"--camera {spec!r}: give the drone's address, e.g. ardrone:192.168.1.1")
-        return VideoCaptureSource(f"tcp://{rest}:5555", clock, None)
+        from companion.flow.pave import PaveSource
+        host, _, port = rest.partition(":")
+        if port and not port.isdigit():
+            raise ValueError(f"--camera {spec!r}: port {port!r} is not a number")
+        return PaveSource(host, int(port) if port else 5555, clock)
     if kind == "dir":
         if not Path(rest).is_dir():
             raise ValueError(f"--camera {spec!r}: no such directory")
