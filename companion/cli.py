@@ -224,6 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="examples:\n"
                "  companion demo                    # fly the square in the SITL, land, print the metrics\n"
                "  companion demo --mission octagon --speedup 4\n"
+               "  companion demo --odometry flow              # fly on the rendered camera's optical flow\n"
                "  companion sitl --profile sitl-quad          # a simulator for any MAVLink tool\n"
                "  companion run --profile sitl-quad --connect mavlink:udpin:127.0.0.1:14540 --mission hexagon\n"
                "  companion report flights/LOGDIR   # Table 1 metrics and plots of a flight\n"

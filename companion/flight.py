@@ -88,8 +88,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
 
     async def main():
         clock = RealClock(speedup)
-        hover = profile.control.thrust.hover_thrust_norm if profile.control.thrust else None
-        driver = MavlinkDriver(connection, clock, hover_thrust_norm=hover, tlog_path=flight_log.tlog_path)
+        driver = MavlinkDriver(connection, clock, tlog_path=flight_log.tlog_path)
         source = open_frame_source(camera, clock, profile.camera.rate_hz) if camera else None
         try:
             return await Companion(profile, driver, clock, mission, flight_log, on_stop, odometry, source).run()

@@ -1,5 +1,8 @@
-"""Drone interface implementations (MAVLink autopilot, AR.Drone 2.0, AscTec Pelican).
+"""Drone interface implementations, chosen by a connection string (docs/drivers.md).
 
-Not implemented yet: the drivers arrive with the SITL and the app (issue 3). The navigation core
-produces ``companion.messages.AttitudeTarget``, which each driver converts at its edge.
+- ``drivers.base``: the drone interface every vehicle implements (modes, command timeout, telemetry).
+- ``drivers.mavlink``: PX4 (OFFBOARD) and ArduPilot (GUIDED_NOGPS) autopilots over UDP, TCP or serial.
+
+The AR.Drone 2.0 and AscTec Pelican drivers come next; the navigation core produces
+``companion.messages.AttitudeTarget``, which each driver converts at its edge.
 """

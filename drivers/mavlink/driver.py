@@ -45,13 +45,11 @@ HIGHRES_IMU_PRESSURE_ALT = 1 << 11  # fields_updated bit (HIGHRES_IMU_UPDATED_PR
 
 
 class MavlinkDriver(DroneDriver):
-    def __init__(self, connection: str, clock: Clock, *, hover_thrust_norm: float | None = None,
-                 system_id: int = 1, tlog_path: Path | None = None, command_timeout_s: float = 0.5,
+    def __init__(self, connection: str, clock: Clock, *, system_id: int = 1, tlog_path: Path | None = None, command_timeout_s: float = 0.5,
                  link_timeout_s: float = 3.0, prestream_s: float = 1.0):
         super().__init__(clock, command_timeout_s)
         self.link = MavlinkLink(connection, system_id, COMPANION_COMPONENT_ID,
                                 TlogWriter(tlog_path) if tlog_path else None)
-        self.hover_thrust_norm = hover_thrust_norm
         self.link_timeout_s = link_timeout_s
         self.prestream_s = prestream_s
         self.target_system = 0

@@ -24,8 +24,7 @@ async def with_vehicle(profile_name, port, body):
     profile = load_profile(profile_name)
     sitl = Sitl(profile, load_scenario("calm"), [f"udpout:127.0.0.1:{port}"], SPEEDUP)
     clock = RealClock(SPEEDUP)
-    hover = profile.control.thrust.hover_thrust_norm if profile.control.thrust else None
-    driver = MavlinkDriver(f"udpin:127.0.0.1:{port}", clock, hover_thrust_norm=hover)
+    driver = MavlinkDriver(f"udpin:127.0.0.1:{port}", clock)
     sim_task = asyncio.create_task(sitl.run())
     run_task = asyncio.create_task(driver.run())
     try:
