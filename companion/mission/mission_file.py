@@ -109,7 +109,13 @@ def resolve_mission_path(name_or_path: str | Path) -> Path:
 
 
 def load_mission(name_or_path: str | Path) -> Mission:
-    """Load and validate a mission file (or a shipped mission by name)."""
+    """Load and validate a mission: the project's YAML, a QGroundControl ``.plan``, a QGC WPL 110
+    ``.waypoints`` file (companion.mission.formats), or a shipped mission by name."""
     path = resolve_mission_path(name_or_path)
+    if path.suffix.lower() in (".plan", ".waypoints", ".txt") and path.is_file():
+        from companion.mission import formats
+        if path.suffix.lower() == ".plan":
+            return formats.read_plan(path)
+        return formats.read_wpl(path)
     data, lines = load_yaml_file(path)
     return mission_from_data(data, str(path), lines)
