@@ -95,7 +95,6 @@ def _cmd_profile(args: argparse.Namespace) -> int:
 
 def _cmd_sitl(args: argparse.Namespace) -> int:
     from companion.flight import run_sitl
-    from drivers.mavlink.link import parse_connection
     from profiles import load_profile
     from sitl.scenario import load_scenario
 

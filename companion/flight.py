@@ -78,10 +78,11 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
     parse_connection(connection)  # a bad connection string fails before anything starts
     if odometry == "flow":
         check_flow_altitude_band(profile, mission, mission.name or "mission")
+    route, periodic = mission.route()
     meta = {"command": sys.argv, "profile": profile.name, "mission": mission.name, "laps": mission.laps,
             "connection": connection, "speedup": speedup, "started": _dt.datetime.now().isoformat(timespec="seconds"),
-            "profile_data": _profile_data(profile), "route_ned_m": [list(p) for p in mission.route()[0]],
-            "route_periodic": mission.route()[1], "yaw_mode": mission.yaw_mode.value, "odometry": odometry,
+            "profile_data": _profile_data(profile), "route_ned_m": [list(p) for p in route],
+            "route_periodic": periodic, "yaw_mode": mission.yaw_mode.value, "odometry": odometry,
             "camera": camera}
     meta.update(meta_extra or {})
     flight_log = FlightLog(log_dir, meta)

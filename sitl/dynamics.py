@@ -79,12 +79,17 @@ def rotation_body_to_ned(roll_rad: float, pitch_rad: float, yaw_rad: float) -> n
                      [-sp, cp * sr, cp * cr]])
 
 
+def friction_m_s2(air_velocity_ned_m_s: np.ndarray, params: VehicleParams) -> np.ndarray:
+    """Air friction deceleration (k1 + k2 |v|) v against the air-relative velocity."""
+    speed = float(np.linalg.norm(air_velocity_ned_m_s))
+    return (params.drag_linear_per_s + params.drag_quadratic_per_m * speed) * air_velocity_ned_m_s
+
+
 def climb_thrust_norm(state: VehicleState, velocity_down_m_s: float, params: VehicleParams) -> float:
     """The vehicle's own climb-rate loop: thrust that makes the vertical speed approach the command with climb_tau."""
     tilt_cos = max(math.cos(state.roll_rad) * math.cos(state.pitch_rad), 0.5)
-    v = state.velocity_ned_m_s
-    accel_down = (velocity_down_m_s - v[2]) / params.climb_tau_s
-    drag_down = (params.drag_linear_per_s + params.drag_quadratic_per_m * float(np.linalg.norm(v))) * v[2]
+    accel_down = (velocity_down_m_s - state.velocity_ned_m_s[2]) / params.climb_tau_s
+    drag_down = friction_m_s2(state.velocity_ned_m_s, params)[2]  # still air assumed vertically
     # thrust so that g - f cos(tilt) - drag_down = accel_down (drag fed forward: no steady-state error)
     return params.hover_thrust_norm * (1.0 - (accel_down + drag_down) / GRAVITY_M_S2) / tilt_cos
 
@@ -107,7 +112,7 @@ def step(state: VehicleState, command: VehicleCommand, params: VehicleParams, dt
     thrust_dir = -rotation_body_to_ned(roll, pitch, yaw)[:, 2]  # -body z in NED
     specific_force = GRAVITY_M_S2 * thrust / params.hover_thrust_norm
     air = state.velocity_ned_m_s - (wind_ned_m_s if wind_ned_m_s is not None else 0.0)
-    drag = (params.drag_linear_per_s + params.drag_quadratic_per_m * float(np.linalg.norm(air))) * air
+    drag = friction_m_s2(air, params)
     accel = np.array([0.0, 0.0, GRAVITY_M_S2]) + specific_force * thrust_dir - drag
     velocity = state.velocity_ned_m_s + accel * dt_s
     position = state.position_ned_m + velocity * dt_s

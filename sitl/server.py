@@ -48,12 +48,16 @@ def ou_step(value: np.ndarray, rng: np.random.Generator, dt_s: float, std: float
     return value * a + std * math.sqrt(1.0 - a * a) * rng.standard_normal(value.shape)
 
 
+def euler_rates(before: VehicleState, after: VehicleState, dt_s: float) -> tuple[float, float, float]:
+    """Rates of change of the ZYX Euler angles (roll, pitch, yaw) over ``dt_s``."""
+    return ((after.roll_rad - before.roll_rad) / dt_s, (after.pitch_rad - before.pitch_rad) / dt_s,
+            math.remainder(after.yaw_rad - before.yaw_rad, 2 * math.pi) / dt_s)
+
+
 def euler_rates_to_body(before: VehicleState, after: VehicleState, dt_s: float) -> np.ndarray:
     """Body rates (p, q, r) from the change of the ZYX Euler angles over ``dt_s``."""
     roll, pitch = after.roll_rad, after.pitch_rad
-    droll = (after.roll_rad - before.roll_rad) / dt_s
-    dpitch = (after.pitch_rad - before.pitch_rad) / dt_s
-    dyaw = math.remainder(after.yaw_rad - before.yaw_rad, 2 * math.pi) / dt_s
+    droll, dpitch, dyaw = euler_rates(before, after, dt_s)
     return np.array([droll - dyaw * math.sin(pitch),
                      dpitch * math.cos(roll) + dyaw * math.cos(pitch) * math.sin(roll),
                      -dpitch * math.sin(roll) + dyaw * math.cos(pitch) * math.cos(roll)])
@@ -81,15 +85,14 @@ class Sitl:
         self.body_rates = np.zeros(3)  # true body rates p, q, r at the end of the tick (the gyro's truth)
         self._euler_rates = (0.0, 0.0, 0.0)
         self.links: list[MavlinkLink] = []
-        sensors = scenario
         self.intervals_s = {  # message id -> period (s); <= 0 disables
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0, mavlink.MAVLINK_MSG_ID_SYS_STATUS: 0.5,
             mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.5, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: 1.0 / sensors.imu.attitude_rate_hz,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0 / sensors.imu.attitude_rate_hz,
-            mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 1.0 / sensors.imu.imu_rate_hz,
-            mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 1.0 / sensors.rangefinder.rate_hz,
-            mavlink.MAVLINK_MSG_ID_ODOMETRY: 1.0 / sensors.odometry.rate_hz,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: 1.0 / scenario.imu.attitude_rate_hz,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0 / scenario.imu.attitude_rate_hz,
+            mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 1.0 / scenario.imu.imu_rate_hz,
+            mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 1.0 / scenario.rangefinder.rate_hz,
+            mavlink.MAVLINK_MSG_ID_ODOMETRY: 1.0 / scenario.odometry.rate_hz,
         }
         self._next_send_s = {mid: 0.0 for mid in self.intervals_s}
         self.params_table = self._parameters()
@@ -224,9 +227,9 @@ class Sitl:
         for _ in range(substeps):
             before = self.truth
             self.truth = step(self.truth, command, self.params, dt, self.wind)
-        self.body_rates = euler_rates_to_body(before, self.truth, dt)  # over the last substep: ~instantaneous
-        self._euler_rates = ((self.truth.roll_rad - before.roll_rad) / dt, (self.truth.pitch_rad - before.pitch_rad) / dt,
-                             math.remainder(self.truth.yaw_rad - before.yaw_rad, 2 * math.pi) / dt)
+        # over the last substep: ~instantaneous rates for the gyro and the camera's motion blur
+        self._euler_rates = euler_rates(before, self.truth, dt)
+        self.body_rates = euler_rates_to_body(before, self.truth, dt)
         if ap.armed:
             ratio = max(self.truth.thrust_norm, 0.0) / self.sim.hover_thrust_norm
             self.energy_used_wh += self.sim.hover_power_w * ratio ** 1.5 * tick_s / 3600.0
@@ -432,8 +435,3 @@ class Sitl:
 
 class _Done(Exception):
     pass
-
-
-def override_truth(sitl: Sitl, **changes) -> None:
-    """Replace fields of the true state (tests and scenarios that start in the air)."""
-    sitl.truth = replace(sitl.truth, **changes)

@@ -171,10 +171,10 @@ def open_frame_source(spec: str, clock, rate_hz: float):
     """
     kind, _, rest = spec.partition(":")
     if kind == "tcp":
-        host, _, port = rest.rpartition(":")
-        if not port.isdigit():
-            raise ValueError(f"--camera {spec!r}: port {port!r} is not a number")
-        return TcpFrameSource(host or "127.0.0.1", int(port))
+        from drivers.mavlink.link import parse_connection  # the project's one connection-string parser
+
+        endpoint = parse_connection(spec)
+        return TcpFrameSource(endpoint.host, endpoint.port)
     if kind in ("v4l2", "video", "cv"):
         if not rest:
             raise ValueError(f"--camera {spec!r}: nothing after '{kind}:'")

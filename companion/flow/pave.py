@@ -8,6 +8,7 @@ resynchronises on the next "PaVE" signature, counting what it skipped.
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 from dataclasses import dataclass
 
@@ -85,8 +86,7 @@ class PaveParser:
             end = header.header_size + payload_size
             if len(self._buffer) < end:
                 return frames
-            frames.append(PaveFrame(**{**{f: getattr(header, f) for f in header.__dataclass_fields__},
-                                       "payload": bytes(self._buffer[header.header_size:end])}))
+            frames.append(dataclasses.replace(header, payload=bytes(self._buffer[header.header_size:end])))
             del self._buffer[:end]
 
 
@@ -99,7 +99,7 @@ class PaveSource:
         self.host, self.port, self.clock = host, port, clock
         self.parser = PaveParser()
         self.decoded = self.dropped = self.skipped_before_key = 0
-        self._queue_frames = queue_frames
+        self.queue_frames = queue_frames
 
     async def frames(self):
         import asyncio
@@ -118,7 +118,7 @@ class PaveSource:
         fifo = os.path.join(directory, "video")
         os.mkfifo(fifo)
         payloads: queue.Queue = queue.Queue(maxsize=256)
-        out: asyncio.Queue = asyncio.Queue(maxsize=self._queue_frames)
+        out: asyncio.Queue = asyncio.Queue(maxsize=self.queue_frames)
 
         def put_latest(item):
             if out.full():

@@ -44,6 +44,12 @@ def image_quality(gray: np.ndarray) -> tuple[float, float]:
     return brightness, min(1.0, sharp / SHARP_LAPLACIAN_VAR)
 
 
+def _no_flow(stamp_s: float, features: int) -> FlowSample:
+    """A sample that says the flow measured nothing (quality 0): tracking failed or too few features."""
+    return FlowSample(stamp_s=stamp_s, forward_m_s=0.0, right_m_s=0.0, std_m_s=10.0, quality_norm=0.0,
+                      inliers=0, features=features)
+
+
 class FlowEstimator:
     def __init__(self, camera, settings):
         self.camera, self.settings = camera, settings
@@ -58,8 +64,7 @@ class FlowEstimator:
         dt = stamp_s - previous
         mid = previous + dt / 2
         if dt <= 0.0 or len(tracks.current_px) < 3:
-            return FlowSample(stamp_s=mid, forward_m_s=0.0, right_m_s=0.0, std_m_s=10.0, quality_norm=0.0,
-                              inliers=0, features=tracks.attempted)
+            return _no_flow(mid, tracks.attempted)
         n0 = normalized_points(tracks.previous_px, self.camera)
         n1 = normalized_points(tracks.current_px, self.camera)
         d = ground_displacements(n0, n1, motion.roll_rad, motion.pitch_rad, motion.rates_rad_s, dt,
@@ -67,8 +72,7 @@ class FlowEstimator:
         v = d[:, :2] / dt
         v = v[np.all(np.isfinite(v), axis=1)]
         if len(v) < 3:
-            return FlowSample(stamp_s=mid, forward_m_s=0.0, right_m_s=0.0, std_m_s=10.0, quality_norm=0.0,
-                              inliers=0, features=tracks.attempted)
+            return _no_flow(mid, tracks.attempted)
         median = np.median(v, axis=0)
         dev = np.linalg.norm(v - median, axis=1)
         mad = max(float(np.median(dev)), MIN_SPREAD_M_S)

@@ -138,7 +138,7 @@ def test_pave_source_decodes_a_live_stream(tmp_path):
         server = await asyncio.start_server(serve, "127.0.0.1", 0)
         port = server.sockets[0].getsockname()[1]
         source = open_frame_source(f"ardrone:127.0.0.1:{port}", RealClock(), 30.0)
-        source._queue_frames = 64  # keep every decoded frame for this check
+        source.queue_frames = 64  # keep every decoded frame for this check
         estimator, velocities, decoded = FlowEstimator(profile.camera, profile.flow), [], []
         async with asyncio.timeout(30):
             async for frame in source.frames():
