@@ -1,6 +1,6 @@
 """The SITL and the companion as separate processes over MAVLink on UDP loopback, as users run them.
 
-Flights run at --speedup 5 (the SITL and the companion both sped up); each takes 10-20 s of wall time.
+Flights run at --speedup 3 (the SITL and the companion both sped up); each takes 15-35 s of wall time.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import pytest
 from companion.report import PAPER_TABLE1
 
 pytestmark = pytest.mark.slow
-SPEEDUP = "5"
+SPEEDUP = "3"  # not 5: a loaded 2-core CI machine keeps 3x with margin (docs/results.md: 10x at best, idle)
 
 
 def cli(*args, **kw) -> subprocess.Popen:
