@@ -34,6 +34,7 @@ from companion.messages import (AltitudeSample, AttitudeSample, AttitudeTarget, 
                                 FlowSample, Setpoint, StateEstimate)
 from companion.mission.mission_file import Mission, YawMode
 from companion.planning import planner as pl
+from companion.planning.fsm import speed_mode
 from companion.planning.trajectory import PlannerConfig, plan_trajectory
 from drivers.base import DriverError, DroneDriver
 
@@ -48,17 +49,51 @@ FLOW_LOST_S = 0.5           # no flow sample for this long: the envelope drops t
 ENVELOPE_MARGIN = 0.8       # fly at most this fraction of the fastest speed the flow can measure
 MIN_QUALITY_FACTOR = 0.3    # low flow quality lowers the envelope down to this fraction   # no attitude for this long: the estimate is dead reckoning; stop the mission
 PROGRESS_PERIOD_S = 5.0
+VELOCITY_TIMEOUT_S = 1.0    # speed mode without a new velocity target for this long: hover where it is
+DEFAULT_HEIGHT_M = 1.5      # take-off height when there is no mission to take it from
 
 
 class Phase(enum.Enum):
     CONNECTING = "connecting"
+    WAITING = "waiting"          # on the ground, waiting for MISSION_START from a ground station
     TAKING_OFF = "taking_off"
-    TO_START = "to_start"
+    TO_START = "to_start"        # position mode onto the route's first waypoint
     TRAJECTORY = "trajectory"
-    HOLDING = "holding"
+    PAUSED = "paused"            # DO_PAUSE_CONTINUE: hovering on the route, CONTINUE resumes it
+    HOLDING = "holding"          # hovering, waiting for a command (or for the landing)
+    POSITION = "position"        # SET_POSITION_TARGET_LOCAL_NED position: the paper's position mode
+    SPEED = "speed"              # SET_POSITION_TARGET_LOCAL_NED velocity: the paper's speed mode
+    RETURNING = "returning"      # MAV_CMD_NAV_RETURN_TO_LAUNCH: position mode to the take-off point, then land
     LANDING = "landing"
     LANDED = "landed"
     ABORTED = "aborted"
+
+
+AIRBORNE = (Phase.TO_START, Phase.TRAJECTORY, Phase.PAUSED, Phase.HOLDING, Phase.POSITION, Phase.SPEED,
+            Phase.RETURNING)
+ON_ROUTE = (Phase.TO_START, Phase.TRAJECTORY)
+
+
+class Action(enum.Enum):
+    START = "start"          # fly the mission in force from item ``seq``
+    PAUSE = "pause"
+    CONTINUE = "continue"
+    LAND = "land"
+    RETURN = "return"
+    GOTO = "goto"            # position mode at ``point``
+    VELOCITY = "velocity"    # speed mode at ``velocity``
+    HOLD = "hold"            # hover here (e.g. a new mission replaced the one being flown)
+
+
+@dataclasses.dataclass(frozen=True)
+class Request:
+    """A ground-station command for the executor (validated before it is queued)."""
+
+    action: Action
+    seq: int = 0
+    point: tuple | None = None
+    velocity: tuple | None = None
+    yaw_rad: float | None = None
 
 
 @dataclasses.dataclass
@@ -70,12 +105,33 @@ class FlightOutcome:
 
 
 class Companion:
-    def __init__(self, profile, driver: DroneDriver, clock: Clock, mission: Mission, flight_log: FlightLog | None,
-                 on_stop: str = "land", odometry: str = "vehicle", frame_source=None):
+    def __init__(self, profile, driver: DroneDriver, clock: Clock, mission: Mission | None, flight_log: FlightLog | None,
+                 on_stop: str = "land", odometry: str = "vehicle", frame_source=None, *, wait_for_start: bool = False,
+                 then: str = "land"):
         """``odometry``: "vehicle" fuses the vehicle's own body velocity; "flow" the camera's optical flow
-        from ``frame_source`` (and ignores the vehicle's), with the odometry envelope on the speed."""
+        from ``frame_source`` (and ignores the vehicle's), with the odometry envelope on the speed.
+        ``wait_for_start``: stay on the ground until a ground station sends MAV_CMD_MISSION_START;
+        ``then``: after the route, "land" or "hover" (and wait for commands)."""
         self.profile, self.driver, self.clock, self.mission, self.flight_log = profile, driver, clock, mission, flight_log
         self.on_stop = on_stop
+        if then not in ("land", "hover"):
+            raise ValueError(f"then must be 'land' or 'hover', got {then!r}")
+        self.wait_for_start, self.then = wait_for_start, then
+        self.requests: asyncio.Queue[Request] = asyncio.Queue()
+        self.speed_cap_m_s: float | None = None    # MAV_CMD_DO_CHANGE_SPEED
+        self.pending_profile = None                # parameters set over MAVLink, applied at the next cycle
+        self.store = None                          # companion.store.StateStore: where accepted changes persist
+        self.on_item_reached = None                # callback(seq): MISSION_ITEM_REACHED
+        self.current_seq = 0
+        self.mission_finished = False
+        self.route_points: list = []
+        self.route_seqs: list = []
+        self.route_periodic = False
+        self.paused_route = None                   # (points, seqs, periodic) left to fly when paused
+        self.velocity_target_s = 0.0
+        self.yaw_ref = 0.0
+        self.run_index: int | None = None          # mission runs (MISSION_START) so far, for the logs
+        self.ground = None                         # companion.gcs.GroundStationLink, when ground stations are served
         if odometry not in ("vehicle", "flow"):
             raise ValueError(f"odometry must be 'vehicle' or 'flow', got {odometry!r}")
         if odometry == "flow" and frame_source is None:
@@ -87,8 +143,9 @@ class Companion:
         self.speed_limit_m_s: float | None = None
         self.planner_settings = pl.PlannerStageConfig.from_profile(profile)
         self.controller_config = ControllerConfig.from_profile(profile)
-        points, periodic = mission.route()
-        self.plan = plan_trajectory(points, periodic, PlannerConfig.from_profile(profile))
+        self.plan = plan_trajectory([], False, PlannerConfig.from_profile(profile))
+        if mission is not None:
+            self._set_route_from_mission(0)
         self.estimator: Estimator | None = None
         self.planner_state: pl.PlannerState | None = None
         self.controller_state = ControllerState()
@@ -118,6 +175,8 @@ class Companion:
                            tg.create_task(self.control_loop(), name="control")]
                 if self.flow_node is not None:
                     helpers.append(tg.create_task(self.flow_node.run(), name="flow"))
+                if self.ground is not None:
+                    helpers.append(tg.create_task(self.ground.run(), name="ground"))
                 outcome = await tg.create_task(self.execute(), name="executor")
                 for task in helpers:
                     task.cancel()
@@ -270,12 +329,18 @@ class Companion:
         if est is None:
             return
         setpoint = command = None
+        if self.pending_profile is not None:
+            self._apply_profile(est)
         if self.planner_state is not None:
-            self.speed_limit_m_s = self.envelope_limit_m_s()
+            limits = [v for v in (self.envelope_limit_m_s(), self.speed_cap_m_s) if v is not None]
+            self.speed_limit_m_s = min(limits) if limits else None
+            before = self.planner_state.memory.true_next_k
             self.planner_state, setpoint, event = pl.plan_step(self.planner_settings, self.planner_state, est, dt_s,
                                                                self.speed_limit_m_s)
             if event:
                 log.info("planner: %s", event)
+            if self.phase in ON_ROUTE:
+                self._report_reached(before, self.planner_state.memory.true_next_k)
             self.controller_state, command, _ = control(self.controller_config, self.controller_state, setpoint, est, dt_s)
             if self.driver.mode is DroneMode.MOVING:
                 try:
@@ -291,7 +356,130 @@ class Companion:
                 vehicle_t = self.attitude.vehicle_time_s + (self.clock.now_s() - self.attitude.stamp_s)
             flow = self.flow_node.last_sample if self.flow_node is not None else None
             self.flight_log.row(self.clock.now_s(), vehicle_t, self.phase.value, self.driver.mode.value, est,
-                                setpoint, command, self.speed_limit_m_s, flow.quality_norm if flow else None)
+                                setpoint, command, self.speed_limit_m_s, flow.quality_norm if flow else None,
+                                self.run_index)
+
+    # ---- routes ------------------------------------------------------------------------------------
+    def _set_route(self, points: list, seqs: list, periodic: bool) -> None:
+        """Plan ``points`` (seqs: the mission item of each point, None for a point that is not one)."""
+        self.route_points, self.route_seqs, self.route_periodic = list(points), list(seqs), periodic
+        self.plan = plan_trajectory(self.route_points, periodic, PlannerConfig.from_profile(self.profile))
+
+    def _set_route_from_mission(self, start_seq: int) -> None:
+        """The mission in force, from waypoint ``start_seq`` of its first lap."""
+        from companion.mission.items import waypoint_seqs
+        points, periodic = self.mission.route()
+        seqs = waypoint_seqs(self.mission)
+        start = min(max(start_seq, 0), len(self.mission.waypoints_ned_m) - 1)
+        if periodic:  # an endless periodic route starting elsewhere is the same loop, rotated
+            points, seqs = points[start:] + points[:start], seqs[start:] + seqs[:start]
+        else:
+            points, seqs = points[start:], seqs[start:]
+        self._set_route(points, seqs, periodic)
+
+    def _remaining_route(self, here) -> tuple[list, list, bool]:
+        """What is left of the route being flown: from the estimate ``here`` to the next waypoint on."""
+        memory = self.planner_state.memory if self.planner_state is not None else None
+        if memory is None or len(self.plan) == 0:
+            return [], [], False
+        nxt = self.plan.at(memory.true_next_k).source_index
+        if self.route_periodic:
+            return (self.route_points[nxt:] + self.route_points[:nxt], self.route_seqs[nxt:] + self.route_seqs[:nxt],
+                    True)
+        return [tuple(here)] + self.route_points[nxt:], [None] + self.route_seqs[nxt:], False
+
+    def _report_reached(self, before_k: int, after_k: int) -> None:
+        for k in range(before_k, after_k):
+            seq = self.route_seqs[self.plan.at(k).source_index] if len(self.plan) else None
+            if seq is not None and self.on_item_reached is not None:
+                self.on_item_reached(seq)
+        if len(self.plan):
+            nxt = self.route_seqs[self.plan.at(after_k).source_index]
+            if nxt is not None:
+                self.current_seq = nxt
+
+    def _apply_profile(self, est) -> None:
+        """Parameters set over MAVLink take effect here, between two control cycles: the planner and the
+        controller get the new settings, and a route being flown is re-planned from where the vehicle is."""
+        self.profile, self.pending_profile = self.pending_profile, None
+        self.planner_settings = pl.PlannerStageConfig.from_profile(self.profile)
+        self.controller_config = ControllerConfig.from_profile(self.profile)
+        if self.phase is Phase.TRAJECTORY and self.planner_state is not None:
+            points, seqs, periodic = self._remaining_route(est.position_ned_m)
+            self._set_route(points, seqs, periodic)
+            self.planner_state = pl.start(self.plan, est, self.planner_state.yaw_reference_rad)
+            log.info("parameters applied: route re-planned from (%.2f, %.2f, %.2f) m", *est.position_ned_m)
+        else:
+            self._set_route(self.route_points, self.route_seqs, self.route_periodic)
+            log.info("parameters applied")
+
+    # ---- ground-station commands (validated here, executed by the executor) --------------------------
+    def _queue(self, request: Request) -> None:
+        while not self.requests.empty():  # the newest command wins
+            self.requests.get_nowait()
+        self.requests.put_nowait(request)
+
+    def command(self, action: Action, **kw) -> str | None:
+        """Queue a ground-station command; returns why it cannot be done now (None = accepted)."""
+        phase = self.phase
+        if action is Action.START:
+            if self.mission is None:
+                return "no mission: upload one first"
+            if phase is not Phase.WAITING and phase not in AIRBORNE:
+                return f"cannot start a mission while {phase.value}"
+            seq = kw.get("seq", 0)
+            if not 0 <= seq < len(self.mission.waypoints_ned_m):
+                return f"item {seq} is not a waypoint of the mission (0..{len(self.mission.waypoints_ned_m) - 1})"
+        elif phase not in AIRBORNE:
+            return f"not flying ({phase.value})"
+        if action is Action.PAUSE and phase not in (Phase.TO_START, Phase.TRAJECTORY, Phase.SPEED, Phase.RETURNING,
+                                                    Phase.POSITION):
+            return f"nothing to pause while {phase.value}"
+        if action is Action.CONTINUE and (phase is not Phase.PAUSED or self.paused_route is None):
+            return "nothing to continue (not paused on a route; MISSION_START starts the mission)"
+        if action is Action.VELOCITY and phase is Phase.SPEED:
+            self.planner_state = pl.PlannerState(self.plan, speed_mode(kw["velocity"], self.planner_state.memory.hold_point_ned_m[2]),
+                                                 self.planner_state.yaw_reference_rad)
+            self.velocity_target_s = self.clock.now_s()
+            return None
+        self._queue(Request(action, **kw))
+        return None
+
+    def set_mission(self, mission: Mission | None) -> None:
+        """An accepted upload (or a clear): stored first (OSError: nothing changes), then in force. A route
+        being flown stops and the vehicle hovers: the new mission flies on MISSION_START."""
+        if self.store is not None:
+            self.store.save_mission(mission)
+        self.mission = mission
+        self.mission_finished = False
+        self.current_seq = 0
+        self.paused_route = None
+        if self.phase in (Phase.TO_START, Phase.TRAJECTORY, Phase.PAUSED):
+            log.warning("the mission changed in flight: hovering until MISSION_START")
+            self._queue(Request(Action.HOLD))
+
+    def set_current(self, seq: int) -> str | None:
+        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: flown from ``seq`` (now if on the route, else at START)."""
+        if self.mission is None or not 0 <= seq < len(self.mission.waypoints_ned_m):
+            return f"item {seq} is not a waypoint of the mission"
+        self.current_seq = seq
+        if self.phase in ON_ROUTE or self.phase is Phase.PAUSED:
+            self._queue(Request(Action.START, seq=seq))
+        return None
+
+    def set_profile(self, profile) -> None:
+        self.pending_profile = profile
+
+    def mission_state(self) -> int:
+        """MISSION_STATE for MISSION_CURRENT."""
+        from drivers.mavlink.conventions import mavlink
+        if self.mission is None:
+            return mavlink.MISSION_STATE_NO_MISSION
+        if self.phase in ON_ROUTE:
+            return mavlink.MISSION_STATE_ACTIVE
+        if self.phase is Phase.PAUSED:
+            return mavlink.MISSION_STATE_PAUSED
+        return mavlink.MISSION_STATE_COMPLETE if self.mission_finished else mavlink.MISSION_STATE_NOT_STARTED
 
     # ---- mission executor ----------------------------------------------------------------------
     def _set_phase(self, phase: Phase) -> None:
@@ -299,16 +487,28 @@ class Companion:
             log.info("phase %s -> %s", self.phase.value, phase.value)
             self.phase = phase
 
-    async def _until(self, condition, timeout_s: float | None, what: str) -> bool:
-        """Wait for ``condition`` (polled at 20 Hz); False if a stop was requested first."""
+    async def _until(self, condition, timeout_s: float | None, what: str, interruptible: bool = False) -> bool:
+        """Wait for ``condition`` (polled at 20 Hz); False if a stop was requested first (or, if
+        ``interruptible``, a ground-station command arrived)."""
         deadline = None if timeout_s is None else self.clock.now_s() + timeout_s
         while not condition():
-            if self.stop_requested.is_set():
+            if self.stop_requested.is_set() or (interruptible and not self.requests.empty()):
                 return False
             if deadline is not None and self.clock.now_s() > deadline:
                 raise DriverError(f"timed out after {timeout_s:g} s waiting for {what}")
             await self.clock.sleep_until(self.clock.now_s() + 0.05)
         return True
+
+    def _check_flying(self) -> None:
+        if not self.telemetry_ok():
+            raise DriverError(f"telemetry lost for more than {TELEMETRY_TIMEOUT_S:g} s (link ok: {self.driver.link_ok})")
+        if not self.flow_ok():
+            raise DriverError(f"no good optical flow for {self.profile.flow.lost_land_after_s:g} s")
+        if self.driver.mode is not DroneMode.MOVING:
+            raise DriverError(f"the vehicle left offboard control (now {self.driver.mode.value})")
+
+    def _flying_ok(self) -> bool:
+        return self.driver.mode is DroneMode.MOVING and self.telemetry_ok() and self.flow_ok()
 
     async def execute(self) -> FlightOutcome:
         try:
@@ -326,58 +526,189 @@ class Companion:
             await configure()
         if not await self._until(lambda: self.estimator is not None, 10.0, "attitude telemetry"):
             return await self._stopped()
-        first = self.plan.waypoints[0].position_ned_m
+        request = Request(Action.START, seq=self.current_seq)
+        if self.wait_for_start:
+            self._set_phase(Phase.WAITING)
+            log.info("waiting for MAV_CMD_MISSION_START (mission: %s)",
+                     f"{len(self.mission.waypoints_ned_m)} waypoints" if self.mission else "none, upload one")
+            if not await self._until(lambda: False, None, "MISSION_START", interruptible=True):
+                if self.stop_requested.is_set():
+                    return await self._stopped()
+            request = self.requests.get_nowait()
+        if self.mission is None:
+            raise DriverError("no mission to fly")
+        first = self.mission.waypoints_ned_m[min(request.seq, len(self.mission.waypoints_ned_m) - 1)]
         self._set_phase(Phase.TAKING_OFF)
         await driver.takeoff(max(-first[2], 0.5))
         if self.stop_requested.is_set():
             return await self._stopped()
 
         est = self.estimate()
-        yaw_ref = self.mission.yaw_rad if self.mission.yaw_mode is YawMode.FIXED else est.yaw_rad
-        self.planner_state = pl.hold(self.plan, est.position_ned_m, yaw_ref)
+        self.yaw_ref = self.mission.yaw_rad if self.mission.yaw_mode is YawMode.FIXED else est.yaw_rad
+        self.planner_state = pl.hold(self.plan, est.position_ned_m, self.yaw_ref)
         self.cycle(1.0 / self.profile.control.rate_hz)
         await driver.start_moving(self.last_command)
 
-        # Position mode onto the first waypoint (take-off may have drifted), then the trajectory.
+        while True:
+            if request is None:
+                if not await self._hold_here(Phase.HOLDING):
+                    return await self._stopped()
+                request = self.requests.get_nowait()
+            log.info("executing %s", request.action.value)
+            action = request.action
+            if action is Action.LAND:
+                return await self._land()
+            handler = {Action.START: self._fly_mission, Action.PAUSE: self._pause, Action.CONTINUE: self._continue,
+                       Action.RETURN: self._return, Action.GOTO: self._goto, Action.VELOCITY: self._velocity,
+                       Action.HOLD: self._hold_request}[action]
+            request = await handler(request)
+            if self.stop_requested.is_set():
+                return await self._stopped()
+
+    async def _hold_here(self, phase: Phase) -> bool:
+        """Hover at the current estimate until a command arrives (True) or a stop is requested (False)."""
+        self._set_phase(phase)
+        self.planner_state = pl.hold(self.plan, self.estimate().position_ned_m, self.yaw_ref)
+        ok = await self._until(lambda: not self._flying_ok(), None, "a command", interruptible=True)
+        if ok:
+            self._check_flying()
+        return not self.stop_requested.is_set()
+
+    async def _hold_request(self, request: Request) -> Request | None:
+        return None
+
+    async def _wait_command(self) -> Request | None:
+        """Keep doing what the planner does until a command arrives; None on a stop request."""
+        if await self._until(lambda: not self._flying_ok(), None, "a command", interruptible=True):
+            self._check_flying()
+        if self.stop_requested.is_set():
+            return None
+        return self.requests.get_nowait()
+
+    async def _fly_mission(self, request: Request) -> Request | None:
+        if self.mission is None:
+            log.warning("no mission to start")
+            return None
+        self.mission_finished = False
+        self.current_seq = request.seq
+        self._set_route_from_mission(request.seq)
+        self.run_index = 0 if self.run_index is None else self.run_index + 1
+        if self.flight_log is not None:
+            from companion.config.schema import to_mapping
+            self.flight_log.mission_run(self.run_index, self.clock.now_s(), self.mission.name, self.route_points,
+                                        self.route_periodic, to_mapping(self.profile))
+        return await self._fly_route()
+
+    async def _fly_route(self) -> Request | None:
+        """Position mode onto the route's first waypoint, then trajectory mode to its end (or a command)."""
+        first = self.plan.waypoints[0].position_ned_m
         self._set_phase(Phase.TO_START)
-        self.planner_state = pl.hold(self.plan, first, yaw_ref)
+        self.planner_state = pl.hold(self.plan, first, self.yaw_ref)
         clearance = self.profile.planner.checkpoint_clearance_m
-        if not await self._until(lambda: self._settled_at(first, clearance) or driver.mode is not DroneMode.MOVING,
-                                 TO_START_TIMEOUT_S, "the first waypoint"):
-            return await self._stopped()
-        if driver.mode is not DroneMode.MOVING:
-            raise DriverError(f"the vehicle left offboard control (now {driver.mode.value})")
-        self.planner_state = pl.start(self.plan, self.estimate(), yaw_ref)
+        if not await self._until(lambda: self._settled_at(first, clearance) or not self._flying_ok(),
+                                 TO_START_TIMEOUT_S, "the first waypoint", interruptible=True):
+            if self.stop_requested.is_set():
+                return None
+            request = self.requests.get_nowait()
+            if request.action is Action.PAUSE:
+                self.paused_route = (self.route_points, self.route_seqs, self.route_periodic)
+            return request
+        self._check_flying()
+        if self.route_seqs and self.route_seqs[0] is not None and self.on_item_reached is not None:
+            self.on_item_reached(self.route_seqs[0])
+        self.planner_state = pl.start(self.plan, self.estimate(), self.yaw_ref)
         self._set_phase(Phase.TRAJECTORY)
-        self.trajectory_started_s = self.clock.now_s()
+        if self.trajectory_started_s is None:
+            self.trajectory_started_s = self.clock.now_s()
         flying = asyncio.get_running_loop().create_task(self._report_progress())
         try:
-            ok = await self._until(lambda: (self.planner_state.memory.finished or driver.mode is not DroneMode.MOVING
-                                            or not self.telemetry_ok() or not self.flow_ok()), None, "the end of the route")
+            ok = await self._until(lambda: self.planner_state.memory.finished or not self._flying_ok(), None,
+                                   "the end of the route", interruptible=True)
         finally:
             flying.cancel()
         self.trajectory_ended_s = self.clock.now_s()
         if not ok:
-            return await self._stopped()
-        if not self.telemetry_ok():
-            raise DriverError(f"telemetry lost for more than {TELEMETRY_TIMEOUT_S:g} s (link ok: {driver.link_ok})")
-        if not self.flow_ok():
-            raise DriverError(f"no good optical flow for {self.profile.flow.lost_land_after_s:g} s")
-        if driver.mode is not DroneMode.MOVING:
-            raise DriverError(f"the vehicle left offboard control (now {driver.mode.value})")
+            if self.stop_requested.is_set():
+                return None
+            request = self.requests.get_nowait()
+            if request.action is Action.PAUSE:
+                self.paused_route = self._remaining_route(self.estimate().position_ned_m)
+            return request
+        self._check_flying()
         log.info("route finished in %.1f s", self._trajectory_time())
-
+        self.mission_finished = True
         self._set_phase(Phase.HOLDING)
-        self.planner_state = pl.hold(self.plan, self.estimate().position_ned_m, yaw_ref)
-        hold_until = self.clock.now_s() + HOLD_BEFORE_LANDING_S
-        if not await self._until(lambda: self.clock.now_s() >= hold_until, None, "hold"):
-            return await self._stopped()
+        self.planner_state = pl.hold(self.plan, self.estimate().position_ned_m, self.yaw_ref)
+        if self.then == "land":
+            hold_until = self.clock.now_s() + HOLD_BEFORE_LANDING_S
+            if not await self._until(lambda: self.clock.now_s() >= hold_until, None, "hold", interruptible=True):
+                return None if self.stop_requested.is_set() else self.requests.get_nowait()
+            return Request(Action.LAND)
+        return None
+
+    async def _pause(self, request: Request) -> Request | None:
+        if self.phase not in ON_ROUTE:
+            self.paused_route = None
+        if not await self._hold_here(Phase.PAUSED):
+            return None
+        return self.requests.get_nowait()
+
+    async def _continue(self, request: Request) -> Request | None:
+        points, seqs, periodic = self.paused_route
+        self.paused_route = None
+        self._set_route(points, seqs, periodic)
+        return await self._fly_route()
+
+    async def _goto(self, request: Request) -> Request | None:
+        self._set_phase(Phase.POSITION)
+        yaw = request.yaw_rad if request.yaw_rad is not None else self.yaw_ref
+        self.planner_state = pl.hold(self.plan, request.point, yaw)
+        return await self._wait_command()
+
+    async def _velocity(self, request: Request) -> Request | None:
+        from companion.mission.limits import point_problem
+        self._set_phase(Phase.SPEED)
+        down = self.estimate().position_ned_m[2]
+        self.planner_state = pl.PlannerState(self.plan, speed_mode(request.velocity, down), self.yaw_ref)
+        self.velocity_target_s = self.clock.now_s()
+        odometry = self.odometry
+
+        def leave() -> bool:
+            est = self.estimate()
+            return (not self._flying_ok() or self.clock.now_s() - self.velocity_target_s > VELOCITY_TIMEOUT_S
+                    or point_problem(self.profile, est.position_ned_m, odometry) is not None)
+
+        if not await self._until(leave, None, "a command", interruptible=True):
+            return None if self.stop_requested.is_set() else self.requests.get_nowait()
+        self._check_flying()
+        here = self.estimate().position_ned_m
+        why = point_problem(self.profile, here, odometry)
+        log.warning("speed mode ended: %s; hovering", why[1] if why else
+                    f"no velocity target for {VELOCITY_TIMEOUT_S:g} s")
+        return None
+
+    async def _return(self, request: Request) -> Request | None:
+        """Back to the take-off point (the odometry origin) at the current height, then land."""
+        self._set_phase(Phase.RETURNING)
+        home = (0.0, 0.0, self.estimate().position_ned_m[2])
+        self.planner_state = pl.hold(self.plan, home, self.yaw_ref)
+        clearance = self.profile.planner.checkpoint_clearance_m
+        if not await self._until(lambda: self._settled_at(home, clearance) or not self._flying_ok(), 120.0,
+                                 "the take-off point", interruptible=True):
+            return None if self.stop_requested.is_set() else self.requests.get_nowait()
+        self._check_flying()
+        return Request(Action.LAND)
+
+    async def _land(self) -> FlightOutcome:
         self._set_phase(Phase.LANDING)
         self.planner_state = None
-        await driver.land()
-        await self._until(lambda: driver.mode is DroneMode.IDLE, 120.0, "touchdown")
+        await self.driver.land()
+        await self._until(lambda: self.driver.mode is DroneMode.IDLE, 120.0, "touchdown")
         self._set_phase(Phase.LANDED)
-        return FlightOutcome(True, Phase.LANDED, "mission complete, landed", self._trajectory_time())
+        if self.mission_finished:
+            return FlightOutcome(True, Phase.LANDED, "mission complete, landed", self._trajectory_time())
+        return FlightOutcome(False, Phase.LANDED, "landed on command before the mission was complete",
+                             self._trajectory_time())
 
     def _trajectory_time(self) -> float:
         if self.trajectory_started_s is None:

@@ -141,13 +141,22 @@ def _print_outcome(outcome, log_dir: Path) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from companion.flight import default_log_dir, load_flight_inputs, run_companion
 
-    profile, mission = load_flight_inputs(args.profile, args.mission, args.laps)
+    from companion.store import default_state_dir
+    from profiles import load_profile
+
+    if args.mission:
+        profile, mission = load_flight_inputs(args.profile, args.mission, args.laps)
+    else:
+        profile, mission = load_profile(args.profile), None
+    for link in args.gcs or []:
+        _check_connection(link)
     connection = args.connect or profile.driver_uri
     if not connection.startswith("mavlink:") and args.connect is None:
         raise ConfigError("--connect", [Problem("", f"profile {profile.name} has driver_uri {connection!r}; "
                                                     "this build drives MAVLink autopilots: pass --connect mavlink:...")])
     _check_connection(connection)
-    log_dir = Path(args.log_dir) if args.log_dir else default_log_dir(mission.name or Path(args.mission).stem)
+    log_dir = Path(args.log_dir) if args.log_dir else default_log_dir(
+        (mission.name or Path(args.mission).stem) if mission else "stored-mission")
     if args.odometry == "flow" and not args.camera:
         raise ConfigError("--odometry", [Problem("", "flow needs --camera (tcp:HOST:PORT, v4l2:/dev/video0, video:FILE, "
                                                      "cv:URL or dir:PATH)")])
@@ -159,16 +168,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
         except (ValueError, OSError) as exc:
             raise ConfigError("--camera", [Problem("", str(exc))]) from None
     outcome = run_companion(profile, mission, connection, log_dir, args.speedup, args.on_stop,
-                            odometry=args.odometry, camera=args.camera)
+                            odometry=args.odometry, camera=args.camera, gcs=args.gcs,
+                            state_dir=Path(args.state_dir) if args.state_dir else default_state_dir(),
+                            wait_for_start=args.wait_for_start, then=args.then, local_int_scale=args.local_int_scale)
     return _print_outcome(outcome, log_dir)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from companion.flight import demo
 
+    for link in args.gcs or []:
+        _check_connection(link)
     outcome, log_dir, wall_s = demo(args.profile, args.mission, args.scenario, args.speedup,
                                     Path(args.log_dir) if args.log_dir else None, args.laps, args.autopilot,
-                                    args.odometry)
+                                    args.odometry, gcs=args.gcs, then=args.then, wait_for_start=args.wait_for_start,
+                                    state_dir=Path(args.state_dir) if args.state_dir else None,
+                                    local_int_scale=args.local_int_scale)
     code = _print_outcome(outcome, log_dir)
     print(f"wall-clock time {wall_s:.1f} s")
     return code
@@ -178,7 +193,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from companion.report import analyse, format_report, plot_report, write_summary
 
     try:
-        report, arrays = analyse(Path(args.logdir))
+        report, arrays = analyse(Path(args.logdir), args.run)
     except (ValueError, KeyError) as exc:
         raise ConfigError(args.logdir, [Problem("", str(exc))]) from None
     print(format_report(report))
@@ -188,6 +203,140 @@ def _cmd_report(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         print("plots: " + ", ".join(str(p) for p in plot_report(report, arrays, out)))
     return EXIT_OK
+
+
+DEFAULT_GCS_CLIENT = "udpout:127.0.0.1:14551"
+
+
+def _describe_mission(mission, out) -> None:
+    points = mission.waypoints_ned_m
+    lap = sum(math.dist(a, b) for a, b in zip(points, points[1:] + ((points[0],) if mission.periodic else ())))
+    kind = "periodic" if mission.periodic else "open"
+    laps = f", {mission.laps} laps" if mission.laps else (", repeats until stopped" if mission.periodic else "")
+    print(f"mission {mission.name or '-'}: {len(points)} waypoints, {kind} route{laps}, {lap:.2f} m per lap, "
+          f"yaw {mission.yaw_mode.value}", file=out)
+    print(f"{'#':>3} {'north[m]':>9} {'east[m]':>9} {'alt[m]':>7} {'leg[m]':>7}", file=out)
+    for i, p in enumerate(points):
+        leg = math.dist(points[i - 1], p) if i else 0.0
+        print(f"{i:>3} {p[0]:9.3f} {p[1]:9.3f} {-p[2]:7.2f} {leg:7.2f}", file=out)
+
+
+def _client_call(args, work):
+    """Run ``work(client)`` against the companion at --connect, printing progress; exit 1 on failure."""
+    import asyncio
+
+    from companion.mission.client import ClientError, GroundClient
+    _check_connection(args.connect)
+
+    async def main():
+        async with GroundClient(args.connect, args.target_system, args.target_component, timeout_s=args.timeout,
+                                progress=lambda text: print(text, file=sys.stderr)) as client:
+            return await work(client)
+
+    try:
+        return asyncio.run(main())
+    except ClientError as exc:
+        print(f"companion {args.command}: {exc}", file=sys.stderr)
+        raise SystemExit(1) from None
+
+
+def _cmd_mission(args: argparse.Namespace) -> int:
+    from companion.mission.items import mission_from_items, mission_to_items
+    from companion.mission.mission_file import load_mission, write_mission
+
+    if args.action in ("upload", "show") and not args.file:
+        raise ConfigError("companion mission", [Problem("", f"'{args.action}' needs a mission FILE")])
+    if args.action == "show":
+        mission = load_mission(args.file)
+        _describe_mission(mission, sys.stdout)
+        if args.write:
+            write_mission(mission, args.write)
+            print(f"written to {args.write}")
+        if args.plot:
+            from companion.planning.speed_profile import speed_profile
+            from companion.planning.trajectory import PlannerConfig, plan_trajectory
+            from companion.plotting import plot_plan
+            from profiles import load_profile
+            profile = load_profile(args.profile)
+            points, periodic = mission.route()
+            plan = plan_trajectory(points, periodic, PlannerConfig.from_profile(profile))
+            plot_plan(plan, speed_profile(plan, 0.05), f"{mission.name or args.file} with profile {profile.name}",
+                      args.plot)
+            print(f"plot written to {args.plot}")
+        return EXIT_OK
+    if args.action == "upload":
+        mission = load_mission(args.file)
+        _client_call(args, lambda client: client.upload(mission_to_items(mission)))
+        print(f"uploaded {args.file}: {len(mission.waypoints_ned_m)} waypoints")
+        return EXIT_OK
+    if args.action == "clear":
+        _client_call(args, lambda client: client.clear())
+        print("mission cleared")
+        return EXIT_OK
+    items = _client_call(args, lambda client: client.download())
+    if not items:
+        print("no mission on the companion")
+        return EXIT_OK
+    mission = mission_from_items(items, f"download from {args.connect}", "downloaded")
+    _describe_mission(mission, sys.stdout)
+    if args.file:
+        write_mission(mission, args.file)
+        print(f"written to {args.file}")
+    return EXIT_OK
+
+
+def _cmd_param(args: argparse.Namespace) -> int:
+    from companion.params import BY_NAME, PARAMS
+
+    if args.action == "list":
+        values = _client_call(args, lambda client: client.param_list())
+        for p in PARAMS:
+            if p.name in values:
+                print(f"{p.name:16} {values[p.name]:10.4g}   {p.doc}")
+        for name in sorted(set(values) - set(BY_NAME)):
+            print(f"{name:16} {values[name]:10.4g}")
+        return EXIT_OK
+    if not args.name:
+        raise ConfigError("companion param", [Problem("", f"'{args.action}' needs a parameter NAME")])
+    name = args.name.upper()
+    if name not in BY_NAME:
+        raise ConfigError("companion param", [Problem(name, "unknown parameter; 'companion param list' shows them: "
+                                                            + ", ".join(BY_NAME))])
+    if args.action == "get":
+        print(f"{name} = {_client_call(args, lambda client: client.param_get(name)):g}")
+        return EXIT_OK
+    if args.value is None:
+        raise ConfigError("companion param", [Problem(name, "'set' needs a VALUE")])
+    try:
+        value = float(args.value)
+    except ValueError:
+        raise ConfigError("companion param", [Problem(name, f"{args.value!r} is not a number")]) from None
+    print(f"{name} = {_client_call(args, lambda client: client.param_set(name, value)):g}")
+    return EXIT_OK
+
+
+def _cmd_command(args: argparse.Namespace) -> int:
+    from drivers.mavlink.conventions import mavlink
+
+    table = {"start": (mavlink.MAV_CMD_MISSION_START, [float(args.value or 0), 0.0]),
+             "pause": (mavlink.MAV_CMD_DO_PAUSE_CONTINUE, [0.0]),
+             "continue": (mavlink.MAV_CMD_DO_PAUSE_CONTINUE, [1.0]),
+             "land": (mavlink.MAV_CMD_NAV_LAND, [0.0]),
+             "rtl": (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0]),
+             "speed": (mavlink.MAV_CMD_DO_CHANGE_SPEED, [1.0, float(args.value) if args.value else -2.0, -1.0])}
+    command, params = table[args.action]
+    _client_call(args, lambda client: client.command(command, *params))
+    print(f"{args.action}: accepted")
+    return EXIT_OK
+
+
+def _add_client_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", default=DEFAULT_GCS_CLIENT,
+                   help=f"where the companion's ground-station link is (default {DEFAULT_GCS_CLIENT}, matching "
+                        "'companion run --gcs udpin:0.0.0.0:14551')")
+    p.add_argument("--target-system", type=int, default=1, help="the companion's system id (default 1)")
+    p.add_argument("--target-component", type=int, default=191, help="the companion's component id (default 191)")
+    p.add_argument("--timeout", type=_positive(float), default=5.0, help="seconds to wait for answers (default 5)")
 
 
 def _positive(kind):
@@ -212,6 +361,21 @@ def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, defa
                    help="run this many times faster than real time (simulation only: the SITL must run with the "
                         f"same --speedup; default {default_speedup:g}; 10 is sustained on 2 cores)")
     p.add_argument("--log-dir", help="flight log directory (default flights/DATE-TIME-MISSION)")
+
+
+def _add_service_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--gcs", action="append", metavar="CONNECTION",
+                   help="a link for ground stations (repeatable), e.g. udpin:0.0.0.0:14551: missions, parameters and "
+                        "commands for component 191 (they are also answered on the autopilot link)")
+    p.add_argument("--then", choices=["land", "hover"], default="land",
+                   help="after the route: land (default), or hover and wait for ground-station commands")
+    p.add_argument("--wait-for-start", action="store_true",
+                   help="stay on the ground until a ground station sends MAV_CMD_MISSION_START")
+    p.add_argument("--state-dir", help="where uploads and parameter sets persist (default ~/.local/state/companion; "
+                                       "demo: LOGDIR/state)")
+    p.add_argument("--local-int-scale", type=float, choices=[1e4, 1e7], default=1e4,
+                   help="MISSION_ITEM_INT local x/y scaling: 1e4 (MAVLink spec, default) or 1e7 (MAVProxy's "
+                        "default, which scales every positional command like latitude)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -293,13 +457,15 @@ def build_parser() -> argparse.ArgumentParser:
                     "Ctrl-C or SIGTERM lands the vehicle (--on-stop hover leaves it hovering instead).")
     run.add_argument("--connect", help="MAVLink connection, e.g. mavlink:udpin:0.0.0.0:14540, "
                                        "mavlink:/dev/ttyAMA0:921600 (default: the profile's driver_uri)")
-    run.add_argument("--mission", required=True, help="mission YAML file or shipped mission name")
+    run.add_argument("--mission", help="mission file (YAML, .plan, .waypoints) or shipped mission name; default: the "
+                                       "mission stored in --state-dir by the last upload")
     run.add_argument("--camera", metavar="SOURCE",
                      help="down-facing camera for --odometry flow: tcp:HOST:PORT (the SITL's --camera stream), "
                           "v4l2:/dev/video0, video:FILE, cv:URL-or-GStreamer-pipeline, dir:PATH (docs/flow.md)")
     run.add_argument("--on-stop", choices=["land", "hover"], default="land",
                      help="what the vehicle does when the flight is stopped early (default land)")
     _add_flight_arguments(run, "sitl-quad")
+    _add_service_arguments(run)
     run.set_defaults(func=_cmd_run)
 
     demo = sub.add_parser(
@@ -312,7 +478,51 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--autopilot", choices=["px4", "ardupilot"],
                       help="simulate this autopilot instead of the profile's sim.autopilot (the driver adapts)")
     _add_flight_arguments(demo, "sitl-quad", default_speedup=5.0)
+    _add_service_arguments(demo)
     demo.set_defaults(func=_cmd_demo)
+
+    mission = sub.add_parser(
+        "mission", help="upload, download, clear or show a mission (MAVLink mission protocol, component 191)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Missions on the companion. FILE is the project's YAML, a QGroundControl .plan or a QGC WPL 110 "
+                    ".waypoints file, in a local frame (no GPS). 'upload' validates FILE here and sends it; the "
+                    "companion checks it again (geofence, altitude band) and keeps its current mission unless the "
+                    "whole upload is valid. 'download' prints the companion's mission and writes it to FILE if given "
+                    "(format from the extension). 'show' prints a file, converts it (--write) and plots it (--plot).",
+        epilog="examples:\n"
+               "  companion mission upload hexagon --connect udpout:192.168.1.10:14551\n"
+               "  companion mission download current.plan\n"
+               "  companion mission show my.waypoints --plot my.png --write my.yaml\n"
+               "  companion mission clear\n")
+    mission.add_argument("action", choices=["upload", "download", "clear", "show"])
+    mission.add_argument("file", nargs="?", help="mission file (upload, show; download writes it)")
+    mission.add_argument("--plot", metavar="PNG", help="show: plot the planned path and speed")
+    mission.add_argument("--write", metavar="FILE", help="show: write the mission in the format of FILE's extension")
+    mission.add_argument("--profile", default="sitl-quad", help="show --plot: the profile to plan with (default sitl-quad)")
+    _add_client_arguments(mission)
+    mission.set_defaults(func=_cmd_mission)
+
+    param = sub.add_parser(
+        "param", help="list, get or set the companion's parameters (MAVLink parameter protocol)",
+        description="The envelope parameters (V_AT_MAX, V_CT_MAX, R_CONF, A_XY_MAX, ...; docs/missions.md) over "
+                    "PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET. A value the profile's rules reject is "
+                    "refused with the reason and the old value stays; an accepted one is stored and applied at "
+                    "the next control cycle (the route is re-planned).")
+    param.add_argument("action", choices=["list", "get", "set"])
+    param.add_argument("name", nargs="?", help="parameter name (get, set)")
+    param.add_argument("value", nargs="?", help="new value (set)")
+    _add_client_arguments(param)
+    param.set_defaults(func=_cmd_param)
+
+    command = sub.add_parser(
+        "command", help="send a command to the companion: start, pause, continue, land, rtl, speed",
+        description="start [ITEM]: fly the mission (from ITEM; takes off if waiting on the ground); pause: hover; "
+                    "continue: resume the route; land; rtl: fly to the take-off point and land; speed [M/S]: cap "
+                    "the speed (no value: back to the envelope). Exit 1 with the companion's reason if refused.")
+    command.add_argument("action", choices=["start", "pause", "continue", "land", "rtl", "speed"])
+    command.add_argument("value", nargs="?", help="start: first item; speed: metres per second")
+    _add_client_arguments(command)
+    command.set_defaults(func=_cmd_command)
 
     report = sub.add_parser("report", help="Table 1 metrics and plots of a flight log directory",
                             description="Reads LOGDIR (flight.csv, meta.json, truth.csv when simulated) and "
@@ -321,6 +531,8 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("logdir", help="a flight log directory")
     report.add_argument("--plots", metavar="DIR", help="write the plots here (default LOGDIR)")
     report.add_argument("--no-plots", action="store_true", help="metrics only")
+    report.add_argument("--run", type=int, help="which mission run (0, 1, ...: each MISSION_START, listed in "
+                                                "runs.jsonl) to report; default the last one flown")
     report.set_defaults(func=_cmd_report)
     return parser
 

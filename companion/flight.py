@@ -46,44 +46,59 @@ def load_flight_inputs(profile_name: str, mission_name: str, laps: int | None):
     return profile, mission
 
 
-def flow_altitude_band_m(profile) -> tuple[float, float]:
-    """Heights where the optical flow works: [flow.min_height_m, flow.max_height_m], the top also capped by
-    the estimator's highest valid altitude (where the rangefinder or barometer still give a height)."""
-    flow = profile.flow
-    return flow.min_height_m, min(flow.max_height_m, profile.estimation.altitude_max_m)
-
-
-def check_flow_altitude_band(profile, mission, source: str) -> None:
-    """Flying on optical flow, every waypoint must lie in the flow's altitude band; else a ConfigError
-    naming the waypoints (the mission is rejected before anything flies)."""
+def check_mission_limits(profile, mission, source: str, odometry: str = "vehicle") -> None:
+    """Every waypoint inside the geofence (and, on optical flow, the flow's altitude band); else a
+    ConfigError naming the waypoints (the mission is rejected before anything flies)."""
     from companion.config import ConfigError, Problem
+    from companion.mission.limits import mission_problems
 
-    low, high = flow_altitude_band_m(profile)
-    problems = [Problem(f"waypoints[{i % len(mission.waypoints_ned_m)}]",
-                        f"altitude {-p[2]:g} m is outside the optical flow's band {low:g}-{high:g} m "
-                        f"(profile {profile.name}: flow.min_height_m, flow.max_height_m, estimation.altitude_max_m)")
-                for i, p in enumerate(mission.waypoints_ned_m) if not low <= -p[2] <= high]
+    problems = [Problem(f"waypoints[{p.seq}]", p.message) for p in mission_problems(profile, mission, odometry)]
     if problems:
         raise ConfigError(source, problems)
 
 
 def run_companion(profile, mission, connection: str, log_dir: Path, speedup: float = 1.0, on_stop: str = "land",
-                  meta_extra: dict | None = None, odometry: str = "vehicle", camera: str | None = None):
-    """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome."""
+                  meta_extra: dict | None = None, odometry: str = "vehicle", camera: str | None = None, *,
+                  gcs: list[str] | None = None, state_dir: Path | None = None, wait_for_start: bool = False,
+                  then: str = "land", local_int_scale: float = 1e4):
+    """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome.
+
+    With ``state_dir``, the parameters stored there are applied over the profile, the stored mission is
+    flown when ``mission`` is None, and uploads and parameter sets are persisted there. ``gcs``: extra
+    MAVLink links where ground stations reach component 191 (it also answers on the autopilot link)."""
     from companion.app import Companion
     from companion.flow.frames import open_frame_source
+    from companion.gcs import GroundStationLink
+    from companion.params import with_params
+    from companion.store import StateStore
     from drivers.mavlink.driver import MavlinkDriver
-    from drivers.mavlink.link import parse_connection
+    from drivers.mavlink.link import MavlinkLink, parse_connection
 
     parse_connection(connection)  # a bad connection string fails before anything starts
-    if odometry == "flow":
-        check_flow_altitude_band(profile, mission, mission.name or "mission")
-    route, periodic = mission.route()
-    meta = {"command": sys.argv, "profile": profile.name, "mission": mission.name, "laps": mission.laps,
+    for link in gcs or []:
+        parse_connection(link)
+    store = StateStore(state_dir) if state_dir is not None else None
+    if store is not None:
+        profile, rejected = with_params(profile, store.load_params())
+        for name, why in rejected.items():
+            log.warning("stored parameter %s not applied: %s", name, why)
+        if mission is None:
+            mission = store.load_mission()
+            if mission is not None:
+                log.info("flying the stored mission %s (%d waypoints)", store.mission_path, len(mission.waypoints_ned_m))
+    if mission is None and not wait_for_start:
+        from companion.config import ConfigError, Problem
+        raise ConfigError("--mission", [Problem("", "no mission given and none stored; pass --mission, or "
+                                                    "--wait-for-start to wait for an upload and MISSION_START")])
+    if mission is not None:
+        check_mission_limits(profile, mission, mission.name or "mission", odometry)
+    route, periodic = mission.route() if mission is not None else ([], False)
+    meta = {"command": sys.argv, "profile": profile.name, "mission": mission.name if mission else None,
+            "laps": mission.laps if mission else None,
             "connection": connection, "speedup": speedup, "started": _dt.datetime.now().isoformat(timespec="seconds"),
             "profile_data": _profile_data(profile), "route_ned_m": [list(p) for p in route],
-            "route_periodic": periodic, "yaw_mode": mission.yaw_mode.value, "odometry": odometry,
-            "camera": camera}
+            "route_periodic": periodic, "yaw_mode": mission.yaw_mode.value if mission else "hold",
+            "odometry": odometry, "camera": camera, "gcs": gcs or []}
     meta.update(meta_extra or {})
     flight_log = FlightLog(log_dir, meta)
 
@@ -91,10 +106,21 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
         clock = RealClock(speedup)
         driver = MavlinkDriver(connection, clock, tlog_path=flight_log.tlog_path)
         source = open_frame_source(camera, clock, profile.camera.rate_hz) if camera else None
+        links = [MavlinkLink(c, 1, 191) for c in gcs or []]
         try:
-            return await Companion(profile, driver, clock, mission, flight_log, on_stop, odometry, source).run()
+            for link in links:
+                await link.open()
+            app = Companion(profile, driver, clock, mission, flight_log, on_stop, odometry, source,
+                            wait_for_start=wait_for_start, then=then)
+            app.store = store
+            ground = GroundStationLink(app, 1, links, driver.link, int_scale=local_int_scale)
+            app.ground = ground
+            driver.on_foreign_message = lambda msg: ground.feed(msg, driver.link)
+            return await app.run()
         finally:
             driver.close()
+            for link in links:
+                link.close()
 
     outcome = asyncio.run(main())
     (Path(log_dir) / "outcome.json").write_text(json.dumps(
@@ -161,11 +187,14 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
 
 
 def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, log_dir: Path | None,
-         laps: int | None, autopilot: str | None = None, odometry: str = "vehicle"):
-    """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report."""
+         laps: int | None, autopilot: str | None = None, odometry: str = "vehicle", *, gcs: list[str] | None = None,
+         then: str = "land", wait_for_start: bool = False, state_dir: Path | None = None,
+         local_int_scale: float = 1e4):
+    """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report.
+    The state directory (uploads, parameters) defaults to LOGDIR/state, so a demo never changes the
+    user's stored mission."""
     profile, mission = load_flight_inputs(profile_name, mission_name, laps)
-    if odometry == "flow":
-        check_flow_altitude_band(profile, mission, str(mission_name))
+    check_mission_limits(profile, mission, str(mission_name), odometry)
     log_dir = log_dir or default_log_dir(mission.name or Path(mission_name).stem)
     log_dir.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
@@ -177,7 +206,9 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, lo
     try:
         outcome = run_companion(profile, mission, f"udpin:127.0.0.1:{port}", log_dir, speedup,
                                 meta_extra={"scenario": scenario, "simulated": True, "sitl_autopilot": autopilot},
-                                odometry=odometry, camera=f"tcp:127.0.0.1:{camera_port}" if camera_port else None)
+                                odometry=odometry, camera=f"tcp:127.0.0.1:{camera_port}" if camera_port else None,
+                                gcs=gcs, state_dir=state_dir or log_dir / "state", wait_for_start=wait_for_start,
+                                then=then, local_int_scale=local_int_scale)
     finally:
         stop_process(proc)
     return outcome, log_dir, time.monotonic() - wall0

@@ -28,7 +28,7 @@ FLIGHT_COLUMNS = ["t_s", "vehicle_t_s", "phase", "drone_mode", "north_m", "east_
                   "vd_m_s", "roll_rad", "pitch_rad", "yaw_rad", "position_std_m", "control_mode", "fsm_state",
                   "ref_north_m", "ref_east_m", "ref_down_m", "ff_vn_m_s", "ff_ve_m_s", "ff_vd_m_s", "yaw_ref_rad",
                   "planned_speed_m_s", "target_waypoint", "cmd_roll_rad", "cmd_pitch_rad", "cmd_yaw_rate_rad_s",
-                  "cmd_vd_m_s", "cmd_thrust_norm", "speed_limit_m_s", "flow_quality_norm"]
+                  "cmd_vd_m_s", "cmd_thrust_norm", "speed_limit_m_s", "flow_quality_norm", "run"]
 
 
 FLOW_COLUMNS = ["t_s", "vehicle_t_s", "forward_m_s", "right_m_s", "std_m_s", "quality_norm", "inliers", "features",
@@ -63,7 +63,7 @@ class FlightLog:
 
     def row(self, t_s: float, vehicle_t_s: float | None, phase: str, drone_mode: str, est: StateEstimate,
             sp: Setpoint | None, cmd: AttitudeTarget | None, speed_limit_m_s: float | None = None,
-            flow_quality_norm: float | None = None) -> None:
+            flow_quality_norm: float | None = None, run: int | None = None) -> None:
         r = [_f(t_s, 3), _f(vehicle_t_s, 3), phase, drone_mode, *(_f(v) for v in est.position_ned_m),
              *(_f(v) for v in est.velocity_ned_m_s), _f(est.roll_rad, 5), _f(est.pitch_rad, 5), _f(est.yaw_rad, 5),
              _f(est.position_std_m)]
@@ -78,9 +78,15 @@ class FlightLog:
                   _f(cmd.thrust_norm)]
         else:
             r += [""] * 5
-        r += [_f(speed_limit_m_s, 3), _f(flow_quality_norm, 3)]
+        r += [_f(speed_limit_m_s, 3), _f(flow_quality_norm, 3), "" if run is None else str(run)]
         self._csv.writerow(r)
         self.rows += 1
+
+    def mission_run(self, run: int, t_s: float, name: str, route_ned_m, periodic: bool, profile_data: dict) -> None:
+        """A mission started (runs.jsonl): flight.csv rows with this ``run`` fly this route with this profile."""
+        with open(self.directory / "runs.jsonl", "a") as f:
+            f.write(json.dumps({"run": run, "t_s": t_s, "mission": name, "route_ned_m": [list(p) for p in route_ned_m],
+                                "route_periodic": periodic, "profile_data": profile_data}, default=str) + "\n")
 
     def flow_row(self, vehicle_t_s: float, sample, frame_vehicle_t_s: float | None = None, motion=None) -> None:
         """One optical-flow sample (flow.csv, written only when flying on the camera)."""

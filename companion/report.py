@@ -95,7 +95,9 @@ def load_flight(log_dir: Path) -> dict:
     flight = read_csv(flight_path)
     truth = read_csv(log_dir / "truth.csv") if (log_dir / "truth.csv").exists() else None
     outcome = json.loads((log_dir / "outcome.json").read_text()) if (log_dir / "outcome.json").exists() else None
-    return {"meta": meta, "flight": flight, "truth": truth, "outcome": outcome}
+    runs_path = log_dir / "runs.jsonl"
+    runs = [json.loads(line) for line in runs_path.read_text().splitlines() if line.strip()] if runs_path.exists() else []
+    return {"meta": meta, "flight": flight, "truth": truth, "outcome": outcome, "runs": runs}
 
 
 def reference(meta: dict):
@@ -111,14 +113,25 @@ def reference(meta: dict):
     return profile, plan, speed_profile(plan, 0.05)
 
 
-def analyse(log_dir: Path) -> tuple[FlightReport, dict]:
-    """Compute the report; also returns the arrays the plots need."""
+def analyse(log_dir: Path, run: int | None = None) -> tuple[FlightReport, dict]:
+    """Compute the report for one mission run (runs.jsonl: each MISSION_START; default the last one flown in
+    trajectory mode); also returns the arrays the plots need."""
     from companion.planning.speed_profile import time_optimal_duration_s
 
     data = load_flight(log_dir)
     meta, flight, truth = data["meta"], data["flight"], data["truth"]
-    profile, plan, prof = reference(meta)
     in_traj = np.array([p == "trajectory" for p in flight["phase"]])
+    runs = data["runs"]
+    if runs and "run" in flight:
+        flown = sorted({int(r) for r, t in zip(flight["run"], in_traj) if t and r != ""})
+        if run is None and flown:
+            run = flown[-1]
+        if run is not None:
+            if not 0 <= run < len(runs):
+                raise ValueError(f"{log_dir}: no mission run {run} (runs.jsonl has {len(runs)})")
+            meta = dict(meta, **{k: runs[run][k] for k in ("mission", "route_ned_m", "route_periodic", "profile_data")})
+            in_traj &= np.array([r == str(run) for r in flight["run"]])
+    profile, plan, prof = reference(meta)
     if not in_traj.any():
         raise ValueError(f"{log_dir}: the flight never reached trajectory mode (see events.log)")
     t = _floats(flight["t_s"])[in_traj]

@@ -294,6 +294,16 @@ class FlowSettings:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class GeofenceSettings:
+    """Where the vehicle may fly, around the odometry origin (the take-off point). Missions and position
+    targets outside it are rejected; in speed mode the vehicle stops at its edge."""
+
+    radius_m: float = spec(50.0, unit="m", minimum=0.5, maximum=10000.0,
+                           doc="largest horizontal distance from the origin")
+    max_altitude_m: float = spec(10.0, unit="m", minimum=0.2, maximum=1000.0, doc="highest altitude above the origin")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Profile:
     """Everything vehicle-specific. Load with ``profiles.load_profile``."""
 
@@ -308,6 +318,7 @@ class Profile:
     camera: CameraSettings = spec(CameraSettings(), doc="the down-facing camera")
     flow: FlowSettings = spec(FlowSettings(), doc="the optical-flow tracker")
     sim: SimSettings = spec(SimSettings(), doc="the vehicle as simulated by the built-in SITL")
+    geofence: GeofenceSettings = spec(GeofenceSettings(), doc="where missions and position targets may go")
 
     def problems(self) -> list[tuple[str, str]]:
         out = []

@@ -24,7 +24,7 @@ import numpy as np
 
 from companion.clock import RealClock
 from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, FlightMode, custom_from_set_mode_params,
-                                         euler_to_quaternion, mavlink, mode_from_custom, mode_to_custom)
+                                         euler_to_quaternion, mavlink, mode_from_custom, mode_to_custom, statustexts)
 from companion.flow.frames import encode_frame
 from drivers.mavlink.link import MavlinkLink, parse_connection
 from profiles.schema import AutopilotKind, Profile
@@ -262,7 +262,8 @@ class Sitl:
             link.send(msg)
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        self.broadcast(mavlink.MAVLink_statustext_message(severity, text[:50].encode()))
+        for msg in statustexts(severity, text):
+            self.broadcast(msg)
 
     def _publish(self) -> None:
         m, t, sc, rng = mavlink, self.truth, self.scenario, self.rng

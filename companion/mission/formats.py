@@ -3,9 +3,10 @@ and QGroundControl ``.plan`` JSON, read into and written from the same Mission a
 
 Local frames only, as there is no GPS: MAV_FRAME_LOCAL_NED (1), MAV_FRAME_LOCAL_ENU (4) and
 MAV_FRAME_LOCAL_OFFSET_NED (7, offsets from the odometry origin, the same thing here); items are
-MAV_CMD_NAV_WAYPOINT (16). A global frame, another command, a NaN, or a QGC ComplexItem is rejected
-with the file's line (WPL) or JSON path (.plan). Values in these files are unscaled metres (the
-1e4 scaling only exists in MISSION_ITEM_INT on the wire). Files hold one lap: they are open routes.
+MAV_CMD_NAV_WAYPOINT (16), and a periodic route ends with MAV_CMD_DO_JUMP (177) to item 0 (see
+``items.py``, shared with the mission server). A global frame, another command, a NaN, or a QGC
+ComplexItem is rejected with the file's line (WPL) or JSON path (.plan). Values in these files are
+unscaled metres (the 1e4 scaling only exists in MISSION_ITEM_INT on the wire).
 """
 
 from __future__ import annotations
@@ -15,34 +16,20 @@ import math
 from pathlib import Path
 
 from companion.config import ConfigError, Problem
-from companion.mission.mission_file import Mission, MissionFrame, mission_from_data
+from companion.mission.items import DO_JUMP, MissionItem, item_problem, mission_from_items, mission_to_items
+from companion.mission.mission_file import Mission
 
 WPL_HEADER = "QGC WPL 110"
-FRAME_LOCAL_NED, FRAME_LOCAL_ENU, FRAME_LOCAL_OFFSET_NED = 1, 4, 7
-LOCAL_FRAMES = {FRAME_LOCAL_NED: "local_ned", FRAME_LOCAL_ENU: "local_enu", FRAME_LOCAL_OFFSET_NED: "local_ned"}
-GLOBAL_FRAMES = {0, 3, 5, 6, 10, 11}
-NAV_WAYPOINT = 16
 
 
-def _item_problem(frame: int, command: int, xyz) -> str | None:
-    if frame in GLOBAL_FRAMES:
-        return f"global frame {frame} needs GPS; use a local frame (1 LOCAL_NED, 4 LOCAL_ENU, 7 LOCAL_OFFSET_NED)"
-    if frame not in LOCAL_FRAMES:
-        return f"unsupported frame {frame}"
-    if command != NAV_WAYPOINT:
-        return f"unsupported command {command} (only 16, NAV_WAYPOINT)"
-    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in xyz):
-        return f"position {list(xyz)} is not finite"
-    return None
-
-
-def _to_ned(frame: int, x: float, y: float, z: float) -> list[float]:
-    return [y, x, -z] if frame == FRAME_LOCAL_ENU else [x, y, z]
-
-
-def _mission(points, source: str, name: str, lines: dict) -> Mission:
-    data = {"mission_version": 1, "name": name, "frame": MissionFrame.LOCAL_NED.value, "waypoints": points}
-    return mission_from_data(data, source, lines)
+def _check(items: list[MissionItem], where) -> list[Problem]:
+    problems = []
+    for item in items:
+        why = item_problem(item, len(items))
+        if why:
+            key, line = where(item.seq)
+            problems.append(Problem(key, why.message, line))
+    return problems
 
 
 def read_wpl(path: Path) -> Mission:
@@ -51,7 +38,7 @@ def read_wpl(path: Path) -> Mission:
     source = str(path)
     if not text or text[0].strip() != WPL_HEADER:
         raise ConfigError(source, [Problem("", f"first line must be '{WPL_HEADER}'", 1)])
-    problems, points, lines = [], [], {}
+    problems, items, item_lines = [], [], {}
     for line_no, line in enumerate(text[1:], start=2):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
@@ -60,30 +47,30 @@ def read_wpl(path: Path) -> Mission:
             problems.append(Problem("", f"expected 12 fields, got {len(fields)}", line_no))
             continue
         try:
-            frame, command = int(fields[2]), int(fields[3])
-            x, y, z = (float(v) for v in fields[8:11])
+            current, frame, command = int(fields[1]), int(fields[2]), int(fields[3])
+            p1, p2, p3, p4, x, y, z = (float(v) for v in fields[4:11])
         except ValueError as exc:
             problems.append(Problem("", f"not a number: {exc}", line_no))
             continue
-        why = _item_problem(frame, command, (x, y, z))
-        if why:
-            problems.append(Problem(f"item {fields[0]}", why, line_no))
-            continue
-        lines[f"waypoints[{len(points)}]"] = line_no
-        points.append(_to_ned(frame, x, y, z))
+        item_lines[len(items)] = (f"item {fields[0]}", line_no)
+        items.append(MissionItem(len(items), frame, command, (p1, p2, p3, p4), x, y, z, current))
+    problems += _check(items, lambda seq: item_lines[seq])
     if problems:
         raise ConfigError(source, problems)
-    if not points:
+    if not items:
         raise ConfigError(source, [Problem("", "no waypoints", len(text))])
-    return _mission(points, source, Path(path).stem, lines)
+    lines = {f"waypoints[{k}]": item_lines[i][1] for k, i in
+             enumerate(i for i, item in enumerate(items) if item.command != DO_JUMP)}
+    return mission_from_items(items, source, Path(path).stem, lines)
 
 
 def write_wpl(mission: Mission, path: Path) -> None:
     """One lap of ``mission`` as QGC WPL 110 in MAV_FRAME_LOCAL_NED (metres, NED)."""
     rows = [WPL_HEADER]
-    for i, (n, e, d) in enumerate(mission.waypoints_ned_m):
-        rows.append("\t".join([str(i), "1" if i == 0 else "0", str(FRAME_LOCAL_NED), str(NAV_WAYPOINT),
-                               "0", "0", "0", "0", f"{n:.6f}", f"{e:.6f}", f"{d:.6f}", "1"]))
+    for item in mission_to_items(mission):
+        rows.append("\t".join([str(item.seq), str(item.current), str(item.frame), str(item.command)]
+                              + [f"{v:g}" for v in item.params] + [f"{item.x:.6f}", f"{item.y:.6f}", f"{item.z:.6f}",
+                                                                   str(item.autocontinue)]))
     Path(path).write_text("\n".join(rows) + "\n")
 
 
@@ -99,7 +86,7 @@ def read_plan(path: Path) -> Mission:
     items = data.get("mission", {}).get("items") if isinstance(data.get("mission"), dict) else None
     if not isinstance(items, list):
         raise ConfigError(source, [Problem("mission.items", "missing or not a list")])
-    problems, points = [], []
+    problems, parsed = [], []
     for i, item in enumerate(items):
         where = f"mission.items[{i}]"
         if not isinstance(item, dict):
@@ -113,24 +100,30 @@ def read_plan(path: Path) -> Mission:
         if not isinstance(params, list) or len(params) != 7:
             problems.append(Problem(f"{where}.params", "must be a list of 7 numbers"))
             continue
-        xyz = [v if v is not None else math.nan for v in params[4:7]]
-        why = _item_problem(item.get("frame"), item.get("command"), xyz)
-        if why:
-            problems.append(Problem(where, why))
+        values = [v if isinstance(v, (int, float)) else math.nan for v in params]
+        frame, command = item.get("frame"), item.get("command")
+        if not isinstance(frame, int) or not isinstance(command, int):
+            problems.append(Problem(where, "frame and command must be integers"))
             continue
-        points.append(_to_ned(item["frame"], *xyz))
+        if command == DO_JUMP:  # QGC writes the jump target as a doJumpId (1-based), i.e. item 0 is 1
+            values[0] = values[0] - 1
+        parsed.append(MissionItem(len(parsed), frame, command, tuple(values[:4]), *values[4:7]))
+    problems += _check(parsed, lambda seq: (f"mission.items[{seq}]", None))
     if problems:
         raise ConfigError(source, problems)
-    if not points:
+    if not parsed:
         raise ConfigError(source, [Problem("mission.items", "no waypoints")])
-    return _mission(points, source, Path(path).stem, {})
+    return mission_from_items(parsed, source, Path(path).stem)
 
 
 def write_plan(mission: Mission, path: Path) -> None:
     """One lap of ``mission`` as a QGroundControl .plan (SimpleItems, MAV_FRAME_LOCAL_NED, metres)."""
-    items = [{"type": "SimpleItem", "autoContinue": True, "command": NAV_WAYPOINT, "frame": FRAME_LOCAL_NED,
-              "doJumpId": i + 1, "params": [0, 0, 0, None, n, e, d]}
-             for i, (n, e, d) in enumerate(mission.waypoints_ned_m)]
+    items = []
+    for item in mission_to_items(mission):
+        p1 = item.params[0] + 1 if item.command == DO_JUMP else item.params[0]  # doJumpId of the target
+        x, y, z = (None, None, None) if item.command == DO_JUMP else (item.x, item.y, item.z)
+        items.append({"type": "SimpleItem", "autoContinue": True, "command": item.command, "frame": item.frame,
+                      "doJumpId": item.seq + 1, "params": [p1, *item.params[1:3], None, x, y, z]})
     plan = {"fileType": "Plan", "version": 1, "groundStation": "companion",
             "mission": {"version": 2, "firmwareType": 0, "vehicleType": 2, "cruiseSpeed": 2, "hoverSpeed": 1,
                         "plannedHomePosition": [0, 0, 0], "items": items},

@@ -119,3 +119,27 @@ def load_mission(name_or_path: str | Path) -> Mission:
         return formats.read_wpl(path)
     data, lines = load_yaml_file(path)
     return mission_from_data(data, str(path), lines)
+
+
+def mission_to_data(mission: Mission) -> dict:
+    """The project's YAML form of ``mission`` (local_ned): ``mission_from_data`` reads it back unchanged."""
+    from companion.units import rad_to_deg
+    data = {"mission_version": MISSION_VERSION, "name": mission.name, "frame": MissionFrame.LOCAL_NED.value,
+            "periodic": mission.periodic, "laps": mission.laps,
+            "yaw": {"mode": mission.yaw_mode.value,
+                    "yaw_deg": None if mission.yaw_rad is None else rad_to_deg(mission.yaw_rad)},
+            "waypoints": [list(p) for p in mission.waypoints_ned_m]}
+    return data
+
+
+def write_mission(mission: Mission, path: str | Path) -> None:
+    """Write ``mission`` as the file's extension says: .plan (QGroundControl), .waypoints/.txt (QGC WPL 110),
+    else the project's YAML."""
+    import yaml
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in (".plan", ".waypoints", ".txt"):
+        from companion.mission import formats
+        (formats.write_plan if suffix == ".plan" else formats.write_wpl)(mission, path)
+        return
+    path.write_text(yaml.safe_dump(mission_to_data(mission), sort_keys=False))

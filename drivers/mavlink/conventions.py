@@ -118,3 +118,17 @@ def ardupilot_thrust_to_climb_rate(thrust: float, speed_up_m_s: float, speed_dow
     if thrust >= 0.5:
         return -(thrust - 0.5) * 2.0 * speed_up_m_s
     return (0.5 - thrust) * 2.0 * speed_down_m_s
+
+
+_statustext_id = 0
+
+
+def statustexts(severity: int, text: str) -> list:
+    """STATUSTEXT messages for ``text``: one if it fits in 50 bytes, else MAVLink 2 chunks sharing an id."""
+    global _statustext_id
+    data = text.encode()
+    if len(data) <= 50:
+        return [mavlink.MAVLink_statustext_message(severity, data)]
+    _statustext_id = _statustext_id % 65535 + 1
+    return [mavlink.MAVLink_statustext_message(severity, data[i:i + 50], _statustext_id, k)
+            for k, i in enumerate(range(0, len(data), 50))]

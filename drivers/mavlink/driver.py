@@ -68,6 +68,7 @@ class MavlinkDriver(DroneDriver):
         self._acks: dict[int, asyncio.Future] = {}
         self._param_waiters: dict[str, asyncio.Future] = {}
         self._last_statustext = ""
+        self.on_foreign_message = None  # callback(msg) for what other components (ground stations) send
         self.capabilities = Capabilities(takes_thrust=True, reports_body_velocity=True, reports_range=True)
 
     @property
@@ -258,8 +259,11 @@ class MavlinkDriver(DroneDriver):
     def _handle(self, msg) -> None:
         kind = msg.get_type()
         now = self.clock.now_s()
-        if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID and kind != "COMMAND_ACK":
-            return
+        if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID:
+            if self.on_foreign_message is not None:
+                self.on_foreign_message(msg)
+            if kind != "COMMAND_ACK":
+                return
         if kind == "HEARTBEAT":
             if msg.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER) or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
                 return

@@ -75,7 +75,8 @@ def test_sitl_runs_for_a_duration_and_reports_its_real_time_factor(tmp_path):
 
 def test_flow_flight_rejects_waypoints_outside_the_flow_altitude_band(tmp_path):
     high = tmp_path / "high.yaml"
-    high.write_text("mission_version: 1\nwaypoints:\n  - [0, 0, -2]\n  - [6, 0, -12]\n")
+    high.write_text("mission_version: 1\nwaypoints:\n  - [0, 0, -2]\n  - [6, 0, -0.2]\n  - [60, 0, -2]\n")
     result = run("demo", "--mission", str(high), "--odometry", "flow")
     assert result.returncode == 2
-    assert "waypoints[1]: altitude 12 m is outside the optical flow's band 0.3-10 m" in result.stderr
+    assert "waypoints[1]: altitude 0.2 m is outside the optical flow's band 0.3-10 m" in result.stderr
+    assert "waypoints[2]: 60.0 m from the origin is outside the geofence (geofence.radius_m = 50" in result.stderr

@@ -18,15 +18,17 @@ def test_round_trips_through_both_formats(tmp_path):
     for path in (tmp_path / "square.waypoints", tmp_path / "square.plan"):
         back = load_mission(path)
         assert np.allclose(back.waypoints_ned_m, square.waypoints_ned_m, atol=1e-6)  # files keep 6 decimals
+        assert (back.periodic, back.laps) == (True, 3)  # a trailing DO_JUMP to item 0, repeat 2
 
 
 def test_pymavlinks_mavwp_reads_what_we_write_and_we_read_what_it_writes(tmp_path):
     square = load_mission("square")
     write_wpl(square, tmp_path / "ours.waypoints")
     loader = mavwp.MAVWPLoader()
-    assert loader.load(str(tmp_path / "ours.waypoints")) == len(square.waypoints_ned_m)
-    first = loader.wp(1)
+    assert loader.load(str(tmp_path / "ours.waypoints")) == len(square.waypoints_ned_m) + 1  # + DO_JUMP
+    first, jump = loader.wp(1), loader.wp(4)
     assert (first.frame, first.command) == (1, 16)
+    assert (jump.command, jump.param1, jump.param2) == (177, 0, 2)  # to item 0, repeated twice: 3 laps
     assert (first.x, first.y, first.z) == pytest.approx(square.waypoints_ned_m[1])
     loader.save(str(tmp_path / "theirs.waypoints"))
     assert np.allclose(read_wpl(tmp_path / "theirs.waypoints").waypoints_ned_m, square.waypoints_ned_m, atol=1e-6)
@@ -50,7 +52,7 @@ def test_wpl_errors_name_the_line(tmp_path):
     text = str(error.value)
     assert f"{path}:2: item 0: global frame 0 needs GPS" in text
     assert f"{path}:3: item 1: unsupported command 21" in text
-    assert f"{path}:4: item 2: position" in text and "not finite" in text
+    assert f"{path}:4: item 2: x = nan is not a finite number" in text
     assert f"{path}:5: expected 12 fields, got 6" in text
     path.write_text("QGC WPL 110\n0\t1\t1\t16\t0\t0\t0\t0\t1\t1\t2\t1\n")  # below the ground (down +2)
     with pytest.raises(ConfigError, match=r"bad.waypoints:2: waypoints\[0\]: altitude must be above the ground"):
@@ -75,3 +77,11 @@ def test_plan_errors_name_the_json_path(tmp_path):
     path.write_text("{not json")
     with pytest.raises(ConfigError, match=r"bad.plan:1: not JSON"):
         read_plan(path)
+
+
+def test_a_jump_anywhere_but_the_end_is_rejected(tmp_path):
+    path = tmp_path / "jump.waypoints"
+    path.write_text("QGC WPL 110\n0\t1\t1\t16\t0\t0\t0\t0\t0\t0\t-2\t1\n1\t0\t2\t177\t0\t-1\t0\t0\t0\t0\t0\t1\n"
+                    "2\t0\t1\t16\t0\t0\t0\t0\t1\t0\t-2\t1\n")
+    with pytest.raises(ConfigError, match=r"jump.waypoints:3: item 1: DO_JUMP is only supported as the last item"):
+        read_wpl(path)

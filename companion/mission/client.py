@@ -1,0 +1,235 @@
+"""The ground side, for ``companion mission ...``, ``companion param ...`` and ``companion command ...``:
+a small MAVLink client that talks to the companion (system 1, component 191 by default) over any
+connection the project's links speak (udpin/udpout/tcp/serial).
+
+It sends MISSION_ITEM_INT with the spec's scaling (local x, y in metres * 1e4), answers the server's
+MISSION_REQUEST_INT and MISSION_REQUEST alike, re-requests download items that do not come, and
+reports the server's STATUSTEXT reason with every failure.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+
+from companion.mission.items import LOCAL_FRAMES, MissionItem
+from drivers.mavlink.conventions import COMPANION_COMPONENT_ID, mavlink
+from drivers.mavlink.link import MavlinkLink
+
+log = logging.getLogger("companion.client")
+
+GCS_SYSTEM, GCS_COMPONENT = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190, what ground stations use
+INT_SCALE = 1e4
+
+
+class ClientError(RuntimeError):
+    pass
+
+
+class GroundClient:
+    def __init__(self, connection: str, target_system: int = 1, target_component: int = COMPANION_COMPONENT_ID,
+                 timeout_s: float = 5.0, retries: int = 5, progress=None):
+        self.link = MavlinkLink(connection, GCS_SYSTEM, GCS_COMPONENT)
+        self.target = (target_system, target_component)
+        self.timeout_s, self.retries = timeout_s, retries
+        self.progress = progress or (lambda text: None)
+        self.statustexts: list[str] = []
+        self._last_chunk_id = 0
+        self._inbox: asyncio.Queue = asyncio.Queue()
+        self._tasks: list[asyncio.Task] = []
+
+    async def __aenter__(self) -> "GroundClient":
+        await self.link.open()
+        self._tasks = [asyncio.get_running_loop().create_task(self._pump()),
+                       asyncio.get_running_loop().create_task(self._heartbeat())]
+        await self._expect(lambda m: m.get_type() == "HEARTBEAT", self.timeout_s,
+                           f"no heartbeat from {self.target[0]}/{self.target[1]} on {self.link.connection}")
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        for task in self._tasks:
+            task.cancel()
+        self.link.close()
+
+    async def _heartbeat(self) -> None:
+        while True:
+            self.link.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                             0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+            await asyncio.sleep(0.5)
+
+    async def _pump(self) -> None:
+        while True:
+            msg = await self.link.recv()
+            if (msg.get_srcSystem(), msg.get_srcComponent()) != self.target:
+                continue
+            if msg.get_type() == "STATUSTEXT":
+                text = (msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")).rstrip("\x00")
+                chunk_id = getattr(msg, "id", 0)
+                if chunk_id and getattr(msg, "chunk_seq", 0) > 0 and self._last_chunk_id == chunk_id and self.statustexts:
+                    self.statustexts[-1] += text  # MAVLink 2 chunks of one long text
+                else:
+                    self.statustexts.append(text)
+                self._last_chunk_id = chunk_id
+                continue
+            self._inbox.put_nowait(msg)
+
+    def _reason(self) -> str:
+        return f": {' '.join(self.statustexts[-4:])}" if self.statustexts else ""
+
+    async def _expect(self, match, timeout_s: float, error: str | None = None):
+        """The next message matching ``match`` within ``timeout_s`` (None, or ClientError(error), on timeout)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                if error:
+                    raise ClientError(error)
+                return None
+            try:
+                msg = await asyncio.wait_for(self._inbox.get(), left)
+            except TimeoutError:
+                continue
+            if match(msg):
+                return msg
+
+    # ---- missions --------------------------------------------------------------------------------
+    def _item_message(self, item: MissionItem):
+        scale = INT_SCALE if item.frame in LOCAL_FRAMES else 1.0
+        return mavlink.MAVLink_mission_item_int_message(*self.target, item.seq, item.frame, item.command, item.current,
+                                                        item.autocontinue, *item.params, int(round(item.x * scale)),
+                                                        int(round(item.y * scale)), item.z)
+
+    async def upload(self, items: list[MissionItem]) -> None:
+        count = len(items)
+        self.statustexts.clear()
+        self.link.send(mavlink.MAVLink_mission_count_message(*self.target, count, 0))
+        sent = set()
+        while True:
+            msg = await self._expect(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"),
+                                     self.timeout_s)
+            if msg is None:
+                raise ClientError(f"upload: no answer for {self.timeout_s:g} s after {len(sent)} of {count} items"
+                                  + self._reason())
+            if msg.get_type() == "MISSION_ACK":
+                if msg.type == mavlink.MAV_MISSION_ACCEPTED:
+                    self.progress(f"upload: {count} items accepted")
+                    return
+                await asyncio.sleep(0.1)  # the STATUSTEXT with the reason follows the ACK
+                raise ClientError(f"upload rejected: {mavlink.enums['MAV_MISSION_RESULT'][msg.type].name}"
+                                  + self._reason())
+            if not 0 <= msg.seq < count:
+                continue
+            item = items[msg.seq]
+            if msg.get_type() == "MISSION_REQUEST":  # float items, unscaled
+                self.link.send(mavlink.MAVLink_mission_item_message(*self.target, item.seq, item.frame, item.command,
+                                                                    item.current, item.autocontinue, *item.params,
+                                                                    item.x, item.y, item.z))
+            else:
+                self.link.send(self._item_message(item))
+            if msg.seq not in sent:
+                sent.add(msg.seq)
+                self.progress(f"upload: item {msg.seq + 1}/{count}")
+
+    async def download(self) -> list[MissionItem]:
+        count_msg = None
+        for _ in range(self.retries):
+            self.link.send(mavlink.MAVLink_mission_request_list_message(*self.target, 0))
+            count_msg = await self._expect(lambda m: m.get_type() == "MISSION_COUNT", self.timeout_s / self.retries)
+            if count_msg is not None:
+                break
+        if count_msg is None:
+            raise ClientError("download: no MISSION_COUNT" + self._reason())
+        items = []
+        while len(items) < count_msg.count:
+            seq = len(items)
+            msg = None
+            for _ in range(self.retries):
+                self.link.send(mavlink.MAVLink_mission_request_int_message(*self.target, seq, 0))
+                msg = await self._expect(lambda m: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq,
+                                         self.timeout_s / self.retries)
+                if msg is not None:
+                    break
+            if msg is None:
+                raise ClientError(f"download: item {seq} of {count_msg.count} never came" + self._reason())
+            scale = INT_SCALE if msg.frame in LOCAL_FRAMES else 1.0
+            items.append(MissionItem(msg.seq, msg.frame, msg.command, (msg.param1, msg.param2, msg.param3, msg.param4),
+                                     msg.x / scale, msg.y / scale, msg.z, msg.current, msg.autocontinue))
+            self.progress(f"download: item {seq + 1}/{count_msg.count}")
+        self.link.send(mavlink.MAVLink_mission_ack_message(*self.target, mavlink.MAV_MISSION_ACCEPTED, 0))
+        return items
+
+    async def clear(self) -> None:
+        self.statustexts.clear()
+        self.link.send(mavlink.MAVLink_mission_clear_all_message(*self.target, 0))
+        ack = await self._expect(lambda m: m.get_type() == "MISSION_ACK", self.timeout_s, "clear: no MISSION_ACK")
+        if ack.type != mavlink.MAV_MISSION_ACCEPTED:
+            raise ClientError(f"clear rejected: {mavlink.enums['MAV_MISSION_RESULT'][ack.type].name}" + self._reason())
+
+    # ---- parameters ------------------------------------------------------------------------------
+    @staticmethod
+    def _param_name(msg) -> str:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+        return name.rstrip("\x00")
+
+    async def param_list(self) -> dict[str, float]:
+        values: dict[str, float] = {}
+        total = None
+        for _ in range(self.retries):
+            self.link.send(mavlink.MAVLink_param_request_list_message(*self.target))
+            while True:
+                msg = await self._expect(lambda m: m.get_type() == "PARAM_VALUE", 1.0)
+                if msg is None:
+                    break
+                values[self._param_name(msg)] = float(msg.param_value)
+                total = msg.param_count
+                if len(values) >= total:
+                    return values
+        if total is None:
+            raise ClientError("param list: no PARAM_VALUE" + self._reason())
+        raise ClientError(f"param list: {len(values)} of {total} values came")
+
+    async def param_get(self, name: str) -> float:
+        for _ in range(self.retries):
+            self.link.send(mavlink.MAVLink_param_request_read_message(*self.target, name.encode(), -1))
+            msg = await self._expect(lambda m: m.get_type() == "PARAM_VALUE" and self._param_name(m) == name,
+                                     self.timeout_s / self.retries)
+            if msg is not None:
+                return float(msg.param_value)
+        raise ClientError(f"param {name}: no answer (unknown parameter?)" + self._reason())
+
+    async def param_set(self, name: str, value: float) -> float:
+        """Set and confirm; ClientError with the companion's reason if the value was not taken."""
+        self.statustexts.clear()
+        for _ in range(self.retries):
+            self.link.send(mavlink.MAVLink_param_set_message(*self.target, name.encode(), value,
+                                                             mavlink.MAV_PARAM_TYPE_REAL32))
+            msg = await self._expect(lambda m: m.get_type() == "PARAM_VALUE" and self._param_name(m) == name,
+                                     self.timeout_s / self.retries)
+            if msg is None:
+                if self.statustexts:
+                    break
+                continue
+            if math.isclose(msg.param_value, value, rel_tol=1e-6, abs_tol=1e-6):
+                return float(msg.param_value)
+            await asyncio.sleep(0.05)
+            raise ClientError(f"param {name} = {value:g} rejected, still {msg.param_value:g}" + self._reason())
+        raise ClientError(f"param {name}: not set" + self._reason())
+
+    # ---- commands --------------------------------------------------------------------------------
+    async def command(self, command: int, *params: float) -> None:
+        self.statustexts.clear()
+        p = list(params) + [0.0] * (7 - len(params))
+        for attempt in range(self.retries):
+            self.link.send(mavlink.MAVLink_command_long_message(*self.target, command, attempt, *p))
+            ack = await self._expect(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command,
+                                     self.timeout_s / self.retries)
+            if ack is None:
+                continue
+            if ack.result == mavlink.MAV_RESULT_ACCEPTED:
+                return
+            await asyncio.sleep(0.05)
+            raise ClientError(f"{mavlink.enums['MAV_CMD'][command].name}: "
+                              f"{mavlink.enums['MAV_RESULT'][ack.result].name}" + self._reason())
+        raise ClientError(f"{mavlink.enums['MAV_CMD'][command].name}: no COMMAND_ACK" + self._reason())
