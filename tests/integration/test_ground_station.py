@@ -1,0 +1,356 @@
+"""Ground stations against the companion: `companion run --wait-for-start` with the SITL behind it, both as
+processes, and clients no one here wrote (MAVProxy, pymavlink's mavwp) or ours (`companion mission/param`),
+all over UDP loopback. The vehicle stays on the ground: missions and parameters are handled before flight."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil, mavwp
+
+from companion.flight import free_udp_port
+from companion.mission.formats import write_wpl
+from companion.mission.mission_file import load_mission
+
+pytestmark = pytest.mark.slow
+ENV = dict(os.environ, PYTHONUNBUFFERED="1")
+
+
+def cli_run(*args, timeout=60) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env=ENV)
+
+
+class Companion:
+    """A SITL and a companion waiting on the ground, with a ground-station link on ``self.gcs``."""
+
+    def __init__(self, root: Path, *extra: str):
+        self.root, self.extra = root, extra
+        self.state = root / "state"
+        self.port, self.gcs_port = free_udp_port(), free_udp_port()
+        self.gcs = f"udpout:127.0.0.1:{self.gcs_port}"
+        self.sitl = subprocess.Popen([sys.executable, "-m", "companion.cli", "sitl", "--connect",
+                                      f"udpout:127.0.0.1:{self.port}"], env=ENV, stdout=subprocess.DEVNULL,
+                                     stderr=open(root / "sitl.log", "w"))
+        self.proc = None
+        self.start()
+
+    def start(self) -> None:
+        self.log = self.root / f"companion-{time.monotonic_ns()}.log"
+        self.proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect",
+                                      f"mavlink:udpin:127.0.0.1:{self.port}", "--wait-for-start", "--gcs",
+                                      f"udpin:127.0.0.1:{self.gcs_port}", "--state-dir", str(self.state),
+                                      "--log-dir", str(self.root / "flight"), *self.extra],
+                                     env=ENV, stdout=subprocess.DEVNULL, stderr=open(self.log, "w"))
+        deadline = time.monotonic() + 30
+        while "waiting for MAV_CMD_MISSION_START" not in self.log.read_text():
+            assert self.proc.poll() is None and time.monotonic() < deadline, self.log.read_text()
+            time.sleep(0.2)
+
+    def stop(self) -> None:
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(20)
+
+    def close(self) -> None:
+        for proc in (self.proc, self.sitl):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+
+    def events(self) -> str:
+        return self.log.read_text()
+
+
+@pytest.fixture(scope="module")
+def companion(tmp_path_factory):
+    c = Companion(tmp_path_factory.mktemp("ground"))
+    yield c
+    c.close()
+
+
+def download(c: Companion, path: Path):
+    result = cli_run("mission", "download", str(path), "--connect", c.gcs)
+    assert result.returncode == 0, result.stderr
+    return load_mission(path)
+
+
+def test_cli_upload_download_clear_and_an_invalid_upload(companion, tmp_path):
+    up = cli_run("mission", "upload", "hexagon", "--connect", companion.gcs)
+    assert up.returncode == 0, up.stderr
+    assert "upload: item 7/7" in up.stderr and "uploaded hexagon: 6 waypoints" in up.stdout  # 6 + DO_JUMP
+    back = download(companion, tmp_path / "back.plan")
+    hexagon = load_mission("hexagon")
+    assert np.allclose(back.waypoints_ned_m, hexagon.waypoints_ned_m, atol=1e-4)  # 1e4 integer scaling: 0.1 mm
+    assert (back.periodic, back.laps) == (hexagon.periodic, hexagon.laps)
+    assert load_mission(companion.state / "mission.yaml").waypoints_ned_m == back.waypoints_ned_m  # persisted
+
+    far = tmp_path / "far.waypoints"  # valid as a file, outside the companion's geofence (sitl-quad: 50 m)
+    far.write_text("QGC WPL 110\n0\t1\t1\t16\t0\t0\t0\t0\t0\t0\t-2\t1\n1\t0\t1\t16\t0\t0\t0\t0\t80\t0\t-2\t1\n")
+    bad = cli_run("mission", "upload", str(far), "--connect", companion.gcs)
+    assert bad.returncode == 1
+    assert "upload rejected: MAV_MISSION_INVALID_PARAM5_X" in bad.stderr
+    assert "item 1: 80.0 m from the origin is outside the geofence (geofence.radius_m = 50" in bad.stderr
+    assert download(companion, tmp_path / "still.yaml").waypoints_ned_m == back.waypoints_ned_m  # nothing changed
+
+    assert cli_run("mission", "clear", "--connect", companion.gcs).returncode == 0
+    empty = cli_run("mission", "download", "--connect", companion.gcs)
+    assert empty.returncode == 0 and "no mission on the companion" in empty.stdout
+    assert not (companion.state / "mission.yaml").exists()
+
+
+def test_cli_params_are_validated_by_the_profile_rules(companion):
+    listed = cli_run("param", "list", "--connect", companion.gcs)
+    assert listed.returncode == 0 and "V_AT_MAX" in listed.stdout and "R_CONF" in listed.stdout
+    bad = cli_run("param", "set", "V_AT_MAX", "40", "--connect", companion.gcs)
+    assert bad.returncode == 1 and "rejected, still 2" in bad.stderr and "must be <= 20" in bad.stderr
+    rule = cli_run("param", "set", "V_AT_MAX", "2.5", "--connect", companion.gcs)  # 2.5 + 0.75 > v_xy_max 2.75
+    assert rule.returncode == 1 and "exceeds v_xy_max_m_s" in rule.stderr
+    ok = cli_run("param", "set", "v_at_max", "1.25", "--connect", companion.gcs)
+    assert ok.returncode == 0 and "V_AT_MAX = 1.25" in ok.stdout
+    got = cli_run("param", "get", "V_AT_MAX", "--connect", companion.gcs)
+    assert "V_AT_MAX = 1.25" in got.stdout
+    assert "V_AT_MAX: 1.25" in (companion.state / "params.yaml").read_text()
+    unknown = cli_run("param", "get", "NOPE", "--connect", companion.gcs)
+    assert unknown.returncode == 2 and "unknown parameter" in unknown.stderr
+
+
+def _mavlink_gcs(c: Companion):
+    conn = mavutil.mavlink_connection(c.gcs, source_system=250, source_component=190)
+    conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    assert conn.wait_heartbeat(timeout=5) is not None
+    return conn
+
+
+def _requests(conn, timeout=3.0):
+    return conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True,
+                           timeout=timeout)
+
+
+def test_pymavlink_mavwp_uploads_and_downloads(companion, tmp_path):
+    # mavwp reads a QGC WPL file into float MISSION_ITEMs; the upload answers each request, converting to
+    # MISSION_ITEM_INT with the frame-aware 1e4 scaling for local frames (mavlink-conventions.md 2.4).
+    octagon = load_mission("octagon")
+    write_wpl(octagon, tmp_path / "octagon.waypoints")
+    loader = mavwp.MAVWPLoader(target_system=1, target_component=191)
+    count = loader.load(str(tmp_path / "octagon.waypoints"))
+    conn = _mavlink_gcs(companion)
+    try:
+        conn.mav.mission_count_send(1, 191, count, 0)
+        while True:
+            msg = _requests(conn)
+            assert msg is not None, "no request from the companion"
+            if msg.get_type() == "MISSION_ACK":
+                assert msg.type == mavutil.mavlink.MAV_MISSION_ACCEPTED
+                break
+            wp = loader.wp(msg.seq)
+            scale = 1e4 if wp.frame in (1, 4, 7) else 1.0
+            conn.mav.mission_item_int_send(1, 191, wp.seq, wp.frame, wp.command, wp.current, wp.autocontinue,
+                                           wp.param1, wp.param2, wp.param3, wp.param4, int(round(wp.x * scale)),
+                                           int(round(wp.y * scale)), wp.z, 0)
+        # Download with float requests, as mavwp's MISSION_ITEMs, and save with mavwp.
+        conn.mav.mission_request_list_send(1, 191, 0)
+        total = conn.recv_match(type="MISSION_COUNT", blocking=True, timeout=3).count
+        back = mavwp.MAVWPLoader()
+        for seq in range(total):
+            conn.mav.mission_request_send(1, 191, seq, 0)
+            back.add(conn.recv_match(type="MISSION_ITEM", blocking=True, timeout=3))
+        conn.mav.mission_ack_send(1, 191, 0, 0)
+    finally:
+        conn.close()
+    back.save(str(tmp_path / "back.waypoints"))
+    again = load_mission(tmp_path / "back.waypoints")
+    assert total == count == len(octagon.waypoints_ned_m) + 1
+    assert np.allclose(again.waypoints_ned_m, octagon.waypoints_ned_m, atol=1e-4)
+    assert (again.periodic, again.laps) == (True, octagon.laps)
+
+
+def test_a_dropped_item_is_retried_and_a_vanished_client_changes_nothing(companion, tmp_path):
+    points = [(0, 0, -2), (3, 0, -2), (3, 3, -2), (0, 3, -2)]
+    conn = _mavlink_gcs(companion)
+    try:
+        conn.mav.mission_count_send(1, 191, len(points), 0)
+        dropped, asked = False, []
+        while True:
+            msg = _requests(conn)
+            assert msg is not None
+            if msg.get_type() == "MISSION_ACK":
+                assert msg.type == mavutil.mavlink.MAV_MISSION_ACCEPTED
+                break
+            asked.append(msg.seq)
+            if msg.seq == 2 and not dropped:
+                dropped = True  # this item is "lost": the companion must ask again
+                continue
+            conn.mav.mission_item_int_send(1, 191, msg.seq, 1, 16, 0, 1, 0, 0, 0, 0, points[msg.seq][0] * 10000,
+                                           points[msg.seq][1] * 10000, points[msg.seq][2], 0)
+        assert asked == [0, 1, 2, 2, 3]
+        kept = download(companion, tmp_path / "kept.yaml")
+        assert kept.waypoints_ned_m == tuple(tuple(float(v) for v in p) for p in points)
+
+        conn.mav.mission_count_send(1, 191, 5, 0)  # a new upload, then the client goes silent after two items
+        for _ in range(2):
+            msg = _requests(conn)
+            conn.mav.mission_item_int_send(1, 191, msg.seq, 1, 16, 0, 1, 0, 0, 0, 0, 90000, 0, -3, 0)
+        deadline = time.monotonic() + 8
+        while "timed out at item 2 of 5" not in companion.events():
+            assert time.monotonic() < deadline, companion.events()
+            time.sleep(0.2)
+    finally:
+        conn.close()
+    assert download(companion, tmp_path / "after.yaml").waypoints_ned_m == kept.waypoints_ned_m
+    assert load_mission(companion.state / "mission.yaml").waypoints_ned_m == kept.waypoints_ned_m
+
+
+def test_mission_and_params_persist_across_a_restart(companion, tmp_path):
+    assert cli_run("mission", "upload", "square", "--connect", companion.gcs).returncode == 0
+    assert cli_run("param", "set", "R_CONF", "0.4", "--connect", companion.gcs).returncode == 0
+    companion.stop()
+    companion.start()
+    assert "flying the stored mission" in companion.events() or "mission: 4 waypoints" in companion.events()
+    assert download(companion, tmp_path / "again.yaml").waypoints_ned_m == load_mission("square").waypoints_ned_m
+    assert "R_CONF = 0.4" in cli_run("param", "get", "R_CONF", "--connect", companion.gcs).stdout
+
+
+def mavproxy(c: Companion, commands: list[tuple[str, float]], cwd: Path) -> str:
+    """Drive MAVProxy (from PyPI) through its command prompt on stdin, as a user types."""
+    proc = subprocess.Popen([sys.executable, "-m", "MAVProxy.mavproxy", "--master", c.gcs, "--target-system", "1",
+                             "--target-component", "191", "--source-system", "250", "--nodtr",
+                             "--state-basedir", str(cwd)], cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=ENV)
+    try:
+        for line, pause_s in commands:
+            proc.stdin.write(line + "\n")
+            proc.stdin.flush()
+            time.sleep(pause_s)
+        proc.stdin.write("exit\n")
+        proc.stdin.flush()
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return out
+
+
+@pytest.fixture(scope="module")
+def legacy_companion(tmp_path_factory):
+    c = Companion(tmp_path_factory.mktemp("legacy"), "--local-int-scale", "1e7")
+    yield c
+    c.close()
+
+
+def test_mavproxy_wp_load_and_list_with_its_1e7_local_scaling(legacy_companion, tmp_path):
+    # MAVProxy sends local x, y * 1e7 in MISSION_ITEM_INT (mavlink-conventions.md 2.2); the companion started
+    # with --local-int-scale 1e7 reads them as metres, and scales its downloads the same way.
+    square = load_mission("square")
+    write_wpl(square, tmp_path / "square.waypoints")
+    out = mavproxy(legacy_companion, [("", 2.0), (f"wp load {tmp_path / 'square.waypoints'}", 3.0),
+                                      ("wp list", 3.0), (f"wp save {tmp_path / 'back.waypoints'}", 3.0)], tmp_path)
+    assert "Got MISSION_ACK: TYPE_MISSION: ACCEPTED" in out, out
+    assert "Requesting 5 waypoints" in out, out
+    assert np.allclose(load_mission(tmp_path / "back.waypoints").waypoints_ned_m, square.waypoints_ned_m, atol=1e-6)
+    stored = load_mission(legacy_companion.state / "mission.yaml")
+    assert np.allclose(stored.waypoints_ned_m, square.waypoints_ned_m, atol=1e-6)
+
+
+def test_mavproxy_float_items_and_params_with_the_spec_scaling(companion, tmp_path):
+    # With 'set wp_use_mission_int 0' MAVProxy sends float MISSION_ITEMs (unscaled metres): no scaling quirk.
+    hexagon = load_mission("hexagon")
+    write_wpl(hexagon, tmp_path / "hexagon.waypoints")
+    out = mavproxy(companion, [("", 2.0), ("set wp_use_mission_int 0", 0.5),
+                               (f"wp load {tmp_path / 'hexagon.waypoints'}", 3.0),
+                               (f"wp save {tmp_path / 'back.waypoints'}", 3.0),
+                               ("param fetch", 8.0), ("param set V_STALL_TURN 0.3", 2.0),
+                               ("param set V_STALL_TURN 50", 2.0)], tmp_path)
+    assert "Got MISSION_ACK: TYPE_MISSION: ACCEPTED" in out, out
+    assert np.allclose(load_mission(tmp_path / "back.waypoints").waypoints_ned_m, hexagon.waypoints_ned_m, atol=1e-5)
+    assert "V_STALL_TURN 50 rejected" in out, out  # our STATUSTEXT, shown by MAVProxy
+    got = cli_run("param", "get", "V_STALL_TURN", "--connect", companion.gcs)
+    assert "V_STALL_TURN = 0.3" in got.stdout, got.stderr + companion.events()
+
+
+def test_mavproxy_default_scaling_is_rejected_with_a_hint(companion, tmp_path):
+    write_wpl(load_mission("square"), tmp_path / "square.waypoints")
+    before = download(companion, tmp_path / "before.yaml")
+    out = mavproxy(companion, [("", 2.0), (f"wp load {tmp_path / 'square.waypoints'}", 3.0)], tmp_path)
+    assert "Got MISSION_ACK: TYPE_MISSION: INVALID_PARAM5_X" in out, out
+    assert "--local-int-scale 1e7" in companion.events()
+    assert download(companion, tmp_path / "after.yaml").waypoints_ned_m == before.waypoints_ned_m
+
+
+def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tmp_path):
+    """The paper's "one setup for fast trajectory following, another for slow precise flight": fly the square
+    once and hover; upload a new route and a lower V_AT_MAX; start it, pause and continue on the way, then
+    return to the take-off point and land. Everything over the ground-station link, at --speedup 3."""
+    from companion.report import analyse
+    from tests.integration.test_sitl_flights import SPEEDUP, flight_phase
+
+    port, gcs_port = free_udp_port(), free_udp_port()
+    gcs = f"udpout:127.0.0.1:{gcs_port}"
+    log_dir = tmp_path / "flight"
+    sitl = subprocess.Popen([sys.executable, "-m", "companion.cli", "sitl", "--connect", f"udpout:127.0.0.1:{port}",
+                             "--speedup", SPEEDUP, "--truth", str(log_dir / "truth.csv")], env=ENV,
+                            stdout=subprocess.DEVNULL, stderr=open(tmp_path / "sitl.log", "w"))
+    log_dir.mkdir()
+    proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect", f"mavlink:udpin:127.0.0.1:{port}",
+                             "--mission", "square", "--laps", "1", "--then", "hover", "--gcs",
+                             f"udpin:127.0.0.1:{gcs_port}", "--state-dir", str(tmp_path / "state"), "--speedup",
+                             SPEEDUP, "--log-dir", str(log_dir)], env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    slow = tmp_path / "slow.yaml"
+    slow.write_text("mission_version: 1\nname: slow\nwaypoints:\n  - [0, 0, -2]\n  - [8, 0, -2]\n  - [8, 6, -3]\n"
+                    "  - [0, 6, -2]\n")
+
+    def wait_phase(phase, timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while flight_phase(log_dir) != phase:
+            assert proc.poll() is None and time.monotonic() < deadline, (phase, flight_phase(log_dir))
+            time.sleep(0.2)
+
+    try:
+        wait_phase("holding", 90)  # the square is flown; hovering, waiting for commands
+        for args in (("mission", "upload", str(slow)), ("param", "set", "V_AT_MAX", "0.8"),
+                     ("param", "set", "A_XY_MAX", "0.6"), ("command", "start")):
+            result = cli_run(*args, "--connect", gcs)
+            assert result.returncode == 0, (args, result.stderr)
+        wait_phase("trajectory", 30)
+        time.sleep(3.0)
+        assert cli_run("command", "pause", "--connect", gcs).returncode == 0
+        wait_phase("paused", 10)
+        time.sleep(2.0)
+        assert cli_run("command", "continue", "--connect", gcs).returncode == 0
+        wait_phase("trajectory", 10)
+        wait_phase("holding", 90)
+        assert cli_run("command", "rtl", "--connect", gcs).returncode == 0
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        for p in (proc, sitl):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                p.wait(20)
+    assert proc.returncode == 0 and "flight COMPLETED" in out, out
+    events = (log_dir / "events.log").read_text()
+    assert "phase paused -> to_start" in events or "phase paused -> trajectory" in events, events
+    assert "phase holding -> returning" in events and "phase returning -> landing" in events
+    first, second = analyse(log_dir, run=0)[0], analyse(log_dir, run=1)[0]
+    assert first.mission == "square" and second.mission == "uploaded"
+    # The new V_AT_MAX caps the along-track speed: the square flew at up to ~1.9 m/s, the new route at about
+    # 0.8 m/s plus what the cross-track loop adds (sitl-quad: v_ct_max 0.75, seen 0.1-0.2 m/s in this test).
+    assert first.truth.v_max_m_s > 1.5, first
+    assert second.truth.v_max_m_s < 0.8 + 0.25, second
+    assert second.truth.d_max_m < 0.5, second  # a slow open route in calm air: the tracking stays tight
+    with open(log_dir / "truth.csv") as f:
+        end = f.read().splitlines()[-1].split(",")
+    header = (log_dir / "truth.csv").read_text().splitlines()[0].split(",")
+    row = dict(zip(header, end))
+    # RTL lands at the take-off point, on odometry: the estimate drifts by well under 1 % of the ~70 m flown
+    assert np.hypot(float(row["north_m"]), float(row["east_m"])) < 0.7, row
+    assert row["landed"] == "1"
