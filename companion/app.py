@@ -363,7 +363,23 @@ class Companion:
     def _set_route(self, points: list, seqs: list, periodic: bool) -> None:
         """Plan ``points`` (seqs: the mission item of each point, None for a point that is not one)."""
         self.route_points, self.route_seqs, self.route_periodic = list(points), list(seqs), periodic
-        self.plan = plan_trajectory(self.route_points, periodic, PlannerConfig.from_profile(self.profile))
+        self.plan = plan_trajectory(self.route_points, periodic, self._planner_config())
+
+    def _planner_config(self) -> PlannerConfig:
+        """The profile's planner settings, with v_at_max lowered to a MAV_CMD_DO_CHANGE_SPEED cap: the speed
+        plan then brakes for turns and stops from the capped speed, rather than the controller clipping it."""
+        config = PlannerConfig.from_profile(self.profile)
+        cap = self.speed_cap_m_s
+        if cap is not None and cap < config.v_at_max_m_s:
+            config = dataclasses.replace(config, v_at_max_m_s=cap, v_stall_turn_m_s=min(config.v_stall_turn_m_s, cap))
+        return config
+
+    def set_speed_cap(self, speed_m_s: float | None) -> None:
+        """MAV_CMD_DO_CHANGE_SPEED: at most this horizontal speed in every mode (None: the envelope alone);
+        a route being flown is re-planned at the next cycle, as for a parameter change."""
+        self.speed_cap_m_s = speed_m_s
+        if self.pending_profile is None:
+            self.pending_profile = self.profile
 
     def _set_route_from_mission(self, start_seq: int) -> None:
         """The mission in force, from waypoint ``start_seq`` of its first lap."""

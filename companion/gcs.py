@@ -169,10 +169,10 @@ class GroundStationLink:
             if speed == -1.0:
                 pass
             elif speed == -2.0:
-                app.speed_cap_m_s = None
+                app.set_speed_cap(None)
                 log.info("speed: back to the envelope")
             elif math.isfinite(speed) and speed > 0.0:
-                app.speed_cap_m_s = speed
+                app.set_speed_cap(speed)
                 log.info("speed capped at %.2f m/s (the envelope still applies)", speed)
             else:
                 result, why = mavlink.MAV_RESULT_DENIED, f"speed {speed:g} m/s must be > 0 (-1 no change, -2 default)"

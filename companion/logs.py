@@ -51,6 +51,7 @@ class FlightLog:
         self._handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
         logging.getLogger("companion").addHandler(self._handler)
         self.rows = 0
+        self._flushed_s = -math.inf
         self._flow = None
 
     @property
@@ -81,6 +82,9 @@ class FlightLog:
         r += [_f(speed_limit_m_s, 3), _f(flow_quality_norm, 3), "" if run is None else str(run)]
         self._csv.writerow(r)
         self.rows += 1
+        if t_s - self._flushed_s >= 1.0:  # at most a second behind on disk: tail -f, and little lost in a crash
+            self._file.flush()
+            self._flushed_s = t_s
 
     def mission_run(self, run: int, t_s: float, name: str, route_ned_m, periodic: bool, profile_data: dict) -> None:
         """A mission started (runs.jsonl): flight.csv rows with this ``run`` fly this route with this profile."""

@@ -23,6 +23,16 @@ pytestmark = pytest.mark.slow
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 
 
+def phase_now(log_dir: Path) -> str:
+    """The companion's phase from events.log (flushed at every line), "" before the first change."""
+    path = log_dir / "events.log"
+    if not path.exists():
+        return ""
+    changes = [line.rsplit(" -> ", 1)[1].strip() for line in path.read_text().splitlines()
+               if "companion.app: phase " in line]
+    return changes[-1] if changes else ""
+
+
 def cli_run(*args, timeout=60) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True,
                           timeout=timeout, env=ENV)
@@ -291,7 +301,7 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
     once and hover; upload a new route and a lower V_AT_MAX; start it, pause and continue on the way, then
     return to the take-off point and land. Everything over the ground-station link, at --speedup 3."""
     from companion.report import analyse
-    from tests.integration.test_sitl_flights import SPEEDUP, flight_phase
+    from tests.integration.test_sitl_flights import SPEEDUP
 
     port, gcs_port = free_udp_port(), free_udp_port()
     gcs = f"udpout:127.0.0.1:{gcs_port}"
@@ -311,8 +321,8 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
 
     def wait_phase(phase, timeout_s):
         deadline = time.monotonic() + timeout_s
-        while flight_phase(log_dir) != phase:
-            assert proc.poll() is None and time.monotonic() < deadline, (phase, flight_phase(log_dir))
+        while phase_now(log_dir) != phase:
+            assert proc.poll() is None and time.monotonic() < deadline, (phase, phase_now(log_dir))
             time.sleep(0.2)
 
     try:
@@ -354,3 +364,104 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
     # RTL lands at the take-off point, on odometry: the estimate drifts by well under 1 % of the ~70 m flown
     assert np.hypot(float(row["north_m"]), float(row["east_m"])) < 0.7, row
     assert row["landed"] == "1"
+
+
+def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
+    """SET_POSITION_TARGET_LOCAL_NED in position mode and in speed mode (which stops when the targets stop),
+    then MAV_CMD_DO_CHANGE_SPEED capping the next route; MISSION_ITEM_REACHED and MISSION_CURRENT on the way."""
+    from companion.report import analyse
+    from tests.integration.test_sitl_flights import SPEEDUP
+
+    speedup = float(SPEEDUP)
+    port, gcs_port = free_udp_port(), free_udp_port()
+    log_dir = tmp_path / "flight"
+    log_dir.mkdir()
+    sitl = subprocess.Popen([sys.executable, "-m", "companion.cli", "sitl", "--connect", f"udpout:127.0.0.1:{port}",
+                             "--speedup", SPEEDUP, "--truth", str(log_dir / "truth.csv")], env=ENV,
+                            stdout=subprocess.DEVNULL, stderr=open(tmp_path / "sitl.log", "w"))
+    short = tmp_path / "short.yaml"
+    short.write_text("mission_version: 1\nname: short\nwaypoints:\n  - [0, 0, -2]\n  - [5, 0, -2]\n  - [5, 5, -2]\n")
+    proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect", f"mavlink:udpin:127.0.0.1:{port}",
+                             "--mission", str(short), "--wait-for-start", "--then", "hover", "--gcs",
+                             f"udpin:127.0.0.1:{gcs_port}", "--state-dir", str(tmp_path / "state"), "--speedup",
+                             SPEEDUP, "--log-dir", str(log_dir)], env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    conn = None
+
+    def wait_for(condition, timeout_s, what):
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            assert proc.poll() is None and time.monotonic() < deadline, (what, phase_now(log_dir))
+            time.sleep(0.1)
+
+    def command(cmd, *params):
+        p = list(params) + [0.0] * (7 - len(params))
+        conn.mav.command_long_send(1, 191, cmd, 0, *p)
+        ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
+        assert ack is not None and ack.command == cmd
+        return ack.result
+
+    def position(n, e, d, frame=mavutil.mavlink.MAV_FRAME_LOCAL_NED):
+        conn.mav.set_position_target_local_ned_send(0, 1, 191, frame, 0b110111111000, n, e, d, 0, 0, 0, 0, 0, 0, 0, 0)
+
+    def velocity(vn, ve):
+        conn.mav.set_position_target_local_ned_send(0, 1, 191, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 0b110111000111,
+                                                    0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0)
+
+    try:
+        time.sleep(3)
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=250, source_component=190)
+        conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert conn.wait_heartbeat(timeout=10) is not None
+        wait_for(lambda: phase_now(log_dir) == "waiting", 10, "waiting on the ground")
+        assert command(mavutil.mavlink.MAV_CMD_NAV_LAND) == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        assert command(mavutil.mavlink.MAV_CMD_MISSION_START) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        wait_for(lambda: phase_now(log_dir) == "holding", 90, "the end of the first run")
+        reached = []
+        while (msg := conn.recv_match(type="MISSION_ITEM_REACHED", blocking=False)) is not None:
+            reached.append(msg.seq)
+        assert reached == [0, 1, 2], reached
+        current = conn.recv_match(type="MISSION_CURRENT", blocking=True, timeout=3)
+        assert current.total == 3 and current.mission_state == mavutil.mavlink.MISSION_STATE_COMPLETE
+
+        position(2.0, -1.0, -2.5)                             # position mode
+        wait_for(lambda: phase_now(log_dir) == "position", 5, "position mode")
+        time.sleep(12 / speedup)
+        position(80.0, 0.0, -2.0)                             # outside the geofence: refused, it stays
+        chunks = [conn.recv_match(type="STATUSTEXT", blocking=True, timeout=3) for _ in range(3)]  # 50-byte chunks
+        text = "".join(m.text for m in chunks if m is not None and m.id == chunks[0].id)
+        assert text.startswith("position target rejected: 80.0 m from the origin is outside the geofence"), text
+        t_end = time.monotonic() + 9 / speedup                # speed mode: 0.5 m/s east for 9 s of flight
+        while time.monotonic() < t_end:
+            velocity(0.0, 0.5)
+            time.sleep(0.1)
+        assert phase_now(log_dir) == "speed"
+        wait_for(lambda: phase_now(log_dir) == "holding", 10, "hover after the velocity targets stopped")
+        assert command(mavutil.mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 0.5, -1) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        assert command(mavutil.mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, -5, -1) == mavutil.mavlink.MAV_RESULT_DENIED
+        assert command(mavutil.mavlink.MAV_CMD_MISSION_START) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        wait_for(lambda: phase_now(log_dir) == "trajectory", 60, "the second run")
+        wait_for(lambda: phase_now(log_dir) == "holding", 90, "the end of the second run")
+        assert command(mavutil.mavlink.MAV_CMD_NAV_LAND) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if conn is not None:
+            conn.close()
+        for p in (proc, sitl):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                p.wait(20)
+    assert proc.returncode == 0 and "flight COMPLETED" in out, out
+    events = (log_dir / "events.log").read_text()
+    assert "phase holding -> position" in events and "phase position -> speed" in events
+    assert "speed mode ended: no velocity target for 1 s; hovering" in events
+    rows = [line.split(",") for line in (log_dir / "flight.csv").read_text().splitlines()[1:]]
+    at = {r[2]: r for r in rows}  # the last row of each phase
+    assert np.hypot(float(at["position"][4]) - 2.0, float(at["position"][5]) + 1.0) < 0.3  # settled on the target
+    speed_rows = [r for r in rows if r[2] == "speed"]
+    east_speed = np.median([float(r[8]) for r in speed_rows[len(speed_rows) // 2:]])
+    assert east_speed == pytest.approx(0.5, abs=0.1)  # speed mode tracks the commanded velocity
+    first, second = analyse(log_dir, run=0)[0], analyse(log_dir, run=1)[0]
+    # The cap lowers the speed plan's v_at_max: measured 1.39 m/s uncapped, 0.52 m/s capped at 0.5 (the speed
+    # loop's overshoot); 0.1 m/s of margin for a loaded CI machine.
+    assert first.truth.v_max_m_s > 1.0 and second.truth.v_max_m_s < 0.5 + 0.1, (first, second)
