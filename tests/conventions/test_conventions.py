@@ -96,3 +96,26 @@ def test_docs_sitl_lists_every_scenario_key():
     text = (REPO / "docs" / "sitl.md").read_text()
     missing = [key for key, *_ in describe(Scenario) if f"`{key}`" not in text]
     assert not missing, f"docs/sitl.md lacks {missing}"
+
+
+def test_the_systemd_unit_runs_a_valid_command_line():
+    import shlex
+
+    from companion.cli import build_parser
+    unit = (REPO / "systemd" / "companion.service").read_text()
+    env = dict(line.split("=", 2)[1:] for line in unit.splitlines() if line.startswith("Environment=")
+               and "=" in line.split("=", 1)[1])
+    exec_start = next(line.split("=", 1)[1] for line in unit.splitlines() if line.startswith("ExecStart="))
+    for name, value in env.items():
+        exec_start = exec_start.replace("${" + name + "}", value).replace("$" + name, value)
+    argv = shlex.split(exec_start)
+    assert argv[0].endswith("/companion") and argv[1] == "run"
+    args = build_parser().parse_args(argv[1:])
+    assert args.wait_for_start and args.then == "hover" and args.state_dir == "/var/lib/companion"
+
+
+def test_docs_ground_station_lists_every_parameter():
+    from companion.params import PARAMS
+    text = (REPO / "docs" / "ground-station.md").read_text()
+    missing = [p.name for p in PARAMS if f"| `{p.name}` | `{p.key}` |" not in text]
+    assert not missing, f"docs/ground-station.md lacks {missing}"
