@@ -8,6 +8,13 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+# Flights started by tests keep their state (uploads, parameters) away from the user's own
+# ~/.local/state/companion (tests that need a state directory pass --state-dir explicitly).
+if "COMPANION_TEST_STATE" not in os.environ:
+    import tempfile
+    os.environ["COMPANION_TEST_STATE"] = tempfile.mkdtemp(prefix="companion-test-state-")
+    os.environ["XDG_STATE_HOME"] = os.environ["COMPANION_TEST_STATE"]
 SHARED = Path(os.environ.get("COMPANION_SHARED_DIR", REPO.parent / "shared"))
 
 

@@ -80,3 +80,39 @@ def test_flow_flight_rejects_waypoints_outside_the_flow_altitude_band(tmp_path):
     assert result.returncode == 2
     assert "waypoints[1]: altitude 0.2 m is outside the optical flow's band 0.3-10 m" in result.stderr
     assert "waypoints[2]: 60.0 m from the origin is outside the geofence (geofence.radius_m = 50" in result.stderr
+
+
+def test_mission_show_prints_converts_and_plots(tmp_path):
+    png, plan = tmp_path / "hex.png", tmp_path / "hex.plan"
+    result = run("mission", "show", "hexagon", "--plot", str(png), "--write", str(plan))
+    assert result.returncode == 0, result.stderr
+    assert "mission hexagon: 6 waypoints, periodic route, 3 laps" in result.stdout
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    again = run("mission", "show", str(plan))
+    assert "6 waypoints, periodic route, 3 laps" in again.stdout  # the DO_JUMP carries the laps
+
+
+def test_ground_station_commands_reject_bad_input_and_report_no_companion(tmp_path):
+    bad = tmp_path / "bad.waypoints"
+    bad.write_text("QGC WPL 110\n0\t1\t3\t16\t0\t0\t0\t0\t47.3\t8.5\t10\t1\n")
+    shown = run("mission", "show", str(bad))
+    assert shown.returncode == 2 and f"{bad}:2: item 0: global frame 3 needs GPS" in shown.stderr
+    upload = run("mission", "upload", str(bad))
+    assert upload.returncode == 2 and "global frame 3" in upload.stderr  # checked here, nothing sent
+    assert run("mission", "upload").returncode == 2
+    unknown = run("param", "set", "NOPE", "1")
+    assert unknown.returncode == 2 and "unknown parameter" in unknown.stderr and "V_AT_MAX" in unknown.stderr
+    nan = run("param", "set", "V_AT_MAX", "fast")
+    assert nan.returncode == 2 and "'fast' is not a number" in nan.stderr
+    # Nobody listens on this port: a clear failure after the timeout, not a hang.
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    absent = run("param", "list", "--connect", f"udpout:127.0.0.1:{port}", "--timeout", "1")
+    assert absent.returncode == 1 and f"no heartbeat from 1/191 on udpout:127.0.0.1:{port}" in absent.stderr
+
+
+def test_run_without_a_mission_needs_one_stored_or_wait_for_start(tmp_path):
+    result = run("run", "--connect", "mavlink:udpin:127.0.0.1:14599", "--state-dir", str(tmp_path))
+    assert result.returncode == 2 and "no mission given and none stored" in result.stderr
