@@ -17,7 +17,8 @@ Upload (MISSION_COUNT -> MISSION_REQUEST_INT -> MISSION_ITEM(_INT) ... -> MISSIO
   upload is handed to ``accept`` (which persists it atomically and swaps it in); then ACCEPTED;
 - a client that goes silent mid-upload times out after the retries: the upload is dropped, the old
   mission is kept; MISSION_COUNT from another client during an upload is DENIED (busy);
-- ``count = 0`` and MISSION_CLEAR_ALL clear the mission.
+- ``count = 0`` and MISSION_CLEAR_ALL clear the mission; MISSION_WRITE_PARTIAL_LIST (a partial update)
+  is refused with UNSUPPORTED: a mission only ever changes as a whole.
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT is answered with MISSION_ITEM_INT,
 MISSION_REQUEST with MISSION_ITEM (unscaled metres).
 
@@ -140,6 +141,10 @@ class MissionServer:
             elif self.download is not None and self.download.client == client:
                 self.download = None
             return []
+        if kind == "MISSION_WRITE_PARTIAL_LIST":  # MAVProxy's 'wp update': would break the transaction rule
+            return [mavlink.MAVLink_mission_ack_message(*client, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)] + \
+                statustexts(mavlink.MAV_SEVERITY_WARNING, "partial mission updates are not supported: upload the "
+                                                          "whole mission")
         if kind == "MISSION_CLEAR_ALL":
             if mission_type not in (MISSION_TYPE, mavlink.MAV_MISSION_TYPE_ALL):
                 return [mavlink.MAVLink_mission_ack_message(*client, mavlink.MAV_MISSION_ACCEPTED, mission_type)]

@@ -236,3 +236,11 @@ def test_clear_and_other_mission_types(setup):
     assert count.count == 0
     fence = wire.replies(server.handle(wire(mavlink.MAVLink_mission_count_message(*US, 4, 1)), 0.0))[0]
     assert fence.type == mavlink.MAV_MISSION_UNSUPPORTED and fence.mission_type == 1  # no fence uploads
+
+
+def test_a_partial_update_is_refused_whole_missions_only(setup):
+    server, state, wire = setup
+    old = state["mission"]
+    out = wire.replies(server.handle(wire(mavlink.MAVLink_mission_write_partial_list_message(*US, 1, 2, 0)), 0.0))
+    assert out[0].type == mavlink.MAV_MISSION_UNSUPPORTED and "upload the whole mission" in out[1].text + out[2].text
+    assert state["mission"] is old
