@@ -118,6 +118,22 @@ def test_cli_upload_download_clear_and_an_invalid_upload(companion, tmp_path):
     assert not (companion.state / "mission.yaml").exists()
 
 
+def test_a_ground_station_on_the_autopilot_link_is_answered_too(companion):
+    # As behind mavlink-router or an autopilot that forwards: the GCS's packets arrive on the link the
+    # companion shares with the autopilot (here: the companion's udpin port, which the SITL also sends to).
+    via_autopilot = f"udpout:127.0.0.1:{companion.port}"
+    listed = cli_run("param", "get", "R_CONF", "--connect", via_autopilot)
+    assert listed.returncode == 0 and "R_CONF = " in listed.stdout, listed.stderr
+    # Broadcast (target component 0) on the shared link is left to the autopilot: nothing answers here.
+    conn = mavutil.mavlink_connection(via_autopilot, source_system=250, source_component=190)
+    try:
+        conn.mav.param_request_read_send(1, 0, b"R_CONF", -1)
+        reply = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.5)
+        assert reply is None or reply.get_srcComponent() != 191
+    finally:
+        conn.close()
+
+
 def test_cli_params_are_validated_by_the_profile_rules(companion):
     listed = cli_run("param", "list", "--connect", companion.gcs)
     assert listed.returncode == 0 and "V_AT_MAX" in listed.stdout and "R_CONF" in listed.stdout
@@ -230,24 +246,39 @@ def test_mission_and_params_persist_across_a_restart(companion, tmp_path):
     assert "R_CONF = 0.4" in cli_run("param", "get", "R_CONF", "--connect", companion.gcs).stdout
 
 
-def mavproxy(c: Companion, commands: list[tuple[str, float]], cwd: Path) -> str:
-    """Drive MAVProxy (from PyPI) through its command prompt on stdin, as a user types."""
+def mavproxy(c: Companion, commands: list[tuple[str, str | None]], cwd: Path, timeout_s: float = 30.0) -> str:
+    """Drive MAVProxy (from PyPI) through its command prompt on stdin, as a user types: after each command,
+    wait for the line it should print (None: a second's pause, for commands that print nothing)."""
+    import threading
+
     proc = subprocess.Popen([sys.executable, "-m", "MAVProxy.mavproxy", "--master", c.gcs, "--target-system", "1",
                              "--target-component", "191", "--source-system", "250", "--nodtr",
                              "--state-basedir", str(cwd)], cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=ENV)
+    output: list[str] = []
+    reader = threading.Thread(target=lambda: output.extend(iter(proc.stdout.readline, "")), daemon=True)
+    reader.start()
     try:
-        for line, pause_s in commands:
-            proc.stdin.write(line + "\n")
-            proc.stdin.flush()
-            time.sleep(pause_s)
+        for line, expect in [("", "Detected vehicle 1:191")] + commands:
+            seen = len("".join(output))
+            if line:
+                proc.stdin.write(line + "\n")
+                proc.stdin.flush()
+            if expect is None:
+                time.sleep(1.0)
+                continue
+            deadline = time.monotonic() + timeout_s
+            while expect not in "".join(output)[seen if line else 0:]:
+                assert time.monotonic() < deadline, f"MAVProxy never printed {expect!r} after {line!r}:\n" + "".join(output)
+                time.sleep(0.1)
         proc.stdin.write("exit\n")
-        proc.stdin.flush()
-        out, _ = proc.communicate(timeout=30)
+        proc.stdin.close()  # MAVProxy's input thread ends at EOF
+        proc.wait(30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    return out
+    reader.join(5)
+    return "".join(output)
 
 
 @pytest.fixture(scope="module")
@@ -262,8 +293,9 @@ def test_mavproxy_wp_load_and_list_with_its_1e7_local_scaling(legacy_companion, 
     # with --local-int-scale 1e7 reads them as metres, and scales its downloads the same way.
     square = load_mission("square")
     write_wpl(square, tmp_path / "square.waypoints")
-    out = mavproxy(legacy_companion, [("", 2.0), (f"wp load {tmp_path / 'square.waypoints'}", 3.0),
-                                      ("wp list", 3.0), (f"wp save {tmp_path / 'back.waypoints'}", 3.0)], tmp_path)
+    out = mavproxy(legacy_companion, [(f"wp load {tmp_path / 'square.waypoints'}", "Got MISSION_ACK"),
+                                      ("wp list", "Saved 5 waypoints"),
+                                      (f"wp save {tmp_path / 'back.waypoints'}", "Saved 5 waypoints")], tmp_path)
     assert "Got MISSION_ACK: TYPE_MISSION: ACCEPTED" in out, out
     assert "Requesting 5 waypoints" in out, out
     assert np.allclose(load_mission(tmp_path / "back.waypoints").waypoints_ned_m, square.waypoints_ned_m, atol=1e-6)
@@ -275,11 +307,12 @@ def test_mavproxy_float_items_and_params_with_the_spec_scaling(companion, tmp_pa
     # With 'set wp_use_mission_int 0' MAVProxy sends float MISSION_ITEMs (unscaled metres): no scaling quirk.
     hexagon = load_mission("hexagon")
     write_wpl(hexagon, tmp_path / "hexagon.waypoints")
-    out = mavproxy(companion, [("", 2.0), ("set wp_use_mission_int 0", 0.5),
-                               (f"wp load {tmp_path / 'hexagon.waypoints'}", 3.0),
-                               (f"wp save {tmp_path / 'back.waypoints'}", 3.0),
-                               ("param fetch", 8.0), ("param set V_STALL_TURN 0.3", 2.0),
-                               ("param set V_STALL_TURN 50", 2.0)], tmp_path)
+    out = mavproxy(companion, [("set wp_use_mission_int 0", None),
+                               (f"wp load {tmp_path / 'hexagon.waypoints'}", "Got MISSION_ACK"),
+                               ("wp list", "Saved 7 waypoints"),
+                               (f"wp save {tmp_path / 'back.waypoints'}", "Saved 7 waypoints"),
+                               ("param fetch", "Received 19 parameters"), ("param set V_STALL_TURN 0.3", None),
+                               ("param set V_STALL_TURN 50", "V_STALL_TURN 50 rejected")], tmp_path)
     assert "Got MISSION_ACK: TYPE_MISSION: ACCEPTED" in out, out
     assert np.allclose(load_mission(tmp_path / "back.waypoints").waypoints_ned_m, hexagon.waypoints_ned_m, atol=1e-5)
     assert "V_STALL_TURN 50 rejected" in out, out  # our STATUSTEXT, shown by MAVProxy
@@ -290,7 +323,7 @@ def test_mavproxy_float_items_and_params_with_the_spec_scaling(companion, tmp_pa
 def test_mavproxy_default_scaling_is_rejected_with_a_hint(companion, tmp_path):
     write_wpl(load_mission("square"), tmp_path / "square.waypoints")
     before = download(companion, tmp_path / "before.yaml")
-    out = mavproxy(companion, [("", 2.0), (f"wp load {tmp_path / 'square.waypoints'}", 3.0)], tmp_path)
+    out = mavproxy(companion, [(f"wp load {tmp_path / 'square.waypoints'}", "Got MISSION_ACK")], tmp_path)
     assert "Got MISSION_ACK: TYPE_MISSION: INVALID_PARAM5_X" in out, out
     assert "--local-int-scale 1e7" in companion.events()
     assert download(companion, tmp_path / "after.yaml").waypoints_ned_m == before.waypoints_ned_m
@@ -423,6 +456,12 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
         assert reached == [0, 1, 2], reached
         current = conn.recv_match(type="MISSION_CURRENT", blocking=True, timeout=3)
         assert current.total == 3 and current.mission_state == mavutil.mavlink.MISSION_STATE_COMPLETE
+        conn.mav.mission_set_current_send(1, 191, 1)           # the next start begins at item 1
+        current = conn.recv_match(type="MISSION_CURRENT", blocking=True, timeout=3)
+        assert current.seq == 1, current
+        conn.mav.mission_set_current_send(1, 191, 7)           # not an item: refused, says why
+        text = conn.recv_match(type="STATUSTEXT", blocking=True, timeout=3)
+        assert "item 7 is not a waypoint" in text.text
 
         position(2.0, -1.0, -2.5)                             # position mode
         wait_for(lambda: phase_now(log_dir) == "position", 5, "position mode")
