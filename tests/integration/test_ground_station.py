@@ -39,30 +39,51 @@ def cli_run(*args, timeout=60) -> subprocess.CompletedProcess:
 
 
 class Companion:
-    """A SITL and a companion waiting on the ground, with a ground-station link on ``self.gcs``."""
+    """A SITL and ``companion run ARGS`` against it, as processes, with a ground-station link (``self.gcs``).
+    ``speedup`` runs both faster than real time; ``ready`` is the phase to wait for at each start."""
 
-    def __init__(self, root: Path, *extra: str):
-        self.root, self.extra = root, extra
+    def __init__(self, root: Path, *run_args: str, speedup: str = "1", ready: str = "waiting"):
+        self.root, self.run_args, self.speedup, self.ready = root, run_args, speedup, ready
         self.state = root / "state"
         self.port, self.gcs_port = free_udp_port(), free_udp_port()
         self.gcs = f"udpout:127.0.0.1:{self.gcs_port}"
+        self.log_dir = root / "flight"
+        self.log_dir.mkdir(exist_ok=True)
         self.sitl = subprocess.Popen([sys.executable, "-m", "companion.cli", "sitl", "--connect",
-                                      f"udpout:127.0.0.1:{self.port}"], env=ENV, stdout=subprocess.DEVNULL,
+                                      f"udpout:127.0.0.1:{self.port}", "--speedup", speedup, "--truth",
+                                      str(self.log_dir / "truth.csv")], env=ENV, stdout=subprocess.DEVNULL,
                                      stderr=open(root / "sitl.log", "w"))
         self.proc = None
         self.start()
 
     def start(self) -> None:
-        self.log = self.root / f"companion-{time.monotonic_ns()}.log"
+        (self.log_dir / "events.log").unlink(missing_ok=True)
         self.proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect",
-                                      f"mavlink:udpin:127.0.0.1:{self.port}", "--wait-for-start", "--gcs",
-                                      f"udpin:127.0.0.1:{self.gcs_port}", "--state-dir", str(self.state),
-                                      "--log-dir", str(self.root / "flight"), *self.extra],
-                                     env=ENV, stdout=subprocess.DEVNULL, stderr=open(self.log, "w"))
-        deadline = time.monotonic() + 30
-        while "waiting for MAV_CMD_MISSION_START" not in self.log.read_text():
-            assert self.proc.poll() is None and time.monotonic() < deadline, self.log.read_text()
-            time.sleep(0.2)
+                                      f"mavlink:udpin:127.0.0.1:{self.port}", "--gcs", f"udpin:127.0.0.1:{self.gcs_port}",
+                                      "--state-dir", str(self.state), "--speedup", self.speedup, "--log-dir",
+                                      str(self.log_dir), *self.run_args], env=ENV,
+                                     stdout=open(self.root / "companion.out", "w"), stderr=subprocess.STDOUT)
+        if self.ready:
+            self.wait_phase(self.ready, 30)
+
+    def phase(self) -> str:
+        return phase_now(self.log_dir)
+
+    def wait_phase(self, phase: str, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while self.phase() != phase:
+            assert self.proc.poll() is None and time.monotonic() < deadline, (phase, self.phase(), self.events())
+            time.sleep(0.1)
+
+    def events(self) -> str:
+        path = self.log_dir / "events.log"
+        return path.read_text() if path.exists() else ""
+
+    def finish(self) -> str:
+        """The companion's output once it has exited (after a landing); a file, as a pipe nobody reads would
+        fill up and block the companion's logging."""
+        self.proc.wait(120)
+        return (self.root / "companion.out").read_text()
 
     def stop(self) -> None:
         self.proc.send_signal(signal.SIGTERM)
@@ -73,17 +94,14 @@ class Companion:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
                 try:
-                    proc.wait(10)
+                    proc.wait(20)
                 except subprocess.TimeoutExpired:
                     proc.kill()
-
-    def events(self) -> str:
-        return self.log.read_text()
 
 
 @pytest.fixture(scope="module")
 def companion(tmp_path_factory):
-    c = Companion(tmp_path_factory.mktemp("ground"))
+    c = Companion(tmp_path_factory.mktemp("ground"), "--wait-for-start")
     yield c
     c.close()
 
@@ -283,7 +301,7 @@ def mavproxy(c: Companion, commands: list[tuple[str, str | None]], cwd: Path, ti
 
 @pytest.fixture(scope="module")
 def legacy_companion(tmp_path_factory):
-    c = Companion(tmp_path_factory.mktemp("legacy"), "--local-int-scale", "1e7")
+    c = Companion(tmp_path_factory.mktemp("legacy"), "--wait-for-start", "--local-int-scale", "1e7")
     yield c
     c.close()
 
@@ -334,29 +352,13 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
     once and hover; upload a new route and a lower V_AT_MAX; start it, pause and continue on the way, then
     return to the take-off point and land. Everything over the ground-station link, at --speedup 3."""
     from companion.report import analyse
-    from tests.integration.test_sitl_flights import SPEEDUP
 
-    port, gcs_port = free_udp_port(), free_udp_port()
-    gcs = f"udpout:127.0.0.1:{gcs_port}"
-    log_dir = tmp_path / "flight"
-    sitl = subprocess.Popen([sys.executable, "-m", "companion.cli", "sitl", "--connect", f"udpout:127.0.0.1:{port}",
-                             "--speedup", SPEEDUP, "--truth", str(log_dir / "truth.csv")], env=ENV,
-                            stdout=subprocess.DEVNULL, stderr=open(tmp_path / "sitl.log", "w"))
-    log_dir.mkdir()
-    proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect", f"mavlink:udpin:127.0.0.1:{port}",
-                             "--mission", "square", "--laps", "1", "--then", "hover", "--gcs",
-                             f"udpin:127.0.0.1:{gcs_port}", "--state-dir", str(tmp_path / "state"), "--speedup",
-                             SPEEDUP, "--log-dir", str(log_dir)], env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    from tests.integration.test_sitl_flights import SPEEDUP
+    flight = Companion(tmp_path, "--mission", "square", "--laps", "1", "--then", "hover", speedup=SPEEDUP, ready="")
+    gcs, log_dir, wait_phase = flight.gcs, flight.log_dir, flight.wait_phase
     slow = tmp_path / "slow.yaml"
     slow.write_text("mission_version: 1\nname: slow\nwaypoints:\n  - [0, 0, -2]\n  - [8, 0, -2]\n  - [8, 6, -3]\n"
                     "  - [0, 6, -2]\n")
-
-    def wait_phase(phase, timeout_s):
-        deadline = time.monotonic() + timeout_s
-        while phase_now(log_dir) != phase:
-            assert proc.poll() is None and time.monotonic() < deadline, (phase, phase_now(log_dir))
-            time.sleep(0.2)
 
     try:
         wait_phase("holding", 90)  # the square is flown; hovering, waiting for commands
@@ -373,20 +375,17 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
         wait_phase("trajectory", 10)
         wait_phase("holding", 90)
         assert cli_run("command", "rtl", "--connect", gcs).returncode == 0
-        out, _ = proc.communicate(timeout=120)
+        out = flight.finish()
     finally:
-        for p in (proc, sitl):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                p.wait(20)
-    assert proc.returncode == 0 and "flight COMPLETED" in out, out
+        flight.close()
+    assert flight.proc.returncode == 0 and "flight COMPLETED" in out, out
     events = (log_dir / "events.log").read_text()
     assert "phase paused -> to_start" in events or "phase paused -> trajectory" in events, events
     assert "phase holding -> returning" in events and "phase returning -> landing" in events
     first, second = analyse(log_dir, run=0)[0], analyse(log_dir, run=1)[0]
     assert first.mission == "square" and second.mission == "uploaded"
-    # The new V_AT_MAX caps the along-track speed: the square flew at up to ~1.9 m/s, the new route at about
-    # 0.8 m/s plus what the cross-track loop adds (sitl-quad: v_ct_max 0.75, seen 0.1-0.2 m/s in this test).
+    # The new V_AT_MAX caps the along-track speed: measured 1.87 m/s on the square (V_AT_MAX 2.0), 0.80 m/s on
+    # the new route (0.8; benchmarks/ground_station.py); 0.25 m/s of margin for what the cross-track loop may add.
     assert first.truth.v_max_m_s > 1.5, first
     assert second.truth.v_max_m_s < 0.8 + 0.25, second
     assert second.truth.d_max_m < 0.5, second  # a slow open route in calm air: the tracking stays tight
@@ -403,22 +402,12 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
     """SET_POSITION_TARGET_LOCAL_NED in position mode and in speed mode (which stops when the targets stop),
     then MAV_CMD_DO_CHANGE_SPEED capping the next route; MISSION_ITEM_REACHED and MISSION_CURRENT on the way."""
     from companion.report import analyse
-    from tests.integration.test_sitl_flights import SPEEDUP
 
-    speedup = float(SPEEDUP)
-    port, gcs_port = free_udp_port(), free_udp_port()
-    log_dir = tmp_path / "flight"
-    log_dir.mkdir()
-    sitl = subprocess.Popen([sys.executable, "-m", "companion.cli", "sitl", "--connect", f"udpout:127.0.0.1:{port}",
-                             "--speedup", SPEEDUP, "--truth", str(log_dir / "truth.csv")], env=ENV,
-                            stdout=subprocess.DEVNULL, stderr=open(tmp_path / "sitl.log", "w"))
     short = tmp_path / "short.yaml"
     short.write_text("mission_version: 1\nname: short\nwaypoints:\n  - [0, 0, -2]\n  - [5, 0, -2]\n  - [5, 5, -2]\n")
-    proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect", f"mavlink:udpin:127.0.0.1:{port}",
-                             "--mission", str(short), "--wait-for-start", "--then", "hover", "--gcs",
-                             f"udpin:127.0.0.1:{gcs_port}", "--state-dir", str(tmp_path / "state"), "--speedup",
-                             SPEEDUP, "--log-dir", str(log_dir)], env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    from tests.integration.test_sitl_flights import SPEEDUP
+    flight = Companion(tmp_path, "--mission", str(short), "--wait-for-start", "--then", "hover", speedup=SPEEDUP)
+    proc, log_dir, gcs_port, speedup = flight.proc, flight.log_dir, flight.gcs_port, float(SPEEDUP)
     conn = None
 
     def wait_for(condition, timeout_s, what):
@@ -482,14 +471,11 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
         wait_for(lambda: phase_now(log_dir) == "trajectory", 60, "the second run")
         wait_for(lambda: phase_now(log_dir) == "holding", 90, "the end of the second run")
         assert command(mavutil.mavlink.MAV_CMD_NAV_LAND) == mavutil.mavlink.MAV_RESULT_ACCEPTED
-        out, _ = proc.communicate(timeout=120)
+        out = flight.finish()
     finally:
         if conn is not None:
             conn.close()
-        for p in (proc, sitl):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                p.wait(20)
+        flight.close()
     assert proc.returncode == 0 and "flight COMPLETED" in out, out
     events = (log_dir / "events.log").read_text()
     assert "phase holding -> position" in events and "phase position -> speed" in events
