@@ -20,7 +20,6 @@ import asyncio
 import logging
 import math
 import os
-import signal
 import statistics
 import subprocess
 import sys
@@ -30,7 +29,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import OUT_DIR, write_result  # noqa: E402
 
-from companion.flight import free_udp_port  # noqa: E402
+from companion.flight import free_udp_port, stop_process  # noqa: E402
+from companion.logs import last_phase  # noqa: E402
 from companion.mission.client import GroundClient  # noqa: E402
 from companion.mission.items import mission_to_items  # noqa: E402
 from companion.mission.mission_file import mission_from_data  # noqa: E402
@@ -40,19 +40,11 @@ from drivers.mavlink.conventions import mavlink  # noqa: E402
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 
 
-def phase(log_dir: Path) -> str:
-    path = log_dir / "events.log"
-    if not path.exists():
-        return ""
-    changes = [line.rsplit(" -> ", 1)[1].strip() for line in path.read_text().splitlines() if "companion.app: phase " in line]
-    return changes[-1] if changes else ""
-
-
 def wait_phase(log_dir: Path, want: str, timeout_s: float, proc) -> float:
     t0 = time.monotonic()
-    while phase(log_dir) != want:
+    while last_phase(log_dir) != want:
         if proc.poll() is not None or time.monotonic() - t0 > timeout_s:
-            raise RuntimeError(f"never reached {want} (now {phase(log_dir)}); see {log_dir}/events.log")
+            raise RuntimeError(f"never reached {want} (now {last_phase(log_dir)}); see {log_dir}/events.log")
         time.sleep(0.05)
     return time.monotonic() - t0
 
@@ -68,15 +60,6 @@ def start_demo(log_dir: Path, gcs_port: int, *args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "companion.cli", "demo", "--gcs", f"udpin:127.0.0.1:{gcs_port}",
                              "--log-dir", str(log_dir), *args], env=ENV, stdout=subprocess.DEVNULL,
                             stderr=subprocess.STDOUT)
-
-
-def stop(proc) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 async def protocol(gcs: str, sizes: list[int]) -> dict:
@@ -136,7 +119,7 @@ def main() -> int:
         wait_phase(log_dir, "waiting", 30, proc)
         result["protocol"] = asyncio.run(protocol(f"udpout:127.0.0.1:{gcs_port}", args.sizes))
     finally:
-        stop(proc)
+        stop_process(proc, 60)
 
     if not args.no_flight:
         gcs_port = free_udp_port()
@@ -148,7 +131,7 @@ def main() -> int:
             start_to_route_s = asyncio.run(switch(f"udpout:127.0.0.1:{gcs_port}", log_dir, proc))
             wait_phase(log_dir, "holding", 120, proc)
         finally:
-            stop(proc)
+            stop_process(proc, 60)
         runs = []
         for run in (0, 1):
             report = analyse(log_dir, run)[0]

@@ -126,3 +126,14 @@ def read_csv(path: Path) -> dict[str, list[str]]:
             for name, value in zip(header, row):
                 columns[name].append(value)
     return columns
+
+
+def last_phase(log_dir: Path) -> str:
+    """The flight's current (last logged) phase, from events.log, which is written line by line while
+    flying; "" before the first phase change. For scripts watching a flight from outside."""
+    path = Path(log_dir) / "events.log"
+    if not path.exists():
+        return ""
+    changes = [line.rsplit(" -> ", 1)[1].strip() for line in path.read_text().splitlines()
+               if "companion.app: phase " in line]
+    return changes[-1] if changes else ""

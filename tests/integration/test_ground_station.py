@@ -16,21 +16,12 @@ import pytest
 from pymavlink import mavutil, mavwp
 
 from companion.flight import free_udp_port
+from companion.logs import last_phase
 from companion.mission.formats import write_wpl
 from companion.mission.mission_file import load_mission
 
 pytestmark = pytest.mark.slow
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
-
-
-def phase_now(log_dir: Path) -> str:
-    """The companion's phase from events.log (flushed at every line), "" before the first change."""
-    path = log_dir / "events.log"
-    if not path.exists():
-        return ""
-    changes = [line.rsplit(" -> ", 1)[1].strip() for line in path.read_text().splitlines()
-               if "companion.app: phase " in line]
-    return changes[-1] if changes else ""
 
 
 def cli_run(*args, timeout=60) -> subprocess.CompletedProcess:
@@ -67,7 +58,7 @@ class Companion:
             self.wait_phase(self.ready, 30)
 
     def phase(self) -> str:
-        return phase_now(self.log_dir)
+        return last_phase(self.log_dir)
 
     def wait_phase(self, phase: str, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -413,7 +404,7 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
     def wait_for(condition, timeout_s, what):
         deadline = time.monotonic() + timeout_s
         while not condition():
-            assert proc.poll() is None and time.monotonic() < deadline, (what, phase_now(log_dir))
+            assert proc.poll() is None and time.monotonic() < deadline, (what, last_phase(log_dir))
             time.sleep(0.1)
 
     def command(cmd, *params):
@@ -435,10 +426,10 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
         conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=250, source_component=190)
         conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         assert conn.wait_heartbeat(timeout=10) is not None
-        wait_for(lambda: phase_now(log_dir) == "waiting", 10, "waiting on the ground")
+        wait_for(lambda: last_phase(log_dir) == "waiting", 10, "waiting on the ground")
         assert command(mavutil.mavlink.MAV_CMD_NAV_LAND) == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         assert command(mavutil.mavlink.MAV_CMD_MISSION_START) == mavutil.mavlink.MAV_RESULT_ACCEPTED
-        wait_for(lambda: phase_now(log_dir) == "holding", 90, "the end of the first run")
+        wait_for(lambda: last_phase(log_dir) == "holding", 90, "the end of the first run")
         reached = []
         while (msg := conn.recv_match(type="MISSION_ITEM_REACHED", blocking=False)) is not None:
             reached.append(msg.seq)
@@ -453,7 +444,7 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
         assert "item 7 is not a waypoint" in text.text
 
         position(2.0, -1.0, -2.5)                             # position mode
-        wait_for(lambda: phase_now(log_dir) == "position", 5, "position mode")
+        wait_for(lambda: last_phase(log_dir) == "position", 5, "position mode")
         time.sleep(12 / speedup)
         position(80.0, 0.0, -2.0)                             # outside the geofence: refused, it stays
         chunks = [conn.recv_match(type="STATUSTEXT", blocking=True, timeout=3) for _ in range(3)]  # 50-byte chunks
@@ -463,13 +454,13 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
         while time.monotonic() < t_end:
             velocity(0.0, 0.5)
             time.sleep(0.1)
-        assert phase_now(log_dir) == "speed"
-        wait_for(lambda: phase_now(log_dir) == "holding", 10, "hover after the velocity targets stopped")
+        assert last_phase(log_dir) == "speed"
+        wait_for(lambda: last_phase(log_dir) == "holding", 10, "hover after the velocity targets stopped")
         assert command(mavutil.mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 0.5, -1) == mavutil.mavlink.MAV_RESULT_ACCEPTED
         assert command(mavutil.mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, -5, -1) == mavutil.mavlink.MAV_RESULT_DENIED
         assert command(mavutil.mavlink.MAV_CMD_MISSION_START) == mavutil.mavlink.MAV_RESULT_ACCEPTED
-        wait_for(lambda: phase_now(log_dir) == "trajectory", 60, "the second run")
-        wait_for(lambda: phase_now(log_dir) == "holding", 90, "the end of the second run")
+        wait_for(lambda: last_phase(log_dir) == "trajectory", 60, "the second run")
+        wait_for(lambda: last_phase(log_dir) == "holding", 90, "the end of the second run")
         assert command(mavutil.mavlink.MAV_CMD_NAV_LAND) == mavutil.mavlink.MAV_RESULT_ACCEPTED
         out = flight.finish()
     finally:
