@@ -110,6 +110,9 @@ def main() -> int:
     result = {}
     root = OUT_DIR / "ground_station"
     root.mkdir(parents=True, exist_ok=True)
+    import shutil
+    for old in root.glob("state-*"):  # stored parameters from an earlier run would change this one's profile
+        shutil.rmtree(old)
 
     gcs_port = free_udp_port()
     log_dir = root / f"protocol-{time.strftime('%H%M%S')}"
