@@ -78,10 +78,16 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
     for link in gcs or []:
         parse_connection(link)
     store = StateStore(state_dir) if state_dir is not None else None
+    stored_params = {}
     if store is not None:
-        profile, rejected = with_params(profile, store.load_params())
+        stored_params = store.load_params()
+        profile, rejected = with_params(profile, stored_params)
         for name, why in rejected.items():
             log.warning("stored parameter %s not applied: %s", name, why)
+            stored_params.pop(name)
+        if stored_params:
+            log.warning("parameters set over MAVLink earlier, from %s, apply over profile %s: %s", store.params_path,
+                        profile.name, ", ".join(f"{k} = {v:g}" for k, v in sorted(stored_params.items())))
         if mission is None:
             mission = store.load_mission()
             if mission is not None:
@@ -98,7 +104,8 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
             "connection": connection, "speedup": speedup, "started": _dt.datetime.now().isoformat(timespec="seconds"),
             "profile_data": _profile_data(profile), "route_ned_m": [list(p) for p in route],
             "route_periodic": periodic, "yaw_mode": mission.yaw_mode.value if mission else "hold",
-            "odometry": odometry, "camera": camera, "gcs": gcs or []}
+            "odometry": odometry, "camera": camera, "gcs": gcs or [],
+            "state_dir": str(state_dir) if state_dir is not None else None, "stored_params": stored_params}
     meta.update(meta_extra or {})
     flight_log = FlightLog(log_dir, meta)
 
