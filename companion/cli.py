@@ -170,7 +170,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     outcome = run_companion(profile, mission, connection, log_dir, args.speedup, args.on_stop,
                             odometry=args.odometry, camera=args.camera, gcs=args.gcs,
                             state_dir=Path(args.state_dir) if args.state_dir else default_state_dir(),
-                            wait_for_start=args.wait_for_start, then=args.then, local_int_scale=args.local_int_scale)
+                            wait_for_start=args.wait_for_start, then=args.then,
+                            local_int_scale=float(args.local_int_scale))
     return _print_outcome(outcome, log_dir)
 
 
@@ -183,7 +184,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                                     Path(args.log_dir) if args.log_dir else None, args.laps, args.autopilot,
                                     args.odometry, gcs=args.gcs, then=args.then, wait_for_start=args.wait_for_start,
                                     state_dir=Path(args.state_dir) if args.state_dir else None,
-                                    local_int_scale=args.local_int_scale)
+                                    local_int_scale=float(args.local_int_scale))
     code = _print_outcome(outcome, log_dir)
     print(f"wall-clock time {wall_s:.1f} s")
     return code
@@ -373,7 +374,7 @@ def _add_service_arguments(p: argparse.ArgumentParser) -> None:
                    help="stay on the ground until a ground station sends MAV_CMD_MISSION_START")
     p.add_argument("--state-dir", help="where uploads and parameter sets persist (default ~/.local/state/companion; "
                                        "demo: LOGDIR/state)")
-    p.add_argument("--local-int-scale", type=float, choices=[1e4, 1e7], default=1e4,
+    p.add_argument("--local-int-scale", choices=["1e4", "1e7"], default="1e4",
                    help="MISSION_ITEM_INT local x/y scaling: 1e4 (MAVLink spec, default) or 1e7 (MAVProxy's "
                         "default, which scales every positional command like latitude)")
 
@@ -453,8 +454,12 @@ def build_parser() -> argparse.ArgumentParser:
         "run", help="fly a mission against a MAVLink autopilot (a vehicle, or the SITL)",
         description="The onboard service: connect to the autopilot, take off to the first waypoint's height, "
                     "fly the mission in trajectory mode on odometry (the autopilot's body-velocity ODOMETRY, "
-                    "rangefinder, attitude), hold, land. Writes a log directory (companion report reads it). "
-                    "Ctrl-C or SIGTERM lands the vehicle (--on-stop hover leaves it hovering instead).")
+                    "rangefinder, attitude), hold, land. Meanwhile ground stations reach component 191 on the "
+                    "--gcs links and the autopilot link: mission upload/download, parameters, commands "
+                    "(docs/ground-station.md); --wait-for-start waits on the ground for MISSION_START and "
+                    "--then hover keeps the vehicle hovering for the next command. Writes a log directory "
+                    "(companion report reads it). Ctrl-C or SIGTERM lands the vehicle (--on-stop hover leaves "
+                    "it hovering instead).")
     run.add_argument("--connect", help="MAVLink connection, e.g. mavlink:udpin:0.0.0.0:14540, "
                                        "mavlink:/dev/ttyAMA0:921600 (default: the profile's driver_uri)")
     run.add_argument("--mission", help="mission file (YAML, .plan, .waypoints) or shipped mission name; default: the "
