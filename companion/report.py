@@ -52,6 +52,8 @@ class FlightReport:
     min_time_s: float
     min_time_ratio: float
     completed: bool
+    run: int | None = None     # which mission run (runs.jsonl), when the flight flew several
+    runs: int = 1
 
 
 def _floats(column: list[str]) -> np.ndarray:
@@ -168,14 +170,16 @@ def analyse(log_dir: Path, run: int | None = None) -> tuple[FlightReport, dict]:
                           leg_mean_m=float(np.mean(legs)) if len(legs) else 0.0, duration_s=duration,
                           estimate=est_metrics, truth=truth_metrics, drift_m=drift, drift_pct=drift_pct,
                           distance_flown_m=distance, planned_duration_s=prof.duration_s, min_time_s=min_time,
-                          min_time_ratio=duration / min_time if min_time > 0 else math.nan, completed=completed)
+                          min_time_ratio=duration / min_time if min_time > 0 else math.nan, completed=completed,
+                          run=run, runs=max(len(runs), 1))
     return report, arrays
 
 
 def format_report(report: FlightReport) -> str:
     paper = PAPER_TABLE1.get(report.mission)
+    of_runs = f" (mission run {report.run} of runs 0-{report.runs - 1}; --run N for another)" if report.runs > 1 else ""
     lines = [f"flight: mission {report.mission}, profile {report.profile}, "
-             f"{'completed and landed' if report.completed else 'NOT completed'}",
+             f"{'completed and landed' if report.completed else 'NOT completed'}{of_runs}",
              f"{'':22}{'d_mean[m]':>10}{'d_max[m]':>10}{'v_mean[m/s]':>12}{'v_max[m/s]':>11}{'leg[m]':>8}{'t[s]':>8}"]
 
     def row(name, m: TrackMetrics):

@@ -456,6 +456,7 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
             time.sleep(0.1)
         assert last_phase(log_dir) == "speed"
         wait_for(lambda: last_phase(log_dir) == "holding", 10, "hover after the velocity targets stopped")
+        assert command(mavutil.mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 1) == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         assert command(mavutil.mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 0.5, -1) == mavutil.mavlink.MAV_RESULT_ACCEPTED
         assert command(mavutil.mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, -5, -1) == mavutil.mavlink.MAV_RESULT_DENIED
         assert command(mavutil.mavlink.MAV_CMD_MISSION_START) == mavutil.mavlink.MAV_RESULT_ACCEPTED
