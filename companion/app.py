@@ -130,6 +130,8 @@ class Companion:
         self.paused_route = None                   # (points, seqs, periodic) left to fly when paused
         self.velocity_target_s = 0.0
         self.yaw_ref = 0.0
+        self.gcs_timeout_s: float | None = None    # hovering idle with no ground station heard this long: land
+        self.ground_heard_s = -math.inf
         self.run_index: int | None = None          # mission runs (MISSION_START) so far, for the logs
         self.ground = None                         # companion.gcs.GroundStationLink, when ground stations are served
         if odometry not in ("vehicle", "flow"):
@@ -567,9 +569,9 @@ class Companion:
 
         while True:
             if request is None:
-                if not await self._hold_here(Phase.HOLDING):
+                request = await self._hold_here(Phase.HOLDING)
+                if request is None:
                     return await self._stopped()
-                request = self.requests.get_nowait()
             log.info("executing %s", request.action.value)
             action = request.action
             if action is Action.LAND:
@@ -581,22 +583,32 @@ class Companion:
             if self.stop_requested.is_set():
                 return await self._stopped()
 
-    async def _hold_here(self, phase: Phase) -> bool:
-        """Hover at the current estimate until a command arrives (True) or a stop is requested (False)."""
+    async def _hold_here(self, phase: Phase) -> Request | None:
+        """Hover at the current estimate until a command arrives (None: a stop was requested)."""
         self._set_phase(phase)
         self.planner_state = pl.hold(self.plan, self.estimate().position_ned_m, self.yaw_ref)
-        ok = await self._until(lambda: not self._flying_ok(), None, "a command", interruptible=True)
-        if ok:
-            self._check_flying()
-        return not self.stop_requested.is_set()
+        return await self._idle()
 
     async def _hold_request(self, request: Request) -> Request | None:
         return None
 
-    async def _wait_command(self) -> Request | None:
-        """Keep doing what the planner does until a command arrives; None on a stop request."""
-        if await self._until(lambda: not self._flying_ok(), None, "a command", interruptible=True):
+    def heard_from_ground(self) -> None:
+        """A ground station spoke (any message to us, or its heartbeat)."""
+        self.ground_heard_s = self.clock.now_s()
+
+    async def _idle(self) -> Request | None:
+        """Keep doing what the planner does (hover, position mode) until a command arrives; None on a stop
+        request. Hovering with nothing to do and no ground station heard for ``gcs_timeout_s``: land."""
+        since = self.clock.now_s()
+
+        def unattended() -> bool:
+            return (self.gcs_timeout_s is not None
+                    and self.clock.now_s() - max(since, self.ground_heard_s) > self.gcs_timeout_s)
+
+        if await self._until(lambda: not self._flying_ok() or unattended(), None, "a command", interruptible=True):
             self._check_flying()
+            log.warning("no ground station heard for %g s while %s: landing", self.gcs_timeout_s, self.phase.value)
+            return Request(Action.LAND)
         if self.stop_requested.is_set():
             return None
         return self.requests.get_nowait()
@@ -665,9 +677,7 @@ class Companion:
     async def _pause(self, request: Request) -> Request | None:
         if self.phase not in ON_ROUTE:
             self.paused_route = None
-        if not await self._hold_here(Phase.PAUSED):
-            return None
-        return self.requests.get_nowait()
+        return await self._hold_here(Phase.PAUSED)
 
     async def _continue(self, request: Request) -> Request | None:
         points, seqs, periodic = self.paused_route
@@ -679,7 +689,7 @@ class Companion:
         self._set_phase(Phase.POSITION)
         yaw = request.yaw_rad if request.yaw_rad is not None else self.yaw_ref
         self.planner_state = pl.hold(self.plan, request.point, yaw)
-        return await self._wait_command()
+        return await self._idle()
 
     async def _velocity(self, request: Request) -> Request | None:
         from companion.mission.limits import point_problem

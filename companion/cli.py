@@ -171,7 +171,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                             odometry=args.odometry, camera=args.camera, gcs=args.gcs,
                             state_dir=Path(args.state_dir) if args.state_dir else default_state_dir(),
                             wait_for_start=args.wait_for_start, then=args.then,
-                            local_int_scale=float(args.local_int_scale))
+                            local_int_scale=float(args.local_int_scale), gcs_timeout_s=args.gcs_timeout or None)
     return _print_outcome(outcome, log_dir)
 
 
@@ -184,7 +184,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                                     Path(args.log_dir) if args.log_dir else None, args.laps, args.autopilot,
                                     args.odometry, gcs=args.gcs, then=args.then, wait_for_start=args.wait_for_start,
                                     state_dir=Path(args.state_dir) if args.state_dir else None,
-                                    local_int_scale=float(args.local_int_scale))
+                                    local_int_scale=float(args.local_int_scale),
+                                    gcs_timeout_s=args.gcs_timeout or None)
     code = _print_outcome(outcome, log_dir)
     print(f"wall-clock time {wall_s:.1f} s")
     return code
@@ -340,6 +341,16 @@ def _add_client_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=_positive(float), default=5.0, help="seconds to wait for answers (default 5)")
 
 
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {text}")
+    return value
+
+
 def _positive(kind):
     def parse(text: str):
         try:
@@ -374,6 +385,9 @@ def _add_service_arguments(p: argparse.ArgumentParser) -> None:
                    help="stay on the ground until a ground station sends MAV_CMD_MISSION_START")
     p.add_argument("--state-dir", help="where uploads and parameter sets persist (default ~/.local/state/companion; "
                                        "demo: LOGDIR/state)")
+    p.add_argument("--gcs-timeout", type=_non_negative, default=60.0, metavar="S",
+                   help="hovering with nothing to do (after the route with --then hover, paused, in position mode) "
+                        "and no ground station heard for S seconds of flight: land (default 60; 0 = never)")
     p.add_argument("--local-int-scale", choices=["1e4", "1e7"], default="1e4",
                    help="MISSION_ITEM_INT local x/y scaling: 1e4 (MAVLink spec, default) or 1e7 (MAVProxy's "
                         "default, which scales every positional command like latitude)")

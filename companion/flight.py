@@ -60,7 +60,7 @@ def check_mission_limits(profile, mission, source: str, odometry: str = "vehicle
 def run_companion(profile, mission, connection: str, log_dir: Path, speedup: float = 1.0, on_stop: str = "land",
                   meta_extra: dict | None = None, odometry: str = "vehicle", camera: str | None = None, *,
                   gcs: list[str] | None = None, state_dir: Path | None = None, wait_for_start: bool = False,
-                  then: str = "land", local_int_scale: float = 1e4):
+                  then: str = "land", local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0):
     """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome.
 
     With ``state_dir``, the parameters stored there are applied over the profile, the stored mission is
@@ -120,6 +120,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
             app = Companion(profile, driver, clock, mission, flight_log, on_stop, odometry, source,
                             wait_for_start=wait_for_start, then=then)
             app.store = store
+            app.gcs_timeout_s = gcs_timeout_s
             ground = GroundStationLink(app, 1, links, driver.link, int_scale=local_int_scale)
             app.ground = ground
             driver.on_foreign_message = lambda msg: ground.feed(msg, driver.link)
@@ -196,7 +197,7 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
 def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, log_dir: Path | None,
          laps: int | None, autopilot: str | None = None, odometry: str = "vehicle", *, gcs: list[str] | None = None,
          then: str = "land", wait_for_start: bool = False, state_dir: Path | None = None,
-         local_int_scale: float = 1e4):
+         local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0):
     """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report.
     The state directory (uploads, parameters) defaults to LOGDIR/state, so a demo never changes the
     user's stored mission."""
@@ -215,7 +216,7 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, lo
                                 meta_extra={"scenario": scenario, "simulated": True, "sitl_autopilot": autopilot},
                                 odometry=odometry, camera=f"tcp:127.0.0.1:{camera_port}" if camera_port else None,
                                 gcs=gcs, state_dir=state_dir or log_dir / "state", wait_for_start=wait_for_start,
-                                then=then, local_int_scale=local_int_scale)
+                                then=then, local_int_scale=local_int_scale, gcs_timeout_s=gcs_timeout_s)
     finally:
         stop_process(proc)
     return outcome, log_dir, time.monotonic() - wall0

@@ -64,8 +64,11 @@ class GroundStationLink:
 
     def feed(self, msg, link) -> None:
         """One message from ``link``: answer it there if it is for us."""
+        if msg.get_type() == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS:
+            self.app.heard_from_ground()
         if not self.is_ours(msg, link):
             return
+        self.app.heard_from_ground()
         kind = msg.get_type()
         try:
             if kind in MISSION_MESSAGES:

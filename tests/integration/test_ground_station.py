@@ -482,3 +482,23 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
     # The cap lowers the speed plan's v_at_max: measured 1.39 m/s uncapped, 0.52 m/s capped at 0.5 (the speed
     # loop's overshoot); 0.1 m/s of margin for a loaded CI machine.
     assert first.truth.v_max_m_s > 1.0 and second.truth.v_max_m_s < 0.5 + 0.1, (first, second)
+
+
+def test_hovering_unattended_lands_after_the_ground_station_timeout(tmp_path):
+    # --then hover with nobody on the ground-station link: after the route it hovers, and after
+    # --gcs-timeout seconds of flight without a ground station it lands instead of draining the battery.
+    from tests.integration.test_sitl_flights import SPEEDUP
+    short = tmp_path / "short.yaml"
+    short.write_text("mission_version: 1\nname: short\nwaypoints:\n  - [0, 0, -2]\n  - [3, 0, -2]\n")
+    flight = Companion(tmp_path, "--mission", str(short), "--then", "hover", "--gcs-timeout", "6", speedup=SPEEDUP,
+                       ready="")
+    try:
+        out = flight.finish()
+    finally:
+        flight.close()
+    assert flight.proc.returncode == 0 and "flight COMPLETED" in out, out
+    events = flight.events()
+    assert "no ground station heard for 6 s while holding: landing" in events
+    held = [line for line in events.splitlines() if "phase trajectory -> holding" in line or
+            "phase holding -> landing" in line]
+    assert len(held) == 2, events
