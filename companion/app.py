@@ -122,6 +122,7 @@ class Companion:
         self.pending_profile = None                # parameters set over MAVLink, applied at the next cycle
         self.store = None                          # companion.store.StateStore: where accepted changes persist
         self.on_item_reached = None                # callback(seq): MISSION_ITEM_REACHED
+        self.on_phase = None                       # callback(phase): told to ground stations
         self.current_seq = 0
         self.mission_finished = False
         self.route_points: list = []
@@ -504,6 +505,8 @@ class Companion:
         if phase is not self.phase:
             log.info("phase %s -> %s", self.phase.value, phase.value)
             self.phase = phase
+            if self.on_phase is not None:
+                self.on_phase(phase)
 
     async def _until(self, condition, timeout_s: float | None, what: str, interruptible: bool = False) -> bool:
         """Wait for ``condition`` (polled at 20 Hz); False if a stop was requested first (or, if

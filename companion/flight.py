@@ -72,7 +72,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
     from companion.params import with_params
     from companion.store import StateStore
     from drivers.mavlink.driver import MavlinkDriver
-    from drivers.mavlink.link import MavlinkLink, parse_connection
+    from drivers.mavlink.link import MavlinkLink, TlogWriter, parse_connection
 
     parse_connection(connection)  # a bad connection string fails before anything starts
     for link in gcs or []:
@@ -113,7 +113,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
         clock = RealClock(speedup)
         driver = MavlinkDriver(connection, clock, tlog_path=flight_log.tlog_path)
         source = open_frame_source(camera, clock, profile.camera.rate_hz) if camera else None
-        links = [MavlinkLink(c, 1, 191) for c in gcs or []]
+        links = [MavlinkLink(c, 1, 191, TlogWriter(Path(log_dir) / f"gcs{i}.tlog")) for i, c in enumerate(gcs or [])]
         try:
             for link in links:
                 await link.open()

@@ -7,7 +7,8 @@ Addressing: a message is ours when its target_system is 0 or ours and its target
 ours too, since nothing else listens there. Replies go back on the link the request came from.
 
 Sent: HEARTBEAT (ONBOARD_CONTROLLER, on the --gcs link; the driver sends it on the autopilot link),
-MISSION_CURRENT at 1 Hz, MISSION_ITEM_REACHED on each waypoint, COMMAND_ACK, PARAM_VALUE, STATUSTEXT.
+MISSION_CURRENT at 1 Hz, MISSION_ITEM_REACHED on each waypoint, COMMAND_ACK, PARAM_VALUE, STATUSTEXT
+(why something was refused, and "companion: PHASE" at each phase change).
 
 Commands (COMMAND_LONG): MAV_CMD_MISSION_START (param1 = first item), MAV_CMD_DO_PAUSE_CONTINUE
 (param1 0 = pause/hover, 1 = continue), MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH,
@@ -51,6 +52,7 @@ class GroundStationLink:
         self.params = ParamServer(lambda: app.pending_profile or app.profile, param_commit or self._commit_param)
         self.commands_handled = 0
         app.on_item_reached = self.item_reached
+        app.on_phase = self.phase_changed
 
     # ---- routing -------------------------------------------------------------------------------
     def is_ours(self, msg, link) -> bool:
@@ -135,6 +137,10 @@ class GroundStationLink:
         log.info("mission item %d reached", seq)
         self.broadcast(mavlink.MAVLink_mission_item_reached_message(seq))
         self.broadcast(self._mission_current())
+
+    def phase_changed(self, phase) -> None:
+        for msg in statustexts(mavlink.MAV_SEVERITY_INFO, f"companion: {phase.value}"):
+            self.broadcast(msg)
 
     def _commit_param(self, profile, name: str, value: float) -> None:
         from companion.params import param_values

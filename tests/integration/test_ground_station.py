@@ -414,6 +414,19 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
         assert ack is not None and ack.command == cmd
         return ack.result
 
+    def statustext(prefix):
+        """The next STATUSTEXT starting with ``prefix`` (MAVLink 2 chunks joined), skipping others."""
+        texts, deadline = {}, time.monotonic() + 5
+        while time.monotonic() < deadline:
+            m = conn.recv_match(type="STATUSTEXT", blocking=True, timeout=1)
+            if m is None:
+                continue
+            texts[m.id] = texts.get(m.id, "") + m.text if m.id else m.text
+            joined = texts[m.id]
+            if joined.startswith(prefix) and (m.id == 0 or len(m.text) < 50):
+                return joined
+        raise AssertionError(f"no STATUSTEXT starting with {prefix!r}: {texts}")
+
     def position(n, e, d, frame=mavutil.mavlink.MAV_FRAME_LOCAL_NED):
         conn.mav.set_position_target_local_ned_send(0, 1, 191, frame, 0b110111111000, n, e, d, 0, 0, 0, 0, 0, 0, 0, 0)
 
@@ -440,15 +453,13 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
         current = conn.recv_match(type="MISSION_CURRENT", blocking=True, timeout=3)
         assert current.seq == 1, current
         conn.mav.mission_set_current_send(1, 191, 7)           # not an item: refused, says why
-        text = conn.recv_match(type="STATUSTEXT", blocking=True, timeout=3)
-        assert "item 7 is not a waypoint" in text.text
+        assert "is not a waypoint" in statustext("item 7")
 
         position(2.0, -1.0, -2.5)                             # position mode
         wait_for(lambda: last_phase(log_dir) == "position", 5, "position mode")
         time.sleep(12 / speedup)
         position(80.0, 0.0, -2.0)                             # outside the geofence: refused, it stays
-        chunks = [conn.recv_match(type="STATUSTEXT", blocking=True, timeout=3) for _ in range(3)]  # 50-byte chunks
-        text = "".join(m.text for m in chunks if m is not None and m.id == chunks[0].id)
+        text = statustext("position target rejected")
         assert text.startswith("position target rejected: 80.0 m from the origin is outside the geofence"), text
         t_end = time.monotonic() + 9 / speedup                # speed mode: 0.5 m/s east for 9 s of flight
         while time.monotonic() < t_end:
@@ -472,6 +483,13 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
     events = (log_dir / "events.log").read_text()
     assert "phase holding -> position" in events and "phase position -> speed" in events
     assert "speed mode ended: no velocity target for 1 s; hovering" in events
+    # The ground-station link is logged: our commands in, the phase announcements out.
+    tlog = mavutil.mavlink_connection(str(log_dir / "gcs0.tlog"))
+    texts, commands = [], []
+    while (m := tlog.recv_match(type=["STATUSTEXT", "COMMAND_LONG"])) is not None:
+        (texts.append(m.text) if m.get_type() == "STATUSTEXT" else commands.append(m.command))
+    assert {"companion: trajectory", "companion: position", "companion: speed", "companion: landing"} <= set(texts)
+    assert mavutil.mavlink.MAV_CMD_MISSION_START in commands
     rows = [line.split(",") for line in (log_dir / "flight.csv").read_text().splitlines()[1:]]
     at = {r[2]: r for r in rows}  # the last row of each phase
     assert np.hypot(float(at["position"][4]) - 2.0, float(at["position"][5]) + 1.0) < 0.3  # settled on the target
