@@ -13,7 +13,7 @@ MISSION_CURRENT at 1 Hz, MISSION_ITEM_REACHED on each waypoint, COMMAND_ACK, PAR
 Commands (COMMAND_LONG): MAV_CMD_MISSION_START (param1 = first item), MAV_CMD_DO_PAUSE_CONTINUE
 (param1 0 = pause/hover, 1 = continue), MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH,
 MAV_CMD_DO_CHANGE_SPEED (param2 m/s; -1 no change; -2 back to the envelope), MAV_CMD_DO_SET_MISSION_CURRENT.
-SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED or LOCAL_OFFSET_NED: a position (position mode)
+SET_POSITION_TARGET_LOCAL_NED (local or body frames, ``target_to_local``): a position (position mode)
 or, with the position bits ignored, a horizontal velocity (speed mode; it must be repeated at least
 every second, else the vehicle hovers).
 """
@@ -204,26 +204,53 @@ class GroundStationLink:
 
     def _position_target(self, msg) -> str | None:
         app = self.app
-        if msg.coordinate_frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED):
-            return f"frame {msg.coordinate_frame}: use MAV_FRAME_LOCAL_NED (1) or LOCAL_OFFSET_NED (7)"
+        if msg.coordinate_frame not in TARGET_FRAMES:
+            return (f"frame {msg.coordinate_frame}: use 1 LOCAL_NED, 7 LOCAL_OFFSET_NED, 8 BODY_NED, "
+                    "9 BODY_OFFSET_NED or 12 BODY_FRD")
         est = app.estimate()
         if est is None:
             return "no estimate yet"
         mask = msg.type_mask
         yaw = None if mask & IGNORE_YAW or not math.isfinite(msg.yaw) else float(msg.yaw)
-        if not mask & IGNORE_POSITION:
-            point = (msg.x, msg.y, msg.z)
-            if not all(math.isfinite(v) for v in point):
-                return f"position {point} is not finite"
-            if msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_OFFSET_NED:
-                point = tuple(a + b for a, b in zip(est.position_ned_m, point))
+        use_position, use_velocity = not mask & IGNORE_POSITION, not mask & IGNORE_VELOCITY
+        if not (use_position or use_velocity):
+            return "neither position nor velocity given (type_mask ignores both)"
+        values = (msg.x, msg.y, msg.z) if use_position else (msg.vx, msg.vy, 0.0)
+        if not all(math.isfinite(v) for v in values):
+            return f"{'position' if use_position else 'velocity'} {values} is not finite"
+        point, velocity = target_to_local(msg.coordinate_frame, values if use_position else None,
+                                          None if use_position else values, est.position_ned_m, est.yaw_rad)
+        if use_position:
             why = point_problem(app.profile, point, app.odometry)
             if why:
                 return why[1]
-            return app.command(Action.GOTO, point=tuple(float(v) for v in point), yaw_rad=yaw)
-        if not mask & IGNORE_VELOCITY:
-            velocity = (msg.vx, msg.vy, 0.0)
-            if not all(math.isfinite(v) for v in velocity):
-                return f"velocity {velocity} is not finite"
-            return app.command(Action.VELOCITY, velocity=tuple(float(v) for v in velocity))
-        return "neither position nor velocity given (type_mask ignores both)"
+            return app.command(Action.GOTO, point=point, yaw_rad=yaw)
+        return app.command(Action.VELOCITY, velocity=velocity)
+
+
+TARGET_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_NED,
+                 mavlink.MAV_FRAME_BODY_OFFSET_NED, mavlink.MAV_FRAME_BODY_FRD)
+
+
+def target_to_local(frame: int, position, velocity, here_ned_m, yaw_rad: float):
+    """A SET_POSITION_TARGET_LOCAL_NED position or velocity in ``frame`` -> local NED (position, velocity).
+
+    LOCAL_NED: as given. LOCAL_OFFSET_NED: position relative to the vehicle, NED axes. BODY_NED (8): position as
+    LOCAL_NED, velocity in the vehicle's heading frame (x forward, y right). BODY_OFFSET_NED (9) and BODY_FRD
+    (12): both relative to the vehicle in its heading frame. Horizontal axes turn with the yaw only: a
+    multirotor's "forward" for a target is where it points, not where its tilt points; z stays down."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+
+    def turn(v):
+        return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+
+    body_axes = frame in (mavlink.MAV_FRAME_BODY_OFFSET_NED, mavlink.MAV_FRAME_BODY_FRD)
+    relative = body_axes or frame == mavlink.MAV_FRAME_LOCAL_OFFSET_NED
+    point = None
+    if position is not None:
+        offset = turn(position) if body_axes else tuple(position)
+        point = tuple(float(a + b) for a, b in zip(here_ned_m, offset)) if relative else tuple(map(float, offset))
+    vel = None
+    if velocity is not None:
+        vel = tuple(map(float, turn(velocity) if (body_axes or frame == mavlink.MAV_FRAME_BODY_NED) else velocity))
+    return point, vel
