@@ -121,20 +121,31 @@ def _check_connection(connection: str) -> None:
         raise ConfigError("--connect", [Problem("", str(exc))]) from None
 
 
-def _print_outcome(outcome, log_dir: Path) -> int:
+def _report_runs(log_dir: Path, runs: list[int | None], plots_dir: Path | None, plots: bool = True) -> None:
+    """Print the report of each run; summary.json and plots in LOGDIR (one run) or LOGDIR/run-N (several)."""
     from companion.report import analyse, format_report, plot_report, write_summary
+
+    for run in runs:
+        report, arrays = analyse(log_dir, run)
+        out = Path(plots_dir or log_dir) / (f"run-{run}" if len(runs) > 1 else "")
+        out.mkdir(parents=True, exist_ok=True)
+        print(format_report(report))
+        print(f"summary: {write_summary(report, out)}")
+        if plots:
+            print("plots: " + ", ".join(str(p) for p in plot_report(report, arrays, out)))
+
+
+def _print_outcome(outcome, log_dir: Path) -> int:
+    from companion.report import flown_runs
 
     print(f"\nflight {'COMPLETED' if outcome.completed else 'NOT completed'}: {outcome.message} "
           f"(log: {log_dir})")
     try:
-        report, arrays = analyse(log_dir)
+        runs = flown_runs(log_dir)
+        _report_runs(log_dir, runs if len(runs) > 1 else [None], None)
     except ValueError as exc:
         print(f"no report: {exc}", file=sys.stderr)
         return 1
-    print(format_report(report))
-    write_summary(report, log_dir)
-    plots = plot_report(report, arrays, log_dir)
-    print("plots: " + ", ".join(str(p) for p in plots))
     return EXIT_OK if outcome.completed else 1
 
 
@@ -192,18 +203,14 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from companion.report import analyse, format_report, plot_report, write_summary
+    from companion.report import flown_runs
 
     try:
-        report, arrays = analyse(Path(args.logdir), args.run)
-    except (ValueError, KeyError) as exc:
+        runs = [args.run] if args.run is not None else flown_runs(Path(args.logdir))
+        _report_runs(Path(args.logdir), runs if len(runs) > 1 or args.run is not None else [None],
+                     Path(args.plots) if args.plots else None, not args.no_plots)
+    except (ValueError, KeyError, FileNotFoundError) as exc:
         raise ConfigError(args.logdir, [Problem("", str(exc))]) from None
-    print(format_report(report))
-    print(f"summary: {write_summary(report, Path(args.logdir))}")
-    if not args.no_plots:
-        out = Path(args.plots or args.logdir)
-        out.mkdir(parents=True, exist_ok=True)
-        print("plots: " + ", ".join(str(p) for p in plot_report(report, arrays, out)))
     return EXIT_OK
 
 
@@ -550,8 +557,9 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("logdir", help="a flight log directory")
     report.add_argument("--plots", metavar="DIR", help="write the plots here (default LOGDIR)")
     report.add_argument("--no-plots", action="store_true", help="metrics only")
-    report.add_argument("--run", type=int, help="which mission run (0, 1, ...: each MISSION_START, listed in "
-                                                "runs.jsonl) to report; default the last one flown")
+    report.add_argument("--run", type=int, help="report only this mission run (0, 1, ...: each MISSION_START, "
+                                                "listed in runs.jsonl); default every run flown, each in "
+                                                "LOGDIR/run-N when there are several")
     report.set_defaults(func=_cmd_report)
     return parser
 

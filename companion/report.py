@@ -115,6 +115,15 @@ def reference(meta: dict):
     return profile, plan, speed_profile(plan, 0.05)
 
 
+def flown_runs(log_dir: Path) -> list[int]:
+    """The mission runs (runs.jsonl indices) that reached trajectory mode; [] for a log without runs."""
+    data = load_flight(log_dir)
+    if not data["runs"] or "run" not in data["flight"]:
+        return []
+    return sorted({int(r) for r, phase in zip(data["flight"]["run"], data["flight"]["phase"])
+                   if phase == "trajectory" and r != ""})
+
+
 def analyse(log_dir: Path, run: int | None = None) -> tuple[FlightReport, dict]:
     """Compute the report for one mission run (runs.jsonl: each MISSION_START; default the last one flown in
     trajectory mode); also returns the arrays the plots need."""

@@ -116,3 +116,29 @@ def test_ground_station_commands_reject_bad_input_and_report_no_companion(tmp_pa
 def test_run_without_a_mission_needs_one_stored_or_wait_for_start(tmp_path):
     result = run("run", "--connect", "mavlink:udpin:127.0.0.1:14599", "--state-dir", str(tmp_path))
     assert result.returncode == 2 and "no mission given and none stored" in result.stderr
+
+
+def test_report_covers_each_mission_run_of_a_flight(tmp_path):
+    # A real log of two mission runs (square, then a route uploaded in flight) is made by
+    # tests/integration/test_ground_station.py; here a one-run demo log is split into two runs by hand to
+    # check the report's layout: one summary and plot set per run, in LOGDIR/run-N.
+    import json
+    log = tmp_path / "log"
+    result = run("demo", "--mission", "corridor", "--speedup", "4", "--log-dir", str(log))
+    assert result.returncode == 0, result.stdout + result.stderr
+    rows = (log / "flight.csv").read_text().splitlines()
+    runs = [json.loads(line) for line in (log / "runs.jsonl").read_text().splitlines()]
+    assert len(runs) == 1 and rows[0].endswith(",run")
+    traj = [i for i, r in enumerate(rows) if ",trajectory," in r]
+    half = traj[len(traj) // 2]
+    rows = rows[:half] + [r[: r.rindex(",")] + ",1" for r in rows[half:]]
+    (log / "flight.csv").write_text("\n".join(rows) + "\n")
+    (log / "runs.jsonl").write_text("\n".join(json.dumps(dict(runs[0], run=k)) for k in (0, 1)) + "\n")
+    report = run("report", str(log), "--no-plots")
+    assert report.returncode == 0, report.stderr
+    assert "(mission run 0 of runs 0-1" in report.stdout and "(mission run 1 of runs 0-1" in report.stdout
+    assert (log / "run-0" / "summary.json").exists() and (log / "run-1" / "summary.json").exists()
+    one = run("report", str(log), "--run", "1", "--no-plots")
+    assert one.returncode == 0 and "(mission run 1 of runs 0-1" in one.stdout and "run 0 of" not in one.stdout
+    bad = run("report", str(log), "--run", "5")
+    assert bad.returncode == 2 and "no mission run 5" in bad.stderr
