@@ -324,18 +324,37 @@ def _cmd_param(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _numbers(args: argparse.Namespace, counts: tuple[int, ...], usage: str) -> list[float]:
+    values = args.values
+    if len(values) not in counts:
+        raise ConfigError("companion command", [Problem(args.action, f"usage: companion command {usage}")])
+    try:
+        return [float(v) for v in values]
+    except ValueError as exc:
+        raise ConfigError("companion command", [Problem(args.action, f"not a number: {exc}")]) from None
+
+
 def _cmd_command(args: argparse.Namespace) -> int:
     from drivers.mavlink.conventions import mavlink
 
-    table = {"start": (mavlink.MAV_CMD_MISSION_START, [float(args.value or 0), 0.0]),
-             "pause": (mavlink.MAV_CMD_DO_PAUSE_CONTINUE, [0.0]),
-             "continue": (mavlink.MAV_CMD_DO_PAUSE_CONTINUE, [1.0]),
-             "land": (mavlink.MAV_CMD_NAV_LAND, [0.0]),
-             "rtl": (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0]),
-             "speed": (mavlink.MAV_CMD_DO_CHANGE_SPEED, [1.0, float(args.value) if args.value else -2.0, -1.0])}
-    command, params = table[args.action]
+    action = args.action
+    if action == "goto":
+        north, east, down = _numbers(args, (3,), "goto NORTH EAST DOWN (metres, local NED: DOWN < 0 is up)")
+        _client_call(args, lambda client: client.position_target(north, east, down))
+        print(f"goto ({north:g}, {east:g}, {down:g}): sent, not refused")
+        return EXIT_OK
+    if action == "start":
+        params = [(_numbers(args, (0, 1), "start [ITEM]") or [0.0])[0], 0.0]
+    elif action == "speed":
+        params = [1.0, (_numbers(args, (0, 1), "speed [M/S]") or [-2.0])[0], -1.0]
+    else:
+        _numbers(args, (0,), action)
+        params = [1.0] if action == "continue" else [0.0]
+    command = {"start": mavlink.MAV_CMD_MISSION_START, "pause": mavlink.MAV_CMD_DO_PAUSE_CONTINUE,
+               "continue": mavlink.MAV_CMD_DO_PAUSE_CONTINUE, "land": mavlink.MAV_CMD_NAV_LAND,
+               "rtl": mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, "speed": mavlink.MAV_CMD_DO_CHANGE_SPEED}[action]
     _client_call(args, lambda client: client.command(command, *params))
-    print(f"{args.action}: accepted")
+    print(f"{action}: accepted")
     return EXIT_OK
 
 
@@ -541,12 +560,14 @@ def build_parser() -> argparse.ArgumentParser:
     param.set_defaults(func=_cmd_param)
 
     command = sub.add_parser(
-        "command", help="send a command to the companion: start, pause, continue, land, rtl, speed",
+        "command", help="send a command to the companion: start, pause, continue, land, rtl, speed, goto",
         description="start [ITEM]: fly the mission (from ITEM; takes off if waiting on the ground); pause: hover; "
                     "continue: resume the route; land; rtl: fly to the take-off point and land; speed [M/S]: cap "
-                    "the speed (no value: back to the envelope). Exit 1 with the companion's reason if refused.")
-    command.add_argument("action", choices=["start", "pause", "continue", "land", "rtl", "speed"])
-    command.add_argument("value", nargs="?", help="start: first item; speed: metres per second")
+                    "the speed (no value: back to the envelope); goto NORTH EAST DOWN: position mode at that "
+                    "point (local NED metres from the take-off point, DOWN negative above it). Exit 1 with the "
+                    "companion's reason if refused.")
+    command.add_argument("action", choices=["start", "pause", "continue", "land", "rtl", "speed", "goto"])
+    command.add_argument("values", nargs="*", help="start: first item; speed: m/s; goto: north east down")
     _add_client_arguments(command)
     command.set_defaults(func=_cmd_command)
 

@@ -233,3 +233,15 @@ class GroundClient:
             raise ClientError(f"{mavlink.enums['MAV_CMD'][command].name}: "
                               f"{mavlink.enums['MAV_RESULT'][ack.result].name}" + self._reason())
         raise ClientError(f"{mavlink.enums['MAV_CMD'][command].name}: no COMMAND_ACK" + self._reason())
+
+    async def position_target(self, north_m: float, east_m: float, down_m: float, wait_s: float = 1.0) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (position only). It has no acknowledgement: a refusal comes as a
+        STATUSTEXT, so wait ``wait_s`` for one."""
+        self.statustexts.clear()
+        mask = 0b110111111000  # use x, y, z; ignore velocity, acceleration, yaw, yaw rate
+        self.link.send(mavlink.MAVLink_set_position_target_local_ned_message(
+            0, *self.target, mavlink.MAV_FRAME_LOCAL_NED, mask, north_m, east_m, down_m, 0, 0, 0, 0, 0, 0, 0, 0))
+        await asyncio.sleep(wait_s)
+        refused = [t for t in self.statustexts if t.startswith("position target rejected")]
+        if refused:
+            raise ClientError(refused[0])

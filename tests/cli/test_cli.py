@@ -104,6 +104,10 @@ def test_ground_station_commands_reject_bad_input_and_report_no_companion(tmp_pa
     assert unknown.returncode == 2 and "unknown parameter" in unknown.stderr and "V_AT_MAX" in unknown.stderr
     nan = run("param", "set", "V_AT_MAX", "fast")
     assert nan.returncode == 2 and "'fast' is not a number" in nan.stderr
+    goto = run("command", "goto", "1", "2")
+    assert goto.returncode == 2 and "usage: companion command goto NORTH EAST DOWN" in goto.stderr
+    speed = run("command", "speed", "fast")
+    assert speed.returncode == 2 and "not a number" in speed.stderr
     # Nobody listens on this port: a clear failure after the timeout, not a hang.
     import socket
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

@@ -353,6 +353,10 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
 
     try:
         wait_phase("holding", 90)  # the square is flown; hovering, waiting for commands
+        assert cli_run("command", "goto", "2", "1", "-2.5", "--connect", gcs).returncode == 0
+        wait_phase("position", 10)
+        far = cli_run("command", "goto", "80", "0", "-2", "--connect", gcs)
+        assert far.returncode == 1 and "outside the geofence" in far.stderr, far.stderr
         for args in (("mission", "upload", str(slow)), ("param", "set", "V_AT_MAX", "0.8"),
                      ("param", "set", "A_XY_MAX", "0.6"), ("command", "start")):
             result = cli_run(*args, "--connect", gcs)
