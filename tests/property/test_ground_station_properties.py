@@ -1,6 +1,7 @@
-"""Property test of the mission server: whatever two clients send, in any order, with any values and any
-delays, the server never raises, and the mission in force changes only with an ACCEPTED answer, to a
-mission that is valid for the profile."""
+"""Property tests of the ground-station inputs. The mission server: whatever two clients send, in any order,
+with any values and any delays, it never raises, and the mission in force changes only with an ACCEPTED
+answer, to a mission that is valid for the profile. Parameters: any value either gives a profile a file
+could hold, or a ConfigError saying why."""
 
 import math
 
@@ -10,6 +11,7 @@ from hypothesis import strategies as st
 from companion.mission.limits import mission_problems
 from companion.mission.mission_file import load_mission
 from companion.mission.server import MissionServer
+from companion.params import PARAMS, param_values, with_param
 from drivers.mavlink.conventions import mavlink
 from profiles import load_profile
 
@@ -76,3 +78,18 @@ def test_the_mission_changes_only_on_an_accepted_upload_to_a_valid_mission(ops):
             if state["mission"] is not None:
                 assert mission_problems(PROFILE, state["mission"], "vehicle") == []
                 assert all(all(math.isfinite(v) for v in p) for p in state["mission"].waypoints_ned_m)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from([p.name for p in PARAMS]),
+       st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-50, 50)))
+def test_a_parameter_set_either_gives_a_valid_profile_or_a_config_error(name, value):
+    from companion.config import ConfigError, from_mapping
+    from companion.config.schema import to_mapping
+    try:
+        profile = with_param(PROFILE, name, value)
+    except ConfigError as exc:
+        assert exc.problems  # says why
+        return
+    assert from_mapping(type(profile), to_mapping(profile), "again") == profile  # what a file could hold
+    assert math.isclose(param_values(profile)[name], value, abs_tol=1e-12)  # and it reads back as set
