@@ -14,14 +14,13 @@ import logging
 import math
 import time
 
-from companion.mission.items import LOCAL_FRAMES, MissionItem
+from companion.mission.items import MissionItem, item_from_message, item_message
 from drivers.mavlink.conventions import COMPANION_COMPONENT_ID, mavlink
 from drivers.mavlink.link import MavlinkLink
 
 log = logging.getLogger("companion.client")
 
 GCS_SYSTEM, GCS_COMPONENT = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190, what ground stations use
-INT_SCALE = 1e4
 
 
 class ClientError(RuntimeError):
@@ -95,12 +94,6 @@ class GroundClient:
                 return msg
 
     # ---- missions --------------------------------------------------------------------------------
-    def _item_message(self, item: MissionItem):
-        scale = INT_SCALE if item.frame in LOCAL_FRAMES else 1.0
-        return mavlink.MAVLink_mission_item_int_message(*self.target, item.seq, item.frame, item.command, item.current,
-                                                        item.autocontinue, *item.params, int(round(item.x * scale)),
-                                                        int(round(item.y * scale)), item.z)
-
     async def upload(self, items: list[MissionItem]) -> None:
         count = len(items)
         self.statustexts.clear()
@@ -121,13 +114,8 @@ class GroundClient:
                                   + self._reason())
             if not 0 <= msg.seq < count:
                 continue
-            item = items[msg.seq]
-            if msg.get_type() == "MISSION_REQUEST":  # float items, unscaled
-                self.link.send(mavlink.MAVLink_mission_item_message(*self.target, item.seq, item.frame, item.command,
-                                                                    item.current, item.autocontinue, *item.params,
-                                                                    item.x, item.y, item.z))
-            else:
-                self.link.send(self._item_message(item))
+            # MISSION_REQUEST asks for a float item (unscaled), MISSION_REQUEST_INT for a scaled one
+            self.link.send(item_message(items[msg.seq], self.target, msg.get_type() == "MISSION_REQUEST_INT"))
             if msg.seq not in sent:
                 sent.add(msg.seq)
                 self.progress(f"upload: item {msg.seq + 1}/{count}")
@@ -153,9 +141,7 @@ class GroundClient:
                     break
             if msg is None:
                 raise ClientError(f"download: item {seq} of {count_msg.count} never came" + self._reason())
-            scale = INT_SCALE if msg.frame in LOCAL_FRAMES else 1.0
-            items.append(MissionItem(msg.seq, msg.frame, msg.command, (msg.param1, msg.param2, msg.param3, msg.param4),
-                                     msg.x / scale, msg.y / scale, msg.z, msg.current, msg.autocontinue))
+            items.append(item_from_message(msg))
             self.progress(f"download: item {seq + 1}/{count_msg.count}")
         self.link.send(mavlink.MAVLink_mission_ack_message(*self.target, mavlink.MAV_MISSION_ACCEPTED, 0))
         return items

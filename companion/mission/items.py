@@ -9,7 +9,9 @@ MAV_FRAME_LOCAL_OFFSET_NED (7, offsets from the odometry origin, the same thing 
   repeat count (-1 = until stopped), so ``laps = repeat + 1``. This is how a periodic YAML mission
   with ``laps`` travels over MAVLink and in .waypoints/.plan files.
 
-Values here are unscaled metres; the 1e4 integer scaling of MISSION_ITEM_INT is the server's business.
+Values here are unscaled metres. On the wire (``item_message``, ``item_from_message``, used by the
+server and the client alike) MISSION_ITEM_INT carries local-frame x and y as metres * ``int_scale``
+(1e4 by the spec); items in other frames, and float MISSION_ITEMs, carry them as they are.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 from companion.mission.mission_file import Mission, MissionFrame, mission_from_data
+from drivers.mavlink.conventions import mavlink
 
 FRAME_LOCAL_NED, FRAME_LOCAL_ENU, FRAME_LOCAL_OFFSET_NED, FRAME_MISSION = 1, 4, 7, 2
 LOCAL_FRAMES = (FRAME_LOCAL_NED, FRAME_LOCAL_ENU, FRAME_LOCAL_OFFSET_NED)
@@ -47,6 +50,28 @@ class ItemProblem:
     seq: int
     result: int      # MAV_MISSION_RESULT
     message: str
+
+
+SPEC_INT_SCALE = 1e4
+
+
+def item_message(item: MissionItem, target: tuple[int, int], as_int: bool, int_scale: float = SPEC_INT_SCALE):
+    """``item`` as MISSION_ITEM_INT (local x, y scaled) or as float MISSION_ITEM, addressed to ``target``."""
+    args = (*target, item.seq, item.frame, item.command, item.current, item.autocontinue, *item.params)
+    if as_int:
+        scale = int_scale if item.frame in LOCAL_FRAMES else 1.0
+        return mavlink.MAVLink_mission_item_int_message(*args, int(round(item.x * scale)), int(round(item.y * scale)),
+                                                        item.z, mavlink.MAV_MISSION_TYPE_MISSION)
+    return mavlink.MAVLink_mission_item_message(*args, item.x, item.y, item.z, mavlink.MAV_MISSION_TYPE_MISSION)
+
+
+def item_from_message(msg, int_scale: float = SPEC_INT_SCALE) -> MissionItem:
+    """A received MISSION_ITEM_INT or MISSION_ITEM as a MissionItem in metres."""
+    x, y = float(msg.x), float(msg.y)
+    if msg.get_type() == "MISSION_ITEM_INT" and msg.frame in LOCAL_FRAMES:
+        x, y = x / int_scale, y / int_scale
+    return MissionItem(msg.seq, msg.frame, msg.command, (msg.param1, msg.param2, msg.param3, msg.param4), x, y,
+                       float(msg.z), msg.current, msg.autocontinue)
 
 
 def item_problem(item: MissionItem, count: int) -> ItemProblem | None:

@@ -37,13 +37,13 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from companion.config import ConfigError
-from companion.mission.items import (FRAME_MISSION, LOCAL_FRAMES, RESULT_INVALID, ItemProblem, MissionItem,
-                                     item_problem, mission_from_items, mission_to_items)
+from companion.mission.items import (RESULT_INVALID, RESULT_X, SPEC_INT_SCALE, ItemProblem, MissionItem,
+                                     item_from_message, item_message, item_problem, mission_from_items,
+                                     mission_to_items)
 from drivers.mavlink.conventions import mavlink, statustexts
 
 log = logging.getLogger("companion.mission.server")
 
-SPEC_INT_SCALE = 1e4
 LEGACY_INT_SCALE = 1e7
 MISSION_TYPE = mavlink.MAV_MISSION_TYPE_MISSION
 
@@ -105,21 +105,9 @@ class MissionServer:
         log.warning("mission %s (%s)", self.last_outcome, _result_name(result))
         return [self._ack(client, result)] + statustexts(mavlink.MAV_SEVERITY_WARNING, f"mission rejected: {text}")
 
-    def _to_item(self, msg) -> MissionItem:
-        x, y = float(msg.x), float(msg.y)
-        if msg.get_type() == "MISSION_ITEM_INT" and msg.frame != FRAME_MISSION:
-            x, y = x / self.int_scale, y / self.int_scale
-        return MissionItem(msg.seq, msg.frame, msg.command, (msg.param1, msg.param2, msg.param3, msg.param4), x, y,
-                           float(msg.z), msg.current, msg.autocontinue)
-
-    def _from_item(self, item: MissionItem, client, as_int: bool):
-        args = (client[0], client[1], item.seq, item.frame, item.command, item.current, item.autocontinue,
-                *item.params)
-        if as_int:
-            scale = self.int_scale if item.frame in LOCAL_FRAMES else 1.0
-            return mavlink.MAVLink_mission_item_int_message(*args, int(round(item.x * scale)),
-                                                            int(round(item.y * scale)), item.z, MISSION_TYPE)
-        return mavlink.MAVLink_mission_item_message(*args, item.x, item.y, item.z, MISSION_TYPE)
+    def _items(self) -> list[MissionItem]:
+        mission = self.get_mission()
+        return mission_to_items(mission) if mission is not None else []
 
     # ---- the protocol -------------------------------------------------------------------------
     def handle(self, msg, now_s: float) -> list:
@@ -188,7 +176,7 @@ class MissionServer:
                 return self._request(up, now_s)
             return []  # a duplicate of an item already stored (our request was re-sent)
         up.unanswered = 0
-        item = self._to_item(msg)
+        item = item_from_message(msg, self.int_scale)
         problem = item_problem(item, up.count)
         if problem is not None:
             return self._fail(client, problem.result, f"item {problem.seq}: {problem.message}")
@@ -206,7 +194,7 @@ class MissionServer:
         if problems:
             first = problems[0]
             hint = ""
-            if int_items and self.int_scale == SPEC_INT_SCALE and "geofence" in first.message:
+            if int_items and self.int_scale == SPEC_INT_SCALE and first.result == RESULT_X:  # out of the fence
                 hint = (" (a client scaling local x/y by 1e7, like MAVProxy, needs --local-int-scale 1e7 or "
                         "'set wp_use_mission_int 0')")
             return self._fail(up.client, first.result, f"item {first.seq}: {first.message}{hint}")
@@ -215,8 +203,7 @@ class MissionServer:
     def _request_list(self, client, mission_type, now_s) -> list:
         if mission_type != MISSION_TYPE:  # no fences or rally points here
             return [mavlink.MAVLink_mission_count_message(*client, 0, mission_type)]
-        mission = self.get_mission()
-        items = mission_to_items(mission) if mission is not None else []
+        items = self._items()
         self.download = _Download(client, items, now_s + self.download_timeout_s) if items else None
         return [mavlink.MAVLink_mission_count_message(*client, len(items), MISSION_TYPE)]
 
@@ -228,11 +215,10 @@ class MissionServer:
             items = down.items
             down.deadline_s = now_s + self.download_timeout_s
         else:
-            mission = self.get_mission()
-            items = mission_to_items(mission) if mission is not None else []
+            items = self._items()
         if not 0 <= msg.seq < len(items):
             return [self._ack(client, mavlink.MAV_MISSION_INVALID_SEQUENCE)]
-        return [self._from_item(items[msg.seq], client, as_int)]
+        return [item_message(items[msg.seq], client, as_int, self.int_scale)]
 
     def poll(self, now_s: float) -> list:
         """Re-send an unanswered request; drop an upload whose client went silent (the old mission stays)."""
