@@ -121,12 +121,19 @@ def _check_connection(connection: str) -> None:
         raise ConfigError("--connect", [Problem("", str(exc))]) from None
 
 
-def _report_runs(log_dir: Path, runs: list[int | None], plots_dir: Path | None, plots: bool = True) -> None:
-    """Print the report of each run; summary.json and plots in LOGDIR (one run) or LOGDIR/run-N (several)."""
-    from companion.report import analyse, format_report, plot_report, write_summary
+def _report_runs(log_dir: Path, run: int | None, plots_dir: Path | None, plots: bool = True) -> None:
+    """Print the report of ``run``, or of every run flown; summary.json and plots in LOGDIR (one run) or
+    LOGDIR/run-N (several)."""
+    from companion.report import analyse, flown_runs, format_report, load_flight, plot_report, write_summary
 
+    data = load_flight(log_dir)  # read once for every run
+    if run is not None:
+        runs = [run]
+    else:
+        runs = flown_runs(data)
+        runs = runs if len(runs) > 1 else [None]
     for run in runs:
-        report, arrays = analyse(log_dir, run)
+        report, arrays = analyse(log_dir, run, data)
         out = Path(plots_dir or log_dir) / (f"run-{run}" if len(runs) > 1 else "")
         out.mkdir(parents=True, exist_ok=True)
         print(format_report(report))
@@ -136,13 +143,10 @@ def _report_runs(log_dir: Path, runs: list[int | None], plots_dir: Path | None, 
 
 
 def _print_outcome(outcome, log_dir: Path) -> int:
-    from companion.report import flown_runs
-
     print(f"\nflight {'COMPLETED' if outcome.completed else 'NOT completed'}: {outcome.message} "
           f"(log: {log_dir})")
     try:
-        runs = flown_runs(log_dir)
-        _report_runs(log_dir, runs if len(runs) > 1 else [None], None)
+        _report_runs(log_dir, None, None)
     except ValueError as exc:
         print(f"no report: {exc}", file=sys.stderr)
         return 1
@@ -203,12 +207,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from companion.report import flown_runs
-
     try:
-        runs = [args.run] if args.run is not None else flown_runs(Path(args.logdir))
-        _report_runs(Path(args.logdir), runs if len(runs) > 1 or args.run is not None else [None],
-                     Path(args.plots) if args.plots else None, not args.no_plots)
+        _report_runs(Path(args.logdir), args.run, Path(args.plots) if args.plots else None, not args.no_plots)
     except (ValueError, KeyError, FileNotFoundError) as exc:
         raise ConfigError(args.logdir, [Problem("", str(exc))]) from None
     return EXIT_OK

@@ -115,26 +115,26 @@ def reference(meta: dict):
     return profile, plan, speed_profile(plan, 0.05)
 
 
-def flown_runs(log_dir: Path) -> list[int]:
-    """The mission runs (runs.jsonl indices) that reached trajectory mode; [] for a log without runs."""
-    data = load_flight(log_dir)
+def flown_runs(data: dict) -> list[int]:
+    """The mission runs (runs.jsonl indices) of a loaded log (``load_flight``) that reached trajectory mode;
+    [] for a log without runs."""
     if not data["runs"] or "run" not in data["flight"]:
         return []
     return sorted({int(r) for r, phase in zip(data["flight"]["run"], data["flight"]["phase"])
                    if phase == "trajectory" and r != ""})
 
 
-def analyse(log_dir: Path, run: int | None = None) -> tuple[FlightReport, dict]:
+def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> tuple[FlightReport, dict]:
     """Compute the report for one mission run (runs.jsonl: each MISSION_START; default the last one flown in
-    trajectory mode); also returns the arrays the plots need."""
+    trajectory mode); also returns the arrays the plots need. ``data``: the log already loaded."""
     from companion.planning.speed_profile import time_optimal_duration_s
 
-    data = load_flight(log_dir)
+    data = data if data is not None else load_flight(log_dir)
     meta, flight, truth = data["meta"], data["flight"], data["truth"]
     in_traj = np.array([p == "trajectory" for p in flight["phase"]])
     runs = data["runs"]
     if runs and "run" in flight:
-        flown = sorted({int(r) for r, t in zip(flight["run"], in_traj) if t and r != ""})
+        flown = flown_runs(data)
         if run is None and flown:
             run = flown[-1]
         if run is not None:
