@@ -367,24 +367,15 @@ def _add_client_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=_positive(float), default=5.0, help="seconds to wait for answers (default 5)")
 
 
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more, got {text}")
-    return value
-
-
-def _positive(kind):
+def _positive(kind, allow_zero: bool = False):
+    """An argparse type: a number of ``kind`` above 0 (or at least 0), else a message saying so."""
     def parse(text: str):
         try:
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        if not (value >= 0 if allow_zero else value > 0):
+            raise argparse.ArgumentTypeError(f"must be {'0 or more' if allow_zero else 'positive'}, got {text}")
         return value
     return parse
 
@@ -411,7 +402,7 @@ def _add_service_arguments(p: argparse.ArgumentParser) -> None:
                    help="stay on the ground until a ground station sends MAV_CMD_MISSION_START")
     p.add_argument("--state-dir", help="where uploads and parameter sets persist (default ~/.local/state/companion; "
                                        "demo: LOGDIR/state)")
-    p.add_argument("--gcs-timeout", type=_non_negative, default=60.0, metavar="S",
+    p.add_argument("--gcs-timeout", type=_positive(float, allow_zero=True), default=60.0, metavar="S",
                    help="hovering with nothing to do (after the route with --then hover, paused, in position mode) "
                         "and no ground station heard for S seconds of flight: land (default 60; 0 = never)")
     p.add_argument("--local-int-scale", choices=["1e4", "1e7"], default="1e4",
