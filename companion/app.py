@@ -456,10 +456,8 @@ class Companion:
             return f"nothing to pause while {phase.value}"
         if action is Action.CONTINUE and (phase is not Phase.PAUSED or self.paused_route is None):
             return "nothing to continue (not paused on a route; MISSION_START starts the mission)"
-        if action is Action.VELOCITY and phase is Phase.SPEED:
-            self.planner_state = pl.PlannerState(self.plan, speed_mode(kw["velocity"], self.planner_state.memory.hold_point_ned_m[2]),
-                                                 self.planner_state.yaw_reference_rad)
-            self.velocity_target_s = self.clock.now_s()
+        if action is Action.VELOCITY and phase is Phase.SPEED:  # a new target in speed mode: at once
+            self._speed_mode(kw["velocity"], self.planner_state.memory.hold_point_ned_m[2])
             return None
         self._queue(Request(action, **kw))
         return None
@@ -508,6 +506,10 @@ class Companion:
             if self.on_phase is not None:
                 self.on_phase(phase)
 
+    def _interruption(self) -> Request | None:
+        """What ended an interruptible wait early: None for a stop request, else the command that arrived."""
+        return None if self.stop_requested.is_set() else self.requests.get_nowait()
+
     async def _until(self, condition, timeout_s: float | None, what: str, interruptible: bool = False) -> bool:
         """Wait for ``condition`` (polled at 20 Hz); False if a stop was requested first (or, if
         ``interruptible``, a ground-station command arrived)."""
@@ -552,10 +554,10 @@ class Companion:
             self._set_phase(Phase.WAITING)
             log.info("waiting for MAV_CMD_MISSION_START (mission: %s)",
                      f"{len(self.mission.waypoints_ned_m)} waypoints" if self.mission else "none, upload one")
-            if not await self._until(lambda: False, None, "MISSION_START", interruptible=True):
-                if self.stop_requested.is_set():
-                    return await self._stopped()
-            request = self.requests.get_nowait()
+            await self._until(lambda: False, None, "MISSION_START", interruptible=True)
+            request = self._interruption()
+            if request is None:
+                return await self._stopped()
         if self.mission is None:
             raise DriverError("no mission to fly")
         first = self.mission.waypoints_ned_m[min(request.seq, len(self.mission.waypoints_ned_m) - 1)]
@@ -612,9 +614,7 @@ class Companion:
             self._check_flying()
             log.warning("no ground station heard for %g s while %s: landing", self.gcs_timeout_s, self.phase.value)
             return Request(Action.LAND)
-        if self.stop_requested.is_set():
-            return None
-        return self.requests.get_nowait()
+        return self._interruption()
 
     async def _fly_mission(self, request: Request) -> Request | None:
         if self.mission is None:
@@ -638,10 +638,8 @@ class Companion:
         clearance = self.profile.planner.checkpoint_clearance_m
         if not await self._until(lambda: self._settled_at(first, clearance) or not self._flying_ok(),
                                  TO_START_TIMEOUT_S, "the first waypoint", interruptible=True):
-            if self.stop_requested.is_set():
-                return None
-            request = self.requests.get_nowait()
-            if request.action is Action.PAUSE:
+            request = self._interruption()
+            if request is not None and request.action is Action.PAUSE:
                 self.paused_route = (self.route_points, self.route_seqs, self.route_periodic)
             return request
         self._check_flying()
@@ -659,10 +657,8 @@ class Companion:
             flying.cancel()
         self.trajectory_ended_s = self.clock.now_s()
         if not ok:
-            if self.stop_requested.is_set():
-                return None
-            request = self.requests.get_nowait()
-            if request.action is Action.PAUSE:
+            request = self._interruption()
+            if request is not None and request.action is Action.PAUSE:
                 self.paused_route = self._remaining_route(self.estimate().position_ned_m)
             return request
         self._check_flying()
@@ -673,7 +669,7 @@ class Companion:
         if self.then == "land":
             hold_until = self.clock.now_s() + HOLD_BEFORE_LANDING_S
             if not await self._until(lambda: self.clock.now_s() >= hold_until, None, "hold", interruptible=True):
-                return None if self.stop_requested.is_set() else self.requests.get_nowait()
+                return self._interruption()
             return Request(Action.LAND)
         return None
 
@@ -697,9 +693,7 @@ class Companion:
     async def _velocity(self, request: Request) -> Request | None:
         from companion.mission.limits import point_problem
         self._set_phase(Phase.SPEED)
-        down = self.estimate().position_ned_m[2]
-        self.planner_state = pl.PlannerState(self.plan, speed_mode(request.velocity, down), self.yaw_ref)
-        self.velocity_target_s = self.clock.now_s()
+        self._speed_mode(request.velocity, self.estimate().position_ned_m[2])
         odometry = self.odometry
 
         def leave() -> bool:
@@ -708,13 +702,18 @@ class Companion:
                     or point_problem(self.profile, est.position_ned_m, odometry) is not None)
 
         if not await self._until(leave, None, "a command", interruptible=True):
-            return None if self.stop_requested.is_set() else self.requests.get_nowait()
+            return self._interruption()
         self._check_flying()
         here = self.estimate().position_ned_m
         why = point_problem(self.profile, here, odometry)
         log.warning("speed mode ended: %s; hovering", why[1] if why else
                     f"no velocity target for {VELOCITY_TIMEOUT_S:g} s")
         return None
+
+    def _speed_mode(self, velocity_ned_m_s, down_m: float) -> None:
+        """SPEED mode at ``velocity_ned_m_s``, holding altitude ``down_m``; restarts the target timeout."""
+        self.planner_state = pl.PlannerState(self.plan, speed_mode(velocity_ned_m_s, down_m), self.yaw_ref)
+        self.velocity_target_s = self.clock.now_s()
 
     async def _return(self, request: Request) -> Request | None:
         """Back to the take-off point (the odometry origin) at the current height, then land."""
@@ -724,7 +723,7 @@ class Companion:
         clearance = self.profile.planner.checkpoint_clearance_m
         if not await self._until(lambda: self._settled_at(home, clearance) or not self._flying_ok(), 120.0,
                                  "the take-off point", interruptible=True):
-            return None if self.stop_requested.is_set() else self.requests.get_nowait()
+            return self._interruption()
         self._check_flying()
         return Request(Action.LAND)
 
