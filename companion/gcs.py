@@ -81,7 +81,7 @@ class GroundStationLink:
                 replies = self._command(msg)
             elif kind == "MISSION_SET_CURRENT":
                 why = self.app.set_current(msg.seq)
-                replies = self._status_reply(why) if why else [self._mission_current()]
+                replies = statustexts(mavlink.MAV_SEVERITY_WARNING, why) if why else [self._mission_current()]
             elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                 why = self._position_target(msg)
                 replies = statustexts(mavlink.MAV_SEVERITY_WARNING, f"position target rejected: {why}") if why else []
@@ -151,10 +151,6 @@ class GroundStationLink:
             store.save_params(stored)
         self.app.set_profile(profile)
         log.info("parameter %s = %g (applied at the next control cycle)", name, value)
-
-    @staticmethod
-    def _status_reply(why: str) -> list:
-        return statustexts(mavlink.MAV_SEVERITY_WARNING, why)
 
     # ---- commands --------------------------------------------------------------------------------
     def _command(self, msg) -> list:

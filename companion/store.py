@@ -74,13 +74,13 @@ class StateStore:
             return None
 
     def save_mission(self, mission) -> None:
-        from companion.mission.mission_file import mission_to_data
+        from companion.mission.mission_file import mission_yaml
         if mission is None:
             if self.mission_path.exists():
                 self.mission_path.unlink()
             return
         atomic_write_text(self.mission_path, "# written by companion (mission upload); companion mission show FILE\n"
-                          + yaml.safe_dump(mission_to_data(mission), sort_keys=False))
+                          + mission_yaml(mission))
 
     def load_params(self) -> dict[str, float]:
         if not self.params_path.exists():

@@ -132,14 +132,19 @@ def mission_to_data(mission: Mission) -> dict:
     return data
 
 
+def mission_yaml(mission: Mission) -> str:
+    """The project's YAML text of ``mission`` (what ``load_mission`` reads back unchanged)."""
+    import yaml
+    return yaml.safe_dump(mission_to_data(mission), sort_keys=False)
+
+
 def write_mission(mission: Mission, path: str | Path) -> None:
     """Write ``mission`` as the file's extension says: .plan (QGroundControl), .waypoints/.txt (QGC WPL 110),
     else the project's YAML."""
-    import yaml
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix in (".plan", ".waypoints", ".txt"):
         from companion.mission import formats
         (formats.write_plan if suffix == ".plan" else formats.write_wpl)(mission, path)
         return
-    path.write_text(yaml.safe_dump(mission_to_data(mission), sort_keys=False))
+    path.write_text(mission_yaml(mission))
