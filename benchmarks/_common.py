@@ -9,7 +9,6 @@ import time
 from pathlib import Path
 
 OUT_DIR = Path(__file__).resolve().parent / "out"
-SHARED = Path(os.environ.get("COMPANION_SHARED_DIR", Path(__file__).resolve().parents[2] / "shared"))
 
 
 def write_result(name: str, data: dict) -> Path:

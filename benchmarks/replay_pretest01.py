@@ -11,14 +11,17 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import SHARED, write_result  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from _common import write_result  # noqa: E402
+
+from tests.datafiles import data_file  # noqa: E402
 
 from companion.replay import pretest01  # noqa: E402
 from profiles import load_profile  # noqa: E402
 
 
 def main() -> int:
-    records = pretest01.load(SHARED / "fixtures" / "mavwork-flight-2013-01-04" / "PreTest01.txt")
+    records = pretest01.load(data_file("mavwork-flight-2013-01-04/PreTest01.txt"))
     planner = pretest01.replay_planner(records)
     errors = planner.errors_m_s[np.isfinite(planner.errors_m_s)]
     wp = planner.plan.waypoints[0]

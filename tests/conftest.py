@@ -1,4 +1,4 @@
-"""Shared test fixtures. Real data comes from ../shared/fixtures (a copy lies beside every clone)."""
+"""Shared test fixtures. Real data comes from tests/data (vendored, provenance in its README)."""
 
 from __future__ import annotations
 
@@ -15,15 +15,12 @@ if "COMPANION_TEST_STATE" not in os.environ:
     import tempfile
     os.environ["COMPANION_TEST_STATE"] = tempfile.mkdtemp(prefix="companion-test-state-")
     os.environ["XDG_STATE_HOME"] = os.environ["COMPANION_TEST_STATE"]
-SHARED = Path(os.environ.get("COMPANION_SHARED_DIR", REPO.parent / "shared"))
 
 
 @pytest.fixture(scope="session")
 def pretest01_path() -> Path:
-    path = SHARED / "fixtures" / "mavwork-flight-2013-01-04" / "PreTest01.txt"
-    if not path.exists():
-        pytest.fail(f"fixture missing: {path} (set COMPANION_SHARED_DIR to the shared/ folder)")
-    return path
+    from tests.datafiles import data_file
+    return data_file("mavwork-flight-2013-01-04/PreTest01.txt")
 
 
 @pytest.fixture(scope="session")

@@ -1,11 +1,11 @@
-"""PaVE parsing on the real AR.Drone 2.0 captures in ../shared/fixtures/ardrone (protocols.md A.4)."""
+"""PaVE parsing on the real AR.Drone 2.0 captures in tests/data/ardrone (protocols.md A.4)."""
 
 import pytest
 
 from companion.flow.pave import FRAME_IDR, FRAME_P, PaveParser, encode_header, parse_header
-from tests.conftest import SHARED
+from tests.datafiles import DATA
 
-FIXTURES = SHARED / "fixtures" / "ardrone"
+FIXTURES = DATA / "ardrone"
 
 
 def test_real_64_byte_header():
