@@ -36,7 +36,7 @@ def main() -> int:
     parser.add_argument("--profile", default="ardrone2")
     parser.add_argument("--scenario", default="wind-moderate")
     parser.add_argument("--missions", nargs="+", default=["square", "hexagon", "octagon"])
-    parser.add_argument("--odometry", choices=["vehicle", "flow"], default="vehicle",
+    parser.add_argument("--odometry", choices=["vehicle", "vehicle-position", "flow"], default="vehicle",
                         help="fly on the vehicle's odometry (default) or on the rendered camera's optical flow")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")

@@ -26,12 +26,12 @@ import numpy as np
 
 from companion.clock import Clock
 from companion.control.cascade import ControllerConfig, ControllerState, control
-from companion.estimation.estimator import Estimator
+from companion.estimation.fusion import ODOMETRY_SOURCES, SampleFusion
 from companion.logs import FlightLog
 from companion.flow.geometry import pixel_speed_limit_m_s
 from companion.flow.node import AttitudeHistory, FlowNode
-from companion.messages import (AltitudeSample, AttitudeSample, AttitudeTarget, BodyVelocitySample, DroneMode,
-                                FlowSample, Setpoint, StateEstimate)
+from companion.messages import AttitudeSample, AttitudeTarget, BodyVelocitySample, DroneMode, FlowSample, Setpoint, StateEstimate
+from companion.monitor import missing_sources
 from companion.mission.mission_file import Mission, YawMode
 from companion.planning import planner as pl
 from companion.planning.fsm import speed_mode
@@ -108,8 +108,9 @@ class Companion:
     def __init__(self, profile, driver: DroneDriver, clock: Clock, mission: Mission | None, flight_log: FlightLog | None,
                  on_stop: str = "land", odometry: str = "vehicle", frame_source=None, *, wait_for_start: bool = False,
                  then: str = "land"):
-        """``odometry``: "vehicle" fuses the vehicle's own body velocity; "flow" the camera's optical flow
-        from ``frame_source`` (and ignores the vehicle's), with the odometry envelope on the speed.
+        """``odometry``: "vehicle" fuses the vehicle's own velocity; "vehicle-position" its velocity and its
+        position estimate; "flow" the camera's optical flow from ``frame_source`` (and ignores the vehicle's),
+        with the odometry envelope on the speed (companion.estimation.fusion).
         ``wait_for_start``: stay on the ground until a ground station sends MAV_CMD_MISSION_START;
         ``then``: after the route, "land" or "hover" (and wait for commands)."""
         self.profile, self.driver, self.clock, self.mission, self.flight_log = profile, driver, clock, mission, flight_log
@@ -135,8 +136,8 @@ class Companion:
         self.ground_heard_s = -math.inf
         self.run_index: int | None = None          # mission runs (MISSION_START) so far, for the logs
         self.ground = None                         # companion.gcs.GroundStationLink, when ground stations are served
-        if odometry not in ("vehicle", "flow"):
-            raise ValueError(f"odometry must be 'vehicle' or 'flow', got {odometry!r}")
+        if odometry not in ODOMETRY_SOURCES:
+            raise ValueError(f"odometry must be one of {', '.join(ODOMETRY_SOURCES)}, got {odometry!r}")
         if odometry == "flow" and frame_source is None:
             raise ValueError("odometry 'flow' needs a frame source")
         self.odometry = odometry
@@ -149,14 +150,13 @@ class Companion:
         self.plan = plan_trajectory([], False, PlannerConfig.from_profile(profile))
         if mission is not None:
             self._set_route_from_mission(0)
-        self.estimator: Estimator | None = None
+        self.fusion = SampleFusion(profile, odometry)
         self.planner_state: pl.PlannerState | None = None
         self.controller_state = ControllerState()
         self.phase = Phase.CONNECTING
         self.stop_requested = asyncio.Event()
         self.last_setpoint: Setpoint | None = None
         self.last_command: AttitudeTarget | None = None
-        self.attitude: AttitudeSample | None = None
         self.trajectory_started_s: float | None = None
         self.trajectory_ended_s: float | None = None
         self._move_errors = 0
@@ -222,29 +222,21 @@ class Companion:
                     log.error("estimator: %s sample not fused (%d so far): %s", type(sample).__name__,
                               self.bad_samples, exc)
 
+    @property
+    def estimator(self):
+        return self.fusion.estimator
+
+    @property
+    def attitude(self) -> AttitudeSample | None:
+        return self.fusion.attitude
+
     def fuse(self, sample) -> None:
         """Fuse one telemetry sample (the estimator starts at the odometry origin on the first attitude)."""
-        est_cfg = self.profile.estimation
         if isinstance(sample, AttitudeSample):
-            self.attitude = sample
             self.history.add(sample)
-            if self.estimator is None:
-                self.estimator = Estimator.from_profile(self.profile, sample.stamp_s, yaw_rad=sample.yaw_rad)
+            if self.fusion.estimator is None:
                 log.info("estimator started at the odometry origin, yaw %.1f deg", math.degrees(sample.yaw_rad))
-            self.estimator.predict_to(sample.stamp_s, sample.yaw_rate_rad_s)
-            self.estimator.fuse_attitude(sample.roll_rad, sample.pitch_rad, sample.stamp_s)
-            self.estimator.fuse_yaw(sample.yaw_rad, sample.stamp_s)
-        elif self.estimator is None:
-            return
-        elif isinstance(sample, BodyVelocitySample):
-            if self.odometry == "flow" and sample.source != "flow":
-                return  # flying on the camera: the vehicle's own velocity is not used
-            std = sample.std_m_s if sample.std_m_s is not None else est_cfg.body_velocity_std_m_s
-            scale = max(std / est_cfg.body_velocity_std_m_s, 1.0) / max(sample.quality_norm, 0.05)
-            self.estimator.fuse_body_velocity(sample.forward_m_s, sample.right_m_s, sample.stamp_s, scale)
-        elif isinstance(sample, AltitudeSample):
-            std = sample.std_m if sample.std_m is not None else est_cfg.altitude_std_m
-            self.estimator.fuse_altitude(sample.altitude_m, sample.stamp_s, max(std / est_cfg.altitude_std_m, 1.0))
+        self.fusion.fuse(sample)
 
     def fuse_flow(self, sample: FlowSample) -> None:
         """A FlowSample from the flow node: fused as body velocity, its noise widened as its quality falls."""
@@ -522,16 +514,25 @@ class Companion:
             await self.clock.sleep_until(self.clock.now_s() + 0.05)
         return True
 
+    def missing_sources(self) -> list[str]:
+        """What the flight needs and the EKF is not getting (companion.monitor); empty when all is there."""
+        return missing_sources(self.fusion, self.odometry, self.clock.now_s(), self.driver.why_missing)
+
     def _check_flying(self) -> None:
-        if not self.telemetry_ok():
+        missing = self.missing_sources()
+        silent = self.attitude is None or self.clock.now_s() - self.attitude.stamp_s > TELEMETRY_TIMEOUT_S / 2
+        if not self.telemetry_ok() or (missing and silent):  # everything stopped at once: the link, not a sensor
             raise DriverError(f"telemetry lost for more than {TELEMETRY_TIMEOUT_S:g} s (link ok: {self.driver.link_ok})")
         if not self.flow_ok():
             raise DriverError(f"no good optical flow for {self.profile.flow.lost_land_after_s:g} s")
         if self.driver.mode is not DroneMode.MOVING:
             raise DriverError(f"the vehicle left offboard control (now {self.driver.mode.value})")
+        if missing:
+            raise DriverError("flying blind: " + "; ".join(missing))
 
     def _flying_ok(self) -> bool:
-        return self.driver.mode is DroneMode.MOVING and self.telemetry_ok() and self.flow_ok()
+        return (self.driver.mode is DroneMode.MOVING and self.telemetry_ok() and self.flow_ok()
+                and not self.missing_sources())
 
     async def execute(self) -> FlightOutcome:
         try:
@@ -544,11 +545,10 @@ class Companion:
     async def _execute(self) -> FlightOutcome:
         driver = self.driver
         await driver.connect(timeout_s=15.0)
-        configure = getattr(driver, "configure", None)
-        if configure is not None:
-            await configure()
+        await driver.configure(uses_thrust_stage=self.profile.control.thrust is not None)
         if not await self._until(lambda: self.estimator is not None, 10.0, "attitude telemetry"):
             return await self._stopped()
+        self._report_sources()
         request = Request(Action.START, seq=self.current_seq)
         if self.wait_for_start:
             self._set_phase(Phase.WAITING)
@@ -561,6 +561,9 @@ class Companion:
         if self.mission is None:
             raise DriverError("no mission to fly")
         first = self.mission.waypoints_ned_m[min(request.seq, len(self.mission.waypoints_ned_m) - 1)]
+        missing = self.missing_sources()
+        if missing:
+            raise DriverError("refusing to take off: " + "; ".join(missing))
         self._set_phase(Phase.TAKING_OFF)
         await driver.takeoff(max(-first[2], 0.5))
         if self.stop_requested.is_set():
@@ -587,6 +590,15 @@ class Companion:
             request = await handler(request)
             if self.stop_requested.is_set():
                 return await self._stopped()
+
+    def _report_sources(self) -> None:
+        """Say what each quantity is measured from (and record it in meta.json)."""
+        sources = self.driver.sources()
+        fused = {"odometry": self.odometry, **sources}
+        log.info("odometry %s; telemetry sources: %s", self.odometry, ", ".join(f"{q}: {s}" for q, s in sources.items()))
+        refused = self.driver.refused_streams()
+        if self.flight_log is not None:
+            self.flight_log.update_meta(telemetry_sources=fused, refused_streams=refused)
 
     async def _hold_here(self, phase: Phase) -> Request | None:
         """Hover at the current estimate until a command arrives (None: a stop was requested)."""
@@ -733,6 +745,7 @@ class Companion:
         await self.driver.land()
         await self._until(lambda: self.driver.mode is DroneMode.IDLE, 120.0, "touchdown")
         self._set_phase(Phase.LANDED)
+        await self.driver.rest()
         if self.mission_finished:
             return FlightOutcome(True, Phase.LANDED, "mission complete, landed", self._trajectory_time())
         return FlightOutcome(False, Phase.LANDED, "landed on command before the mission was complete",
@@ -764,6 +777,10 @@ class Companion:
             log.error("could not hand the vehicle over safely: %s (its own failsafe takes over)", exc)
         if self.phase is Phase.LANDING and driver.mode is DroneMode.IDLE:
             self._set_phase(Phase.LANDED)
+            try:
+                await driver.rest()
+            except DriverError as exc:
+                log.warning("after landing: %s", exc)
 
     async def _until_landed(self) -> None:
         deadline = self.clock.now_s() + 120.0

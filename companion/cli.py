@@ -172,7 +172,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _check_connection(connection)
     log_dir = Path(args.log_dir) if args.log_dir else default_log_dir(
         (mission.name or Path(args.mission).stem) if mission else "stored-mission")
-    if args.odometry == "flow" and not args.camera:
+    odometry = args.odometry or profile.estimation.odometry_source.value
+    if odometry == "flow" and not args.camera:
         raise ConfigError("--odometry", [Problem("", "flow needs --camera (tcp:HOST:PORT, v4l2:/dev/video0, video:FILE, "
                                                      "cv:URL or dir:PATH)")])
     if args.camera:
@@ -183,7 +184,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         except (ValueError, OSError) as exc:
             raise ConfigError("--camera", [Problem("", str(exc))]) from None
     outcome = run_companion(profile, mission, connection, log_dir, args.speedup, args.on_stop,
-                            odometry=args.odometry, camera=args.camera, gcs=args.gcs,
+                            odometry=odometry, camera=args.camera, gcs=args.gcs, arm_timeout_s=args.arm_timeout,
                             state_dir=Path(args.state_dir) if args.state_dir else default_state_dir(),
                             wait_for_start=args.wait_for_start, then=args.then,
                             local_int_scale=float(args.local_int_scale), gcs_timeout_s=args.gcs_timeout or None)
@@ -200,7 +201,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                                     args.odometry, gcs=args.gcs, then=args.then, wait_for_start=args.wait_for_start,
                                     state_dir=Path(args.state_dir) if args.state_dir else None,
                                     local_int_scale=float(args.local_int_scale),
-                                    gcs_timeout_s=args.gcs_timeout or None)
+                                    gcs_timeout_s=args.gcs_timeout or None, arm_timeout_s=args.arm_timeout)
     code = _print_outcome(outcome, log_dir)
     print(f"wall-clock time {wall_s:.1f} s")
     return code
@@ -382,9 +383,16 @@ def _positive(kind, allow_zero: bool = False):
 
 def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, default_speedup: float = 1.0) -> None:
     p.add_argument("--profile", default=default_profile, help=f"vehicle profile (default {default_profile})")
-    p.add_argument("--odometry", choices=["vehicle", "flow"], default="vehicle",
-                   help="velocity source: the vehicle's own ODOMETRY (default), or the down-facing camera's optical "
-                        "flow with the odometry envelope on the speed")
+    p.add_argument("--odometry", choices=["vehicle", "vehicle-position", "flow"],
+                   help="what the estimate takes horizontal motion from: vehicle = the autopilot's own velocity "
+                        "(ODOMETRY, or LOCAL_POSITION_NED on ArduPilot); vehicle-position = its velocity and its "
+                        "position estimate (GPS, or its own flow sensor); flow = the down-facing camera's optical "
+                        "flow, with the odometry envelope on the speed (default: the profile's "
+                        "estimation.odometry_source)")
+    p.add_argument("--arm-timeout", type=_positive(float), default=90.0, metavar="S",
+                   help="how long to keep asking while the autopilot refuses the take-off mode or arming, showing "
+                        "its reasons (default 90: a cold ArduCopter refuses arming for ~23 s and GUIDED for ~42 s "
+                        "with GPS)")
     p.add_argument("--laps", type=_positive(int), help="override the mission's number of laps (periodic missions)")
     p.add_argument("--speedup", type=_positive(float), default=default_speedup,
                    help="run this many times faster than real time (simulation only: the SITL must run with the "
@@ -457,12 +465,14 @@ def build_parser() -> argparse.ArgumentParser:
     sitl = sub.add_parser(
         "sitl", help="run the built-in simulator: a point-mass quadrotor behind a MAVLink autopilot endpoint",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="The built-in SITL: the profile's 'sim' section gives the vehicle (mass, lags, drag, PX4 or "
-                    "ArduPilot SET_ATTITUDE_TARGET semantics), the scenario the world (wind, sensor noise, seed). "
-                    "It speaks MAVLink as system 1, component 1, like an autopilot: heartbeat, attitude, IMU, "
-                    "rangefinder, body-velocity odometry, battery, landed state; arm, take-off, land, mode "
-                    "changes; SET_ATTITUDE_TARGET; an offboard-loss failsafe (hold, then land). Ground truth "
-                    "goes only to --truth, never over MAVLink. Stop it with Ctrl-C.",
+        description="The built-in SITL: the profile's 'sim' section gives the vehicle (mass, lags, drag) and "
+                    "which autopilot it is (px4 or ardupilot: a personality recorded from the real one, "
+                    "docs/sitl.md), the scenario the world (wind, sensor errors, seed, the autopilot's boot "
+                    "state and position source). It speaks MAVLink as system 1, component 1, as that autopilot "
+                    "does: the same messages, units and frames (ArduPilot: no ODOMETRY, LOCAL_POSITION_NED only "
+                    "with a position, a barometer above sea level once it has an origin; PX4: ODOMETRY in "
+                    "LOCAL_NED, EVENT messages instead of STATUSTEXT), the same refusals, boot delays and "
+                    "failsafes. Ground truth goes only to --truth, never over MAVLink. Stop it with Ctrl-C.",
         epilog="examples:\n"
                "  companion sitl                               # PX4-style ports: 14540 (offboard), 14550 (GCS)\n"
                "  companion sitl --connect udpin:0.0.0.0:14560  # wait for clients on a port\n"
@@ -478,14 +488,17 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--camera", metavar="tcpin:HOST:PORT",
                       help="also render the down-facing camera and serve its frames over TCP (docs/sitl.md)")
     sitl.add_argument("--autopilot", choices=["px4", "ardupilot"],
-                      help="override the profile's sim.autopilot: PX4 (thrust) or ArduPilot (climb-rate) semantics")
+                      help="override the profile's sim.autopilot: PX4 1.14.3 or ArduCopter 4.7 as recorded")
     sitl.set_defaults(func=_cmd_sitl)
 
     run = sub.add_parser(
         "run", help="fly a mission against a MAVLink autopilot (a vehicle, or the SITL)",
         description="The onboard service: connect to the autopilot, take off to the first waypoint's height, "
-                    "fly the mission in trajectory mode on odometry (the autopilot's body-velocity ODOMETRY, "
-                    "rangefinder, attitude), hold, land. Meanwhile ground stations reach component 191 on the "
+                    "fly the mission in trajectory mode on odometry (the autopilot's own velocity, or its "
+                    "position estimate too, or the camera's flow; the rangefinder or the autopilot's height "
+                    "relative to the ground; attitude), hold, land. It prints what each quantity is measured "
+                    "from and refuses to take off, with the autopilot's own answers, when attitude, altitude or "
+                    "horizontal motion is missing; in flight the same loss ends the flight. Meanwhile ground stations reach component 191 on the "
                     "--gcs links and the autopilot link: mission upload/download, parameters, commands "
                     "(docs/ground-station.md); --wait-for-start waits on the ground for MISSION_START and "
                     "--then hover keeps the vehicle hovering for the next command. Writes a log directory "

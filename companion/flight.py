@@ -58,9 +58,10 @@ def check_mission_limits(profile, mission, source: str, odometry: str = "vehicle
 
 
 def run_companion(profile, mission, connection: str, log_dir: Path, speedup: float = 1.0, on_stop: str = "land",
-                  meta_extra: dict | None = None, odometry: str = "vehicle", camera: str | None = None, *,
+                  meta_extra: dict | None = None, odometry: str | None = None, camera: str | None = None, *,
                   gcs: list[str] | None = None, state_dir: Path | None = None, wait_for_start: bool = False,
-                  then: str = "land", local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0):
+                  then: str = "land", local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0,
+                  arm_timeout_s: float = 90.0):
     """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome.
 
     With ``state_dir``, the parameters stored there are applied over the profile, the stored mission is
@@ -74,6 +75,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
     from drivers.mavlink.driver import MavlinkDriver
     from drivers.mavlink.link import MavlinkLink, TlogWriter, parse_connection
 
+    odometry = odometry or profile.estimation.odometry_source.value
     parse_connection(connection)  # a bad connection string fails before anything starts
     for link in gcs or []:
         parse_connection(link)
@@ -111,7 +113,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
 
     async def main():
         clock = RealClock(speedup)
-        driver = MavlinkDriver(connection, clock, tlog_path=flight_log.tlog_path)
+        driver = MavlinkDriver(connection, clock, tlog_path=flight_log.tlog_path, arm_timeout_s=arm_timeout_s)
         source = open_frame_source(camera, clock, profile.camera.rate_hz) if camera else None
         links = [MavlinkLink(c, 1, 191, TlogWriter(Path(log_dir) / f"gcs{i}.tlog")) for i, c in enumerate(gcs or [])]
         try:
@@ -195,13 +197,14 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
 
 
 def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, log_dir: Path | None,
-         laps: int | None, autopilot: str | None = None, odometry: str = "vehicle", *, gcs: list[str] | None = None,
+         laps: int | None, autopilot: str | None = None, odometry: str | None = None, *, gcs: list[str] | None = None,
          then: str = "land", wait_for_start: bool = False, state_dir: Path | None = None,
-         local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0):
+         local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0, arm_timeout_s: float = 90.0):
     """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report.
     The state directory (uploads, parameters) defaults to LOGDIR/state, so a demo never changes the
     user's stored mission."""
     profile, mission = load_flight_inputs(profile_name, mission_name, laps)
+    odometry = odometry or profile.estimation.odometry_source.value
     check_mission_limits(profile, mission, str(mission_name), odometry)
     log_dir = log_dir or default_log_dir(mission.name or Path(mission_name).stem)
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -216,7 +219,8 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, lo
                                 meta_extra={"scenario": scenario, "simulated": True, "sitl_autopilot": autopilot},
                                 odometry=odometry, camera=f"tcp:127.0.0.1:{camera_port}" if camera_port else None,
                                 gcs=gcs, state_dir=state_dir or log_dir / "state", wait_for_start=wait_for_start,
-                                then=then, local_int_scale=local_int_scale, gcs_timeout_s=gcs_timeout_s)
+                                then=then, local_int_scale=local_int_scale, gcs_timeout_s=gcs_timeout_s,
+                                arm_timeout_s=arm_timeout_s)
     finally:
         stop_process(proc)
     return outcome, log_dir, time.monotonic() - wall0

@@ -43,7 +43,8 @@ class FlightLog:
     def __init__(self, directory: Path, meta: dict):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
-        (self.directory / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
+        self.meta = dict(meta)
+        self._write_meta()
         self._file = open(self.directory / "flight.csv", "w", newline="", buffering=256 * 1024)
         self._csv = csv.writer(self._file)
         self._csv.writerow(FLIGHT_COLUMNS)
@@ -53,6 +54,16 @@ class FlightLog:
         self.rows = 0
         self._flushed_s = -math.inf
         self._flow = None
+
+    def _write_meta(self) -> None:
+        partial = self.directory / "meta.json.part"
+        partial.write_text(json.dumps(self.meta, indent=2, default=str))
+        partial.replace(self.directory / "meta.json")
+
+    def update_meta(self, **items) -> None:
+        """Add what is learnt while flying (e.g. the telemetry sources) to meta.json."""
+        self.meta.update(items)
+        self._write_meta()
 
     @property
     def tlog_path(self) -> Path:

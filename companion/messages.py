@@ -154,6 +154,35 @@ class BodyVelocitySample:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class VelocityNedSample:
+    """Horizontal velocity in the world frame (north, east), as an autopilot's own estimator reports it."""
+
+    stamp_s: float
+    north_m_s: float
+    east_m_s: float
+    std_m_s: float | None = None   # None: the profile's body_velocity_std_m_s
+    source: str = "autopilot"
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PositionNeSample:
+    """Horizontal position (north, east) relative to where the vehicle stood at take-off, from an autopilot's
+    own estimator (its local position minus its value on the ground)."""
+
+    stamp_s: float
+    north_m: float
+    east_m: float
+    std_m: float | None = None     # None: the profile's position_std_m
+    source: str = "autopilot"
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class AltitudeSample:
     """Height above the ground (m, up positive) from a rangefinder (tilt-corrected) or a barometer."""
 

@@ -77,6 +77,24 @@ class DroneDriver(abc.ABC):
     async def run(self) -> None:
         """The driver's I/O task: read telemetry, keep the link alive. Runs until cancelled."""
 
+    async def configure(self, uses_thrust_stage: bool = True) -> None:
+        """After ``connect``: ask the vehicle for its telemetry, read its settings; DriverError when the vehicle
+        and the profile cannot fly together."""
+
+    def sources(self) -> dict[str, str]:
+        """Per quantity (attitude, altitude, horizontal velocity, horizontal position): where it comes from."""
+        return {}
+
+    def why_missing(self, quantity: str) -> str:
+        """What the driver saw of the messages that could give ``quantity`` (for a refusal to fly)."""
+        return ""
+
+    def refused_streams(self) -> list[str]:
+        return []
+
+    async def rest(self) -> None:
+        """Landed and disarmed: leave the vehicle ready to be armed again (e.g. in the mode it boots in)."""
+
     async def takeoff(self, altitude_m: float) -> None:
         self._require("takeoff")
         self._set_mode(DroneMode.TAKING_OFF)

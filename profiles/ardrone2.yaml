@@ -60,10 +60,9 @@ sim:                        # the AR.Drone 2.0 as the built-in SITL flies it (no
   max_tilt_deg: 21          # firmware euler_angle_max
   drag_linear_per_s: 0.15   # ~7 m/s at 15 deg of tilt in still air
   drag_quadratic_per_m: 0.03
-  climb_speed_up_m_s: 1.0   # the AR.Drone's vertical speed command range
-  climb_speed_down_m_s: 1.0
-  takeoff_speed_m_s: 0.7
-  land_speed_m_s: 0.5
-  offboard_timeout_s: 1.0
+  autopilot_params:         # the AR.Drone's vertical speed command range (cm/s) and a 1 s command watchdog
+    - {name: WPNAV_SPEED_UP, value: 100}
+    - {name: WPNAV_SPEED_DN, value: 100}
+    - {name: GUID_TIMEOUT, value: 1.0}
   battery_capacity_wh: 11.1 # 1000 mAh 3S
   hover_power_w: 55         # ~12 min of hover

@@ -149,9 +149,22 @@ class ControlSettings:
         return []
 
 
+class OdometrySource(enum.Enum):
+    """What the EKF takes horizontal motion from (companion/estimation/fusion.py)."""
+
+    VEHICLE = "vehicle"                    # the vehicle's own velocity (ODOMETRY, LOCAL_POSITION_NED, navdata)
+    VEHICLE_POSITION = "vehicle-position"  # the vehicle's own velocity and position estimate (GPS or its own flow)
+    FLOW = "flow"                          # the companion's camera flow (needs a camera)
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class EstimationSettings:
     """EKF: point-mass prediction from the measured attitude (Eqs. 4-5) and measurement noise."""
+
+    odometry_source: OdometrySource = spec(OdometrySource.VEHICLE,
+                                           doc="vehicle: the vehicle's velocity; vehicle-position: its velocity and "
+                                               "position estimate; flow: the camera's optical flow (--odometry "
+                                               "overrides)")
 
     tilt_accel_gain: float = spec(1.0, unit="1", minimum=0.1, maximum=10.0,
                                   doc="gain on g*tilt in the horizontal model (original ktr)")
@@ -170,7 +183,13 @@ class EstimationSettings:
     yaw_rate_noise_rad_s: float = spec(deg_to_rad(10.0), unit="deg/s", minimum=1e-3, maximum=1000.0,
                                        doc="yaw random-walk rate noise")
     body_velocity_std_m_s: float = spec(0.07, unit="m/s", minimum=1e-4, maximum=10.0,
-                                        doc="body-frame horizontal velocity measurement noise")
+                                        doc="horizontal velocity measurement noise (body or world frame) when the "
+                                            "source gives none")
+    position_std_m: float = spec(0.1, unit="m", minimum=1e-4, maximum=100.0,
+                                 doc="horizontal position measurement noise (odometry vehicle-position) when the "
+                                     "source gives none")
+    max_position_m: float = spec(1000.0, unit="m", minimum=1.0, maximum=1e6,
+                                 doc="position measurements farther than this from the origin are rejected")
     altitude_std_m: float = spec(0.07, unit="m", minimum=1e-4, maximum=10.0, doc="altitude measurement noise")
     yaw_std_rad: float = spec(deg_to_rad(2.0), unit="deg", minimum=1e-3, maximum=90.0, doc="yaw measurement noise")
     attitude_std_rad: float = spec(deg_to_rad(0.33), unit="deg", minimum=1e-3, maximum=30.0, doc="roll/pitch measurement noise")
@@ -178,7 +197,9 @@ class EstimationSettings:
                                           doc="chi-square innovation gate (Mahalanobis); null = no gating")
     max_body_speed_m_s: float = spec(3.0, unit="m/s", minimum=0.1, maximum=30.0,
                                      doc="body-velocity measurements faster than this are rejected")
-    altitude_min_m: float = spec(0.0, unit="m", minimum=-1000.0, maximum=1000.0, doc="lowest valid altitude reading")
+    altitude_min_m: float = spec(-1.0, unit="m", minimum=-1000.0, maximum=1000.0,
+                                 doc="lowest valid altitude reading (below 0: a relative barometer reads a little "
+                                     "below the ground reference)")
     altitude_max_m: float = spec(10.0, unit="m", minimum=0.1, maximum=10000.0, doc="highest valid altitude reading")
     initial_position_std_m: float = spec(0.1, unit="m", minimum=1e-4, maximum=1000.0, doc="initial position uncertainty")
     initial_velocity_std_m_s: float = spec(0.3, unit="m/s", minimum=1e-4, maximum=100.0, doc="initial velocity uncertainty")
@@ -191,17 +212,28 @@ class EstimationSettings:
 
 
 class AutopilotKind(enum.Enum):
-    """Which autopilot's SET_ATTITUDE_TARGET semantics apply (docs/drivers.md)."""
+    """Which autopilot the SITL is (its personality, sitl/personalities/; docs/sitl.md)."""
 
-    PX4 = "px4"              # OFFBOARD: thrust is normalised collective thrust 0..1
-    ARDUPILOT = "ardupilot"  # GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude
+    PX4 = "px4"              # PX4 1.14: OFFBOARD, thrust is raw collective thrust 0..1, refusals as EVENTs
+    ARDUPILOT = "ardupilot"  # ArduCopter 4.7: GUIDED_NOGPS, thrust is a climb-rate demand (0.5 = hold), STATUSTEXT
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class AutopilotParam:
+    """One parameter of the simulated autopilot set away from its firmware default."""
+
+    name: str = spec(doc="the autopilot's parameter name, e.g. GUID_TIMEOUT or COM_OBL_RC_ACT")
+    value: float = spec(minimum=-1e9, maximum=1e9, doc="its value, in the autopilot's own unit")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class SimSettings:
     """The simulated vehicle of the built-in SITL (``companion sitl``): physics and autopilot behaviour."""
 
-    autopilot: AutopilotKind = spec(AutopilotKind.PX4, doc="px4 (thrust 0..1) or ardupilot (thrust = climb rate, 0.5 hold)")
+    autopilot: AutopilotKind = spec(AutopilotKind.PX4, doc="the autopilot the SITL is: px4 (1.14.3) or ardupilot "
+                                                            "(ArduCopter 4.7), as recorded (sitl/personalities/)")
+    autopilot_params: tuple[AutopilotParam, ...] = spec((), doc="its parameters set away from the firmware defaults "
+                                                               "(e.g. WPNAV_SPEED_UP, GUID_TIMEOUT)")
     mass_kg: float = spec(1.0, unit="kg", minimum=0.05, maximum=50.0, doc="vehicle mass (thrust in newtons, battery power)")
     hover_thrust_norm: float = spec(0.5, unit="0..1", minimum=0.1, maximum=0.9,
                                     doc="normalised thrust that balances gravity (max thrust = m g / hover)")
@@ -215,16 +247,6 @@ class SimSettings:
     drag_linear_per_s: float = spec(0.3, unit="1/s", minimum=0.0, maximum=20.0, doc="linear air friction, a = -k v_air")
     drag_quadratic_per_m: float = spec(0.05, unit="1/m", minimum=0.0, maximum=20.0,
                                        doc="quadratic air friction, a = -k |v_air| v_air")
-    climb_speed_up_m_s: float = spec(2.5, unit="m/s", minimum=0.1, maximum=10.0,
-                                     doc="ardupilot: climb rate at thrust 1.0 (WPNAV_SPEED_UP)")
-    climb_speed_down_m_s: float = spec(1.5, unit="m/s", minimum=0.1, maximum=10.0,
-                                       doc="ardupilot: descent rate at thrust 0.0 (WPNAV_SPEED_DN)")
-    takeoff_speed_m_s: float = spec(1.0, unit="m/s", minimum=0.1, maximum=5.0, doc="climb rate of the take-off command")
-    land_speed_m_s: float = spec(0.5, unit="m/s", minimum=0.1, maximum=5.0, doc="descent rate when landing")
-    offboard_timeout_s: float = spec(1.0, unit="s", minimum=0.1, maximum=10.0,
-                                     doc="no attitude setpoint for this long -> hover (PX4 COM_OF_LOSS_T, AP GUID_TIMEOUT)")
-    failsafe_land_after_s: float = spec(5.0, unit="s", minimum=0.0, maximum=120.0,
-                                        doc="hovering after an offboard loss for this long -> land")
     battery_capacity_wh: float = spec(20.0, unit="Wh", minimum=0.1, maximum=10000.0, doc="battery energy when full")
     hover_power_w: float = spec(120.0, unit="W", minimum=1.0, maximum=100000.0,
                                 doc="electrical power in hover (scales with thrust^1.5)")

@@ -39,7 +39,7 @@ estimation:
   drag_linear_per_s: 0.3
   drag_quadratic_per_m: 0.05
   max_body_speed_m_s: 4.0
-  altitude_min_m: 0.0
+  altitude_min_m: -1.0
   altitude_max_m: 12.0
 sim:
   autopilot: px4            # SET_ATTITUDE_TARGET thrust = normalised collective thrust
@@ -49,5 +49,3 @@ sim:
   drag_linear_per_s: 0.3    # matches estimation.drag_*
   drag_quadratic_per_m: 0.05
   max_tilt_deg: 35
-  offboard_timeout_s: 1.0   # PX4 COM_OF_LOSS_T default
-  failsafe_land_after_s: 5.0

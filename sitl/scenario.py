@@ -29,9 +29,35 @@ class WindSettings:
     gust_tau_s: float = spec(2.0, unit="s", minimum=0.05, maximum=600.0, doc="correlation time of the gusts")
 
 
+class BootState(enum.Enum):
+    WARM = "warm"   # the autopilot has been powered for minutes: every boot milestone has passed
+    COLD = "cold"   # the SITL starts at power-on: arming refused for ~23 s on ArduPilot, GUIDED for ~42 s with GPS
+
+
+class PositionSourceSetting(enum.Enum):
+    DEFAULT = "default"   # the personality's recorded setup: ArduPilot flow + rangefinder, PX4 GPS
+    GPS = "gps"
+    FLOW = "flow"
+    NONE = "none"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class AutopilotScenario:
+    """The simulated autopilot's situation (its behaviour is the profile's ``sim.autopilot`` personality)."""
+
+    boot: BootState = spec(BootState.WARM, doc="warm: started long ago; cold: the SITL starts at power-on")
+    position: PositionSourceSetting = spec(PositionSourceSetting.DEFAULT,
+                                           doc="the autopilot's own position source: gps, flow (its own optical flow "
+                                               "and rangefinder, relative and drifting), none, or the personality's "
+                                               "recorded default")
+    position_noise_m: float = spec(0.1, unit="m", minimum=0.0, maximum=50.0,
+                                   doc="gps: noise of its local position per axis (PX4 SIH: 0.11-0.15 m)")
+    barometer: bool = spec(True, doc="HIGHRES_IMU carries a pressure altitude (false: the pressure bits are unset)")
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class RangefinderSettings:
-    rate_hz: float = spec(20.0, unit="Hz", minimum=1.0, maximum=200.0, doc="DISTANCE_SENSOR rate")
+    enabled: bool = spec(True, doc="a downward rangefinder is fitted (DISTANCE_SENSOR)")
     min_range_m: float = spec(0.2, unit="m", minimum=0.0, maximum=10.0, doc="closest valid reading")
     max_range_m: float = spec(7.0, unit="m", minimum=0.1, maximum=200.0,
                               doc="farthest valid reading; beyond it the sensor reports max_range + 1 m")
@@ -40,10 +66,13 @@ class RangefinderSettings:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class OdometrySettings:
-    """A body-velocity sensor like the AR.Drone's navdata: noise, a constant bias and a scale error."""
+    """The errors of the vehicle's own velocity estimate (the autopilot's, or the AR.Drone's navdata): white
+    noise, a slowly varying drift (Ornstein-Uhlenbeck), a constant bias and a scale error, in body axes."""
 
-    rate_hz: float = spec(30.0, unit="Hz", minimum=1.0, maximum=200.0, doc="ODOMETRY rate")
     noise_m_s: float = spec(0.03, unit="m/s", minimum=0.0, maximum=5.0, doc="white noise per axis")
+    drift_std_m_s: float = spec(0.0, unit="m/s", minimum=0.0, maximum=5.0,
+                                doc="slowly varying error per axis (recorded: PX4 SIH 0.20-0.24, ArduPilot flow 0.07)")
+    drift_tau_s: float = spec(2.0, unit="s", minimum=0.05, maximum=600.0, doc="correlation time of that error")
     bias_frd_m_s: tuple[float, float] = spec((0.0, 0.0), unit="m/s", minimum=-2.0, maximum=2.0,
                                              doc="constant bias [forward, right]")
     scale_error_pct: float = spec(0.0, unit="%", minimum=-50.0, maximum=50.0, doc="reads (1 + this/100) x the truth")
@@ -51,8 +80,6 @@ class OdometrySettings:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class ImuSettings:
-    attitude_rate_hz: float = spec(50.0, unit="Hz", minimum=1.0, maximum=500.0, doc="ATTITUDE / ATTITUDE_QUATERNION rate")
-    imu_rate_hz: float = spec(50.0, unit="Hz", minimum=1.0, maximum=1000.0, doc="HIGHRES_IMU rate")
     attitude_noise_rad: float = spec(0.0, unit="deg", minimum=0.0, maximum=10.0, doc="roll/pitch/yaw noise")
     gyro_noise_rad_s: float = spec(0.0, unit="deg/s", minimum=0.0, maximum=100.0, doc="gyro noise per axis")
     accel_noise_m_s2: float = spec(0.05, unit="m/s^2", minimum=0.0, maximum=10.0, doc="accelerometer noise per axis")
@@ -106,7 +133,8 @@ class Scenario:
     wind: WindSettings = spec(WindSettings(), doc="wind and gusts")
     imu: ImuSettings = spec(ImuSettings(), doc="attitude and inertial sensors")
     rangefinder: RangefinderSettings = spec(RangefinderSettings(), doc="downward rangefinder")
-    odometry: OdometrySettings = spec(OdometrySettings(), doc="body-velocity sensor")
+    odometry: OdometrySettings = spec(OdometrySettings(), doc="errors of the vehicle's own velocity estimate")
+    autopilot: AutopilotScenario = spec(AutopilotScenario(), doc="boot state and position source of the autopilot")
     camera: CameraSimSettings = spec(CameraSimSettings(), doc="the rendered down-facing camera")
     payload_kg: float = spec(0.0, unit="kg", minimum=0.0, maximum=50.0,
                              doc="extra mass carried: the true hover thrust rises above the profile's")

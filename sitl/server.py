@@ -2,13 +2,18 @@
 
 Time: simulated time advances in fixed ticks of ``1 / TICK_HZ`` with ``physics_rate_hz`` integration
 substeps; the clock paces it at ``speedup`` times real time. ``time_boot_ms`` in every message is
-simulated time. Ground truth (never sent over MAVLink) is written to ``truth.csv`` when a path is
-given, one row per tick, with the same time base.
+the autopilot's time since power-on: simulated time plus the boot offset (a warm start begins
+``WARM_BOOT_S`` after power-on). Ground truth (never sent over MAVLink) is written to
+``truth.csv`` when a path is given, one row per tick, stamped with the autopilot's time since power-on
+(the ``time_boot_ms`` base), as the camera frames are.
 
-Telemetry (system 1, component 1): HEARTBEAT 1 Hz, SYS_STATUS and EXTENDED_SYS_STATE 2 Hz,
-BATTERY_STATUS 1 Hz, ATTITUDE + ATTITUDE_QUATERNION and HIGHRES_IMU at the scenario's IMU rates,
-DISTANCE_SENSOR (downward) and ODOMETRY (body-frame velocity only, position NaN) at their rates,
-STATUSTEXT for events. Rates can be changed with MAV_CMD_SET_MESSAGE_INTERVAL.
+What goes out, and in which units and frames, is the autopilot personality's (``sitl/personalities/``,
+from recordings of a real ArduCopter and a real PX4): ArduPilot streams nothing but HEARTBEAT until
+asked, DENIES ODOMETRY with "No ap_message for mavlink id (331)", sends LOCAL_POSITION_NED only
+while its EKF has a position, and a barometer above mean sea level once it has an origin; PX4
+streams its onboard set unasked, ODOMETRY in LOCAL_NED, pressure_alt above mean sea level, local z
++0.47 m on the ground, and says why it refuses as EVENT messages. What the autopilot's own
+estimate gets wrong (noise, drift, bias, scale) is the scenario's ``odometry`` section.
 """
 
 from __future__ import annotations
@@ -17,18 +22,24 @@ import asyncio
 import csv
 import logging
 import math
+import struct
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from companion.clock import RealClock
+from companion.flow.frames import encode_frame
 from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, FlightMode, custom_from_set_mode_params,
                                          euler_to_quaternion, mavlink, mode_from_custom, mode_to_custom, statustexts)
-from companion.flow.frames import encode_frame
 from drivers.mavlink.link import MavlinkLink, parse_connection
-from profiles.schema import AutopilotKind, Profile
-from sitl.autopilot import Refused, SimAutopilot
+from drivers.mavlink.px4_events import (CURRENT_EVENT_SEQUENCE_ID, Px4Event, catalog, encode_current_sequence,
+                                        encode_event)
+from profiles.schema import Profile
+from sitl.autopilot import WARM_BOOT_S, Refused, SimAutopilot
+from sitl.personalities import DEFAULT_POSITION, personality, px4 as px4_data
+from sitl.personalities.base import PositionSource, Reporting
+from sitl.scenario import BootState, PositionSourceSetting
 from sitl.camera import GroundCamera
 from sitl.dynamics import VehicleParams, VehicleState, rotation_body_to_ned, step
 from sitl.scenario import Scenario
@@ -36,7 +47,8 @@ from sitl.scenario import Scenario
 log = logging.getLogger("companion.sitl")
 
 TICK_HZ = 100.0
-HIGHRES_IMU_FIELDS = 0b1_1010_0011_1111  # acc, gyro, abs_pressure, pressure_alt, temperature (no magnetometer)
+PRESSURE_FIELDS = (1 << 9) | (1 << 10) | (1 << 11)   # HIGHRES_IMU abs_pressure, diff_pressure, pressure_alt bits
+M = mavlink
 FULL_CELL_V, EMPTY_CELL_V, CELLS = 4.2, 3.5, 4
 TRUTH_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "roll_rad", "pitch_rad",
                  "yaw_rad", "wind_n_m_s", "wind_e_m_s", "thrust_norm", "armed", "landed", "mode", "battery_pct"]
@@ -67,9 +79,19 @@ class Sitl:
     def __init__(self, profile: Profile, scenario: Scenario, connections: list[str], speedup: float = 1.0,
                  truth_path: Path | None = None, system_id: int = 1, camera_connection: str | None = None):
         self.profile, self.scenario, self.sim = profile, scenario, profile.sim
+        self.personality = personality(self.sim.autopilot)
         self.params = VehicleParams.from_sim(profile.sim, scenario.payload_kg)
-        self.autopilot = SimAutopilot(profile.sim)
-        self.kind = mavlink.MAV_AUTOPILOT_PX4 if self.sim.autopilot is AutopilotKind.PX4 else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        setting = scenario.autopilot.position
+        source = DEFAULT_POSITION[self.sim.autopilot] if setting is PositionSourceSetting.DEFAULT \
+            else PositionSource(setting.value)
+        unknown = [p.name for p in self.sim.autopilot_params if p.name not in self.personality.parameters]
+        if unknown:
+            raise ValueError(f"sim.autopilot_params: {', '.join(unknown)} not among the {self.personality.name} "
+                             f"parameters the SITL simulates ({', '.join(sorted(self.personality.parameters))})")
+        self.autopilot = SimAutopilot(self.personality, profile.sim, source,
+                                      WARM_BOOT_S if scenario.autopilot.boot is BootState.WARM else 0.0,
+                                      {p.name: p.value for p in self.sim.autopilot_params})
+        self.kind = self.personality.mav_autopilot
         self.connections = connections
         self.system_id = system_id
         self.clock = RealClock(speedup)
@@ -85,19 +107,20 @@ class Sitl:
         self.body_rates = np.zeros(3)  # true body rates p, q, r at the end of the tick (the gyro's truth)
         self._euler_rates = (0.0, 0.0, 0.0)
         self.links: list[MavlinkLink] = []
-        self.intervals_s = {  # message id -> period (s); <= 0 disables
-            mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0, mavlink.MAVLINK_MSG_ID_SYS_STATUS: 0.5,
-            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.5, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: 1.0 / scenario.imu.attitude_rate_hz,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0 / scenario.imu.attitude_rate_hz,
-            mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 1.0 / scenario.imu.imu_rate_hz,
-            mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 1.0 / scenario.rangefinder.rate_hz,
-            mavlink.MAVLINK_MSG_ID_ODOMETRY: 1.0 / scenario.odometry.rate_hz,
-        }
-        self._next_send_s = {mid: 0.0 for mid in self.intervals_s}
-        self.params_table = self._parameters()
+        # message id -> period (s); <= 0 disables. HEARTBEAT always; the rest as the personality streams them
+        self.intervals_s = {M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+                            **{mid: 1.0 / hz for mid, hz in self.personality.unasked_hz.items()}}
+        self._next_send_s: dict[int, float] = {}
         self.achieved_speedup = 0.0
         self.setpoints_received = 0
+        # the autopilot's own estimate as it reports it (its errors: scenario.odometry)
+        self.velocity_drift = np.zeros(2)
+        self.estimated_ne_m = start[:2].copy()
+        self.position_noise = np.zeros(2)
+        self._highres_cycle = 0
+        self._reported_checks: tuple | None = None
+        self._event_sequence = 0
+        self._boot_texts_sent = 0
         self.camera_connection = camera_connection
         self.camera: GroundCamera | None = None
         self._camera_clients: list[asyncio.StreamWriter] = []
@@ -105,15 +128,9 @@ class Sitl:
         self._next_frame_s = 0.0
         self.frames_sent = self.frames_dropped = 0
 
-    # ---- parameters the autopilot exposes (read-only) -----------------------------------------
-    def _parameters(self) -> dict[str, float]:
-        s = self.sim
-        if self.sim.autopilot is AutopilotKind.PX4:
-            return {"COM_OF_LOSS_T": s.offboard_timeout_s, "MPC_THR_HOVER": s.hover_thrust_norm,
-                    "MPC_TKO_SPEED": s.takeoff_speed_m_s, "MPC_LAND_SPEED": s.land_speed_m_s}
-        return {"GUID_TIMEOUT": s.offboard_timeout_s, "GUID_OPTIONS": 0.0, "MOT_THST_HOVER": s.hover_thrust_norm,
-                "WPNAV_SPEED_UP": s.climb_speed_up_m_s * 100.0, "WPNAV_SPEED_DN": s.climb_speed_down_m_s * 100.0,
-                "LAND_SPEED": s.land_speed_m_s * 100.0}
+    @property
+    def boot_s(self) -> float:
+        return self.autopilot.boot_s(self.t_s)
 
     # ---- running --------------------------------------------------------------------------------
     async def run(self, duration_s: float | None = None, ready: asyncio.Event | None = None) -> None:
@@ -127,8 +144,11 @@ class Sitl:
         writer = csv.writer(truth_file) if truth_file else None
         if writer:
             writer.writerow(TRUTH_COLUMNS)
-        log.info("SITL %s (%s semantics) on %s, speedup %g", self.profile.name, self.sim.autopilot.value,
+        ap = self.autopilot
+        log.info("SITL %s as %s (%s start, position from %s) on %s, speedup %g", self.profile.name,
+                 self.personality.banner, self.scenario.autopilot.boot.value, ap.position_source.value,
                  ", ".join(self.connections), self.clock.speedup)
+        self._skip_past_boot_texts()
         if ready is not None:
             ready.set()
         tick_s = 1.0 / TICK_HZ
@@ -206,7 +226,7 @@ class Sitl:
         rates = (self._euler_rates if cam.exposure_s > 0 else (0.0, 0.0, 0.0))
         image = self.camera.render_exposure(t.position_ned_m, t.velocity_ned_m_s, t.roll_rad, t.pitch_rad, t.yaw_rad,
                                             rates, cam.exposure_s, cam.gain)
-        packet = encode_frame(self.frames_sent, self.t_s, image)
+        packet = encode_frame(self.frames_sent, self.boot_s, image)
         for writer in list(self._camera_clients):
             if writer.is_closing():
                 continue
@@ -234,10 +254,87 @@ class Sitl:
             ratio = max(self.truth.thrust_norm, 0.0) / self.sim.hover_thrust_norm
             self.energy_used_wh += self.sim.hover_power_w * ratio ** 1.5 * tick_s / 3600.0
         self.t_s += tick_s
-        for text in ap.events:
-            log.info("t=%.2f s: %s", self.t_s, text)
-            self.statustext(text)
+        self._update_estimate(tick_s)
+        self._say_what_happened()
+
+    # ---- what the autopilot says ----------------------------------------------------------------------
+    def _skip_past_boot_texts(self) -> None:
+        """A warm start: the boot messages were sent long before the companion connected."""
+        texts = self.personality.boot_texts
+        while self._boot_texts_sent < len(texts) and texts[self._boot_texts_sent][0] <= self.boot_s:
+            self._boot_texts_sent += 1
+
+    def _say_what_happened(self) -> None:
+        ap, p = self.autopilot, self.personality
+        texts = p.boot_texts
+        while self._boot_texts_sent < len(texts) and texts[self._boot_texts_sent][0] <= self.boot_s:
+            _, text, source = texts[self._boot_texts_sent]
+            self._boot_texts_sent += 1
+            if source is None or source is ap.position_source:
+                ap.texts.append((M.MAV_SEVERITY_INFO, text))
+        for line in ap.log:
+            log.info("t=%.2f s: %s", self.t_s, line)
+        ap.log.clear()
+        if p.reporting is Reporting.STATUSTEXT:
+            for severity, text in ap.texts:
+                self.statustext(text, severity)
+        ap.texts.clear()
+        if p.reporting is Reporting.EVENTS:
+            checks = tuple(ap.failing_checks(self.t_s))
+            if checks != self._reported_checks:   # PX4 reports its checks whenever they change
+                self._reported_checks = checks
+                ap.events.extend([("commander_arming_check_summary", px4_data.REPORT_LEVELS, self._summary_args(checks)),
+                                  *checks,
+                                  ("commander_health_summary", px4_data.REPORT_LEVELS, px4_data.HEALTH_SUMMARY_ARGS)])
+            for name, levels, args in ap.events:
+                self._send_event(name, levels, args)
         ap.events.clear()
+
+    @staticmethod
+    def _summary_args(checks) -> bytes:
+        """A summary event: chunk 0, error/warning components, and the mode groups that can arm and run."""
+        blocked = 0
+        for _, levels, args in checks:
+            if levels & 0x0F <= 3:
+                blocked |= int.from_bytes(args[:4], "little")
+        can = (~blocked) & 0xFFFFFFFF
+        return bytes([0]) + (0).to_bytes(4, "little") + (0x8000).to_bytes(4, "little") + \
+            can.to_bytes(4, "little") + can.to_bytes(4, "little")
+
+    def _send_event(self, name: str, levels: int, args: bytes) -> None:
+        event = Px4Event(catalog().find(name).event_id, int(self.boot_s * 1000), self._event_sequence, levels, args,
+                         self.system_id, AUTOPILOT_COMPONENT_ID)
+        self._event_sequence = (self._event_sequence + 1) % 65536
+        log.info("t=%.2f s: event %s", self.t_s, catalog().describe(event))
+        for link in self.links:
+            link.send_frame(lambda seq: encode_event(event, seq))
+
+    # ---- the autopilot's own estimate, as it reports it -------------------------------------------
+    def _update_estimate(self, tick_s: float) -> None:
+        """Its velocity error drifts (Ornstein-Uhlenbeck, scenario.odometry); with flow its position is the
+        integral of its velocity estimate (relative aiding drifts); with GPS it is the truth plus noise."""
+        od = self.scenario.odometry
+        if od.drift_std_m_s > 0.0:
+            self.velocity_drift = ou_step(self.velocity_drift, self.rng, tick_s, od.drift_std_m_s, od.drift_tau_s)
+        if self.autopilot.position_source is PositionSource.FLOW:
+            self.estimated_ne_m = self.estimated_ne_m + self.estimated_velocity_ned()[:2] * tick_s
+
+    def estimated_velocity_ned(self) -> np.ndarray:
+        """The autopilot's velocity estimate: truth with the scenario's scale error and bias (body axes),
+        slow drift and white noise."""
+        t, od = self.truth, self.scenario.odometry
+        rot = rotation_body_to_ned(t.roll_rad, t.pitch_rad, t.yaw_rad)
+        body = rot.T @ t.velocity_ned_m_s
+        body[:2] = body[:2] * (1.0 + od.scale_error_pct / 100.0) + np.array(od.bias_frd_m_s) + self.velocity_drift
+        return rot @ body
+
+    def estimated_position_ned(self, velocity_noise: np.ndarray) -> np.ndarray:
+        ap, t = self.autopilot, self.truth
+        if ap.position_source is PositionSource.FLOW:
+            north, east = self.estimated_ne_m
+        else:
+            north, east = t.position_ned_m[:2] + self.scenario.autopilot.position_noise_m * self.rng.standard_normal(2)
+        return np.array([north, east, t.position_ned_m[2] + self.personality.local_z_ground_offset_m])
 
     @property
     def battery_fraction(self) -> float:
@@ -245,105 +342,157 @@ class Sitl:
 
     def _write_truth(self, writer) -> None:
         t = self.truth
-        writer.writerow([f"{self.t_s:.3f}", *(f"{v:.4f}" for v in t.position_ned_m), *(f"{v:.4f}" for v in t.velocity_ned_m_s),
+        writer.writerow([f"{self.boot_s:.3f}", *(f"{v:.4f}" for v in t.position_ned_m), *(f"{v:.4f}" for v in t.velocity_ned_m_s),
                          f"{t.roll_rad:.5f}", f"{t.pitch_rad:.5f}", f"{t.yaw_rad:.5f}", f"{self.wind[0]:.3f}",
                          f"{self.wind[1]:.3f}", f"{t.thrust_norm:.4f}", int(self.autopilot.armed), int(t.landed),
                          self.autopilot.mode.value, f"{100 * self.battery_fraction:.2f}"])
 
     def _due(self, message_id: int) -> bool:
         period = self.intervals_s.get(message_id, 0.0)
-        if period <= 0.0 or self.t_s + 1e-9 < self._next_send_s[message_id]:
+        next_s = self._next_send_s.get(message_id, 0.0)
+        if period <= 0.0 or self.t_s + 1e-9 < next_s:
             return False
-        self._next_send_s[message_id] = max(self._next_send_s[message_id] + period, self.t_s)
+        self._next_send_s[message_id] = max(next_s + period, self.t_s)
         return True
 
     def broadcast(self, msg) -> None:
         for link in self.links:
             link.send(msg)
 
-    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+    def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
         for msg in statustexts(severity, text):
             self.broadcast(msg)
 
     def _publish(self) -> None:
-        m, t, sc, rng = mavlink, self.truth, self.scenario, self.rng
-        boot_ms = int(self.t_s * 1000)
-        if self._due(m.MAVLINK_MSG_ID_HEARTBEAT):
+        ap, p, t, sc, rng = self.autopilot, self.personality, self.truth, self.scenario, self.rng
+        boot = self.boot_s
+        boot_ms = int(boot * 1000)
+        if boot >= p.heartbeat_from_s and self._due(M.MAVLINK_MSG_ID_HEARTBEAT):
             self.broadcast(self.heartbeat())
-        if self._due(m.MAVLINK_MSG_ID_SYS_STATUS):
-            sensors = (m.MAV_SYS_STATUS_SENSOR_3D_GYRO | m.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                       | m.MAV_SYS_STATUS_SENSOR_LASER_POSITION | m.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW)
-            self.broadcast(m.MAVLink_sys_status_message(sensors, sensors, sensors, 200, int(self.voltage_v * 1000), -1,
+        if boot < p.streams_from_s:
+            return
+        if self._due(M.MAVLINK_MSG_ID_SYS_STATUS):
+            sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                       | M.MAV_SYS_STATUS_SENSOR_LASER_POSITION | M.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW)
+            self.broadcast(M.MAVLink_sys_status_message(sensors, sensors, sensors, 200, int(self.voltage_v * 1000), -1,
                                                         int(100 * self.battery_fraction), 0, 0, 0, 0, 0, 0))
-        if self._due(m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE):
-            self.broadcast(m.MAVLink_extended_sys_state_message(m.MAV_VTOL_STATE_UNDEFINED, self.landed_state()))
-        if self._due(m.MAVLINK_MSG_ID_BATTERY_STATUS):
+        if self._due(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE):
+            self.broadcast(M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, self.landed_state()))
+        if self._due(M.MAVLINK_MSG_ID_BATTERY_STATUS):
             cell_mv = int(self.voltage_v / CELLS * 1000)
             voltages = [cell_mv] * CELLS + [65535] * 6
-            self.broadcast(m.MAVLink_battery_status_message(0, m.MAV_BATTERY_FUNCTION_ALL, m.MAV_BATTERY_TYPE_LIPO,
+            self.broadcast(M.MAVLink_battery_status_message(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO,
                                                             32767, voltages, -1, -1,
                                                             int(self.energy_used_wh * 36.0), int(100 * self.battery_fraction)))
+        if self._due(CURRENT_EVENT_SEQUENCE_ID) and p.reporting is Reporting.EVENTS:
+            sequence = (self._event_sequence - 1) % 65536
+            for link in self.links:
+                link.send_frame(lambda seq: encode_current_sequence(sequence, seq, self.system_id))
         noise_att = sc.imu.attitude_noise_rad
         roll = t.roll_rad + noise_att * rng.standard_normal()
         pitch = t.pitch_rad + noise_att * rng.standard_normal()
         yaw = math.remainder(t.yaw_rad + noise_att * rng.standard_normal(), 2 * math.pi)
         gyro = self.body_rates + sc.imu.gyro_noise_rad_s * rng.standard_normal(3)
-        if self._due(m.MAVLINK_MSG_ID_ATTITUDE):
-            self.broadcast(m.MAVLink_attitude_message(boot_ms, roll, pitch, yaw, *gyro))
-        if self._due(m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
-            self.broadcast(m.MAVLink_attitude_quaternion_message(boot_ms, *euler_to_quaternion(roll, pitch, yaw), *gyro))
+        attitude_valid = ap.ready(self.t_s)
+        if attitude_valid and self._due(M.MAVLINK_MSG_ID_ATTITUDE):
+            self.broadcast(M.MAVLink_attitude_message(boot_ms, roll, pitch, yaw, *gyro))
+        if attitude_valid and self._due(M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
+            self.broadcast(M.MAVLink_attitude_quaternion_message(boot_ms, *euler_to_quaternion(roll, pitch, yaw), *gyro))
         rot = rotation_body_to_ned(t.roll_rad, t.pitch_rad, t.yaw_rad)
-        if self._due(m.MAVLINK_MSG_ID_HIGHRES_IMU):
-            accel = t.acceleration_ned_m_s2 if t.acceleration_ned_m_s2 is not None else np.zeros(3)
-            specific = rot.T @ (accel - np.array([0.0, 0.0, 9.80665]))  # accelerometers measure a - g, body frame
-            specific = specific + sc.imu.accel_noise_m_s2 * rng.standard_normal(3)
-            baro_alt = float(-t.position_ned_m[2]) + sc.imu.baro_noise_m * rng.standard_normal()
-            self.broadcast(m.MAVLink_highres_imu_message(int(self.t_s * 1e6), *specific, *gyro, 0.0, 0.0, 0.0,
-                                                         1013.25, 0.0, baro_alt, 20.0, HIGHRES_IMU_FIELDS))
+        if self._due(M.MAVLINK_MSG_ID_HIGHRES_IMU):
+            self.broadcast(self._highres_imu(rot, gyro))
         rf = sc.rangefinder
-        if self._due(m.MAVLINK_MSG_ID_DISTANCE_SENSOR):
+        if rf.enabled and self._due(M.MAVLINK_MSG_ID_DISTANCE_SENSOR):
             tilt_cos = max(math.cos(t.roll_rad) * math.cos(t.pitch_rad), 0.3)
             distance = -t.position_ned_m[2] / tilt_cos + rf.noise_m * rng.standard_normal()
             if distance > rf.max_range_m:
                 distance = rf.max_range_m + 1.0  # out of range, as sensors report it
             distance = max(distance, rf.min_range_m)
-            self.broadcast(m.MAVLink_distance_sensor_message(boot_ms, int(rf.min_range_m * 100), int(rf.max_range_m * 100),
-                                                             int(round(distance * 100)), m.MAV_DISTANCE_SENSOR_LASER, 0,
-                                                             m.MAV_SENSOR_ROTATION_PITCH_270, int(rf.noise_m ** 2 * 1e4) or 1))
-        od = sc.odometry
-        if self._due(m.MAVLINK_MSG_ID_ODOMETRY):
-            body = rot.T @ t.velocity_ned_m_s
-            body[:2] = body[:2] * (1.0 + od.scale_error_pct / 100.0) + np.array(od.bias_frd_m_s)
-            body = body + od.noise_m_s * rng.standard_normal(3)
-            nan = float("nan")
-            cov = [nan] * 21
-            vcov = [od.noise_m_s ** 2] + [nan] * 20
-            q = euler_to_quaternion(roll, pitch, yaw)
-            self.broadcast(m.MAVLink_odometry_message(int(self.t_s * 1e6), m.MAV_FRAME_LOCAL_FRD, m.MAV_FRAME_BODY_FRD,
-                                                      nan, nan, nan, q, *body, *gyro, cov, vcov, 0,
-                                                      m.MAV_ESTIMATOR_TYPE_VISION, 100))
+            self.broadcast(M.MAVLink_distance_sensor_message(boot_ms, int(rf.min_range_m * 100), int(rf.max_range_m * 100),
+                                                             int(round(distance * 100)), M.MAV_DISTANCE_SENSOR_LASER, 0,
+                                                             M.MAV_SENSOR_ROTATION_PITCH_270, int(rf.noise_m ** 2 * 1e4) or 1))
+        position_valid = ap.position_valid(self.t_s)
+        local_due = self._due(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED) and position_valid
+        odometry_due = p.odometry_frames is not None and self._due(M.MAVLINK_MSG_ID_ODOMETRY)
+        if local_due or odometry_due:
+            noise = sc.odometry.noise_m_s * rng.standard_normal(3)
+            velocity = self.estimated_velocity_ned() + noise
+            position = self.estimated_position_ned(noise)
+            if local_due:
+                self.broadcast(M.MAVLink_local_position_ned_message(boot_ms, *position, *velocity))
+            if odometry_due:
+                self.broadcast(self._odometry(position, velocity, (roll, pitch, yaw), gyro, position_valid))
+        if self._due(M.MAVLINK_MSG_ID_EKF_STATUS_REPORT):
+            self.broadcast(M.MAVLink_ekf_status_report_message(self._estimator_flags(), 0.1, 0.1, 0.1, 0.1, 0.1))
+        if self._due(M.MAVLINK_MSG_ID_ESTIMATOR_STATUS):
+            self.broadcast(M.MAVLink_estimator_status_message(int(boot * 1e6), self._estimator_flags(),
+                                                              0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0))
+
+    def _highres_imu(self, rot: np.ndarray, gyro: np.ndarray):
+        t, sc, ap, p = self.truth, self.scenario, self.autopilot, self.personality
+        accel = t.acceleration_ned_m_s2 if t.acceleration_ned_m_s2 is not None else np.zeros(3)
+        specific = rot.T @ (accel - np.array([0.0, 0.0, 9.80665]))  # accelerometers measure a - g, body frame
+        specific = specific + sc.imu.accel_noise_m_s2 * self.rng.standard_normal(3)
+        baro_alt = float(-t.position_ned_m[2]) + ap.baro_offset_m(self.t_s) + sc.imu.baro_noise_m * self.rng.standard_normal()
+        fields = p.highres_imu_fields[self._highres_cycle % len(p.highres_imu_fields)]
+        self._highres_cycle += 1
+        if not sc.autopilot.barometer:
+            fields &= ~PRESSURE_FIELDS
+            baro_alt = 0.0
+        return M.MAVLink_highres_imu_message(int(self.boot_s * 1e6), *specific, *gyro, 0.0, 0.0, 0.0,
+                                             1013.25, 0.0, baro_alt, 20.0, fields)
+
+    def _odometry(self, position, velocity, attitude, gyro, valid: bool):
+        """PX4's ODOMETRY (frames from the personality). Before the estimate is valid its covariances were
+        25 (velocity) and 100 (pose) in the recording; then about the noise."""
+        od, frame, child = self.scenario.odometry, *self.personality.odometry_frames
+        nan = float("nan")
+        velocity_var = max(od.noise_m_s ** 2 + od.drift_std_m_s ** 2, 1e-4) if valid else 25.0
+        pose_var = max(self.scenario.autopilot.position_noise_m ** 2, 1e-4) if valid else 100.0
+        if child == M.MAV_FRAME_BODY_FRD:
+            t = self.truth
+            velocity = rotation_body_to_ned(t.roll_rad, t.pitch_rad, t.yaw_rad).T @ velocity
+        if frame != M.MAV_FRAME_LOCAL_NED:
+            position = (nan, nan, nan)
+        return M.MAVLink_odometry_message(int(self.boot_s * 1e6), frame, child, *position,
+                                          euler_to_quaternion(*attitude), *velocity, *gyro,
+                                          [pose_var] + [nan] * 20, [velocity_var] + [nan] * 20, 0,
+                                          M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0)
+
+    def _estimator_flags(self) -> int:
+        """ESTIMATOR_STATUS_FLAGS as recorded: ArduPilot 0x33f with GPS, 0x16f on flow, 0xa7 with no position
+        (constant-position mode); PX4 likewise when valid."""
+        if self.autopilot.position_valid(self.t_s):
+            return 0x33F if self.autopilot.position_source is PositionSource.GPS else 0x16F
+        return 0xA7
 
     @property
     def voltage_v(self) -> float:
         return CELLS * (EMPTY_CELL_V + (FULL_CELL_V - EMPTY_CELL_V) * self.battery_fraction)
 
     def landed_state(self) -> int:
-        ap, m = self.autopilot, mavlink
+        ap = self.autopilot
         if self.truth.landed:
-            return m.MAV_LANDED_STATE_ON_GROUND
+            return M.MAV_LANDED_STATE_ON_GROUND
         if ap.mode is FlightMode.TAKEOFF:
-            return m.MAV_LANDED_STATE_TAKEOFF
+            return M.MAV_LANDED_STATE_TAKEOFF
         if ap.mode is FlightMode.LAND:
-            return m.MAV_LANDED_STATE_LANDING
-        return m.MAV_LANDED_STATE_IN_AIR
+            return M.MAV_LANDED_STATE_LANDING
+        return M.MAV_LANDED_STATE_IN_AIR
 
     def heartbeat(self):
-        m, ap = mavlink, self.autopilot
-        base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m.MAV_MODE_FLAG_STABILIZE_ENABLED | m.MAV_MODE_FLAG_GUIDED_ENABLED
+        ap = self.autopilot
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
         if ap.armed:
-            base |= m.MAV_MODE_FLAG_SAFETY_ARMED
-        status = m.MAV_STATE_CRITICAL if ap.failsafe else (m.MAV_STATE_ACTIVE if ap.armed else m.MAV_STATE_STANDBY)
-        return m.MAVLink_heartbeat_message(m.MAV_TYPE_QUADROTOR, self.kind, base, mode_to_custom(self.kind, ap.mode), status, 3)
+            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        if not ap.ready(self.t_s):
+            status = M.MAV_STATE_BOOT   # ArduPilot: system_status 1 until "ArduPilot Ready"
+        elif ap.failsafe:
+            status = M.MAV_STATE_CRITICAL
+        else:
+            status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
+        return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, self.kind, base, mode_to_custom(self.kind, ap.mode),
+                                           status, 3)
 
     # ---- incoming -------------------------------------------------------------------------------
     def _for_us(self, msg) -> bool:
@@ -357,81 +506,131 @@ class Sitl:
             if self._for_us(msg) and self.autopilot.set_attitude_target(msg.type_mask, msg.q, msg.body_yaw_rate,
                                                                         msg.thrust, self.t_s):
                 self.setpoints_received += 1
-        elif kind == "COMMAND_LONG":
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             if self._for_us(msg):
-                result, text = self.command(msg)
-                link.send(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
-                                                              msg.get_srcComponent()))
-                if text:
-                    self.statustext(text, mavlink.MAV_SEVERITY_WARNING)
+                result = self.command(msg)
+                link.send(M.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                        msg.get_srcComponent()))
+                self._say_what_happened()   # the refusal's text right after its ACK, as ArduPilot does
         elif kind == "SET_MODE":
             if msg.target_system in (0, self.system_id):
-                self._set_mode_custom(msg.custom_mode)
+                try:
+                    self._set_mode_custom(msg.custom_mode)
+                except Refused:
+                    pass  # SET_MODE has no answer
         elif kind == "PARAM_REQUEST_LIST":
-            for index, name in enumerate(self.params_table):
+            for index, name in enumerate(self.autopilot.params):
                 link.send(self._param_value(name, index))
         elif kind in ("PARAM_REQUEST_READ", "PARAM_SET"):
-            if not self._for_us(msg):
-                return
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
-            names = list(self.params_table)
-            if kind == "PARAM_REQUEST_READ" and msg.param_index >= 0 and msg.param_index < len(names):
-                name = names[msg.param_index]
-            if name in self.params_table:  # read-only: a set answers with the unchanged value
-                link.send(self._param_value(name, names.index(name)))
+            if self._for_us(msg):
+                self._param_request(msg, link)
+
+    # ---- parameters -----------------------------------------------------------------------------
+    def _param_request(self, msg, link: MavlinkLink) -> None:
+        params = self.autopilot.params
+        names = list(params)
+        name = (msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")).rstrip("\x00")
+        if msg.get_type() == "PARAM_REQUEST_READ" and 0 <= msg.param_index < len(names):
+            name = names[msg.param_index]
+        if name not in params:
+            return   # both autopilots stay silent for an unknown name
+        if msg.get_type() == "PARAM_SET":
+            value = self._decode_param(name, msg.param_value)
+            if value is not None and math.isfinite(value):
+                params[name] = value
+                log.info("t=%.2f s: parameter %s = %g", self.t_s, name, value)
+        link.send(self._param_value(name, names.index(name)))
+
+    def _is_integer(self, name: str) -> bool:
+        return name in self.personality.integer_parameters
+
+    def _decode_param(self, name: str, raw: float) -> float | None:
+        """A PARAM_SET value: PX4 bit-casts integers into the float field, ArduPilot sends their value."""
+        if self._is_integer(name) and self.personality.param_bytewise:
+            return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+        return float(raw)
 
     def _param_value(self, name: str, index: int):
-        return mavlink.MAVLink_param_value_message(name.encode(), float(self.params_table[name]),
-                                                   mavlink.MAV_PARAM_TYPE_REAL32, len(self.params_table), index)
+        value = float(self.autopilot.params[name])
+        if self._is_integer(name):
+            kind = M.MAV_PARAM_TYPE_INT32
+            if self.personality.param_bytewise:
+                value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        else:
+            kind = M.MAV_PARAM_TYPE_REAL32
+        return M.MAVLink_param_value_message(name.encode(), value, kind, len(self.autopilot.params), index)
 
-    def _set_mode_custom(self, custom_mode: int) -> str | None:
+    # ---- commands -------------------------------------------------------------------------------
+    def _set_mode_custom(self, custom_mode: int) -> None:
         mode = mode_from_custom(self.kind, custom_mode)
         if mode is None:
-            raise Refused(f"mode {custom_mode} not supported by this SITL")
+            raise Refused(f"mode {custom_mode} not supported by this SITL", M.MAV_RESULT_UNSUPPORTED)
         if mode is FlightMode.LAND:
-            self.autopilot.land()
+            self.autopilot.land(self.truth, self.t_s)
         else:
             self.autopilot.set_mode(mode, self.truth, self.t_s)
-        return None
 
-    def command(self, msg) -> tuple[int, str | None]:
-        """Execute a COMMAND_LONG; returns (MAV_RESULT, text for a refusal)."""
-        m, ap = mavlink, self.autopilot
+    def command(self, msg) -> int:
+        """Execute a COMMAND_LONG or COMMAND_INT; returns the MAV_RESULT (refusal texts go out as the
+        personality says them). NaN in a parameter means "unset", as both autopilots read it; COMMAND_INT's
+        x and y are integers, z is param7."""
+        ap = self.autopilot
+        p1, p2, p3, p7 = (float(msg.param1), float(msg.param2), float(msg.param3),
+                          float(msg.param7 if msg.get_type() == "COMMAND_LONG" else msg.z))
+        command = msg.command
         try:
-            if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM:
-                ap.arm(msg.param1 >= 0.5, self.truth, force=int(msg.param2) == 21196)
-            elif msg.command == m.MAV_CMD_NAV_TAKEOFF:
-                altitude = msg.param7 if math.isfinite(msg.param7) else ap.takeoff_altitude_m
-                ap.takeoff(altitude, self.truth)
-            elif msg.command == m.MAV_CMD_NAV_LAND:
-                ap.land()
-            elif msg.command == m.MAV_CMD_DO_SET_MODE:
-                self._set_mode_custom(custom_from_set_mode_params(self.kind, msg.param2, msg.param3))
-            elif msg.command == m.MAV_CMD_SET_MESSAGE_INTERVAL:
-                message_id, interval_us = int(msg.param1), msg.param2
-                if message_id not in self.intervals_s:
-                    return m.MAV_RESULT_UNSUPPORTED, None
-                default = 1.0 if message_id == m.MAVLINK_MSG_ID_HEARTBEAT else self.intervals_s[message_id]
-                self.intervals_s[message_id] = default if interval_us == 0 else (-1.0 if interval_us < 0 else interval_us / 1e6)
-            elif msg.command in (m.MAV_CMD_REQUEST_MESSAGE, m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-                wanted = int(msg.param1) if msg.command == m.MAV_CMD_REQUEST_MESSAGE else m.MAVLINK_MSG_ID_AUTOPILOT_VERSION
-                if wanted == m.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+                if not math.isfinite(p1):
+                    return M.MAV_RESULT_DENIED
+                ap.arm(p1 >= 0.5, self.truth, self.t_s, force=math.isfinite(p2) and int(p2) == 21196)
+            elif command == M.MAV_CMD_NAV_TAKEOFF:
+                ap.takeoff(p7, self.truth, self.t_s)
+            elif command == M.MAV_CMD_NAV_LAND:
+                ap.land(self.truth, self.t_s)
+            elif command == M.MAV_CMD_DO_SET_MODE:
+                if not math.isfinite(p2):
+                    return M.MAV_RESULT_DENIED
+                self._set_mode_custom(custom_from_set_mode_params(self.kind, p2, p3))
+            elif command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+                return self._set_interval(p1, p2)
+            elif command in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+                wanted = p1 if command == M.MAV_CMD_REQUEST_MESSAGE else M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+                if not math.isfinite(wanted):
+                    return M.MAV_RESULT_DENIED
+                if int(wanted) == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                     self.broadcast(self.autopilot_version())
-                elif wanted == m.MAVLINK_MSG_ID_HEARTBEAT:
+                elif int(wanted) == M.MAVLINK_MSG_ID_HEARTBEAT:
                     self.broadcast(self.heartbeat())
                 else:
-                    return m.MAV_RESULT_UNSUPPORTED, None
+                    return M.MAV_RESULT_UNSUPPORTED
             else:
-                return m.MAV_RESULT_UNSUPPORTED, None
+                return M.MAV_RESULT_UNSUPPORTED
         except Refused as exc:
-            return m.MAV_RESULT_DENIED, str(exc)
-        return m.MAV_RESULT_ACCEPTED, None
+            log.info("t=%.2f s: %s refused: %s", self.t_s, M.enums["MAV_CMD"].get(command, command), exc)
+            return exc.result
+        return M.MAV_RESULT_ACCEPTED
+
+    def _set_interval(self, message_id: float, interval_us: float) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: 0 = the default rate, -1 = off (NaN: the default too)."""
+        p = self.personality
+        if not math.isfinite(message_id):
+            return M.MAV_RESULT_DENIED
+        message_id = int(message_id)
+        if message_id in p.denied_streams:
+            if p.denied_stream_text:
+                self.autopilot.texts.append((M.MAV_SEVERITY_INFO, p.denied_stream_text.format(id=message_id)))
+            return M.MAV_RESULT_DENIED
+        if not math.isfinite(interval_us) or interval_us == 0:
+            default = 1.0 if message_id == M.MAVLINK_MSG_ID_HEARTBEAT else p.unasked_hz.get(message_id)
+            self.intervals_s[message_id] = 1.0 / default if default else -1.0
+        else:
+            self.intervals_s[message_id] = -1.0 if interval_us < 0 else interval_us / 1e6
+        return M.MAV_RESULT_ACCEPTED
 
     def autopilot_version(self):
-        m = mavlink
-        caps = (m.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | m.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                | m.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | m.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
-        return m.MAVLink_autopilot_version_message(caps, 0x01000000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1)
+        p = self.personality
+        return M.MAVLink_autopilot_version_message(p.capabilities, p.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8,
+                                                   [0] * 8, 0, 0, 1)
 
 
 class _Done(Exception):

@@ -18,6 +18,7 @@ from companion.estimation.models.base import Rejection
 from companion.estimation.models.mm_altitude import AltitudeModel
 from companion.estimation.models.mm_attitude import AttitudeModel
 from companion.estimation.models.mm_body_velocity import BodyVelocityModel
+from companion.estimation.models.mm_direct import DirectModel, position_ne_model, velocity_ned_model
 from companion.estimation.models.mm_yaw import YawModel
 from companion.estimation.state import D, DIM, E, N, PITCH, ROLL, VD, VE, VN, YAW
 from companion.messages import StateEstimate
@@ -29,6 +30,8 @@ class Estimator:
 
     process: ekf.ProcessModel
     body_velocity: BodyVelocityModel
+    velocity_ned: DirectModel
+    position_ne: DirectModel
     altitude: AltitudeModel
     yaw: YawModel
     attitude: AttitudeModel
@@ -51,8 +54,11 @@ class Estimator:
                     + [e.attitude_std_rad ** 2] * 2 + [e.initial_yaw_std_rad ** 2])
         return cls(process=ekf.ProcessModel.from_profile(profile),
                    body_velocity=BodyVelocityModel(e.max_body_speed_m_s),
+                   velocity_ned=velocity_ned_model(e.max_body_speed_m_s),
+                   position_ne=position_ne_model(e.max_position_m),
                    altitude=AltitudeModel(e.altitude_min_m, e.altitude_max_m), yaw=YawModel(), attitude=AttitudeModel(),
-                   noise_std={"body_velocity": e.body_velocity_std_m_s, "altitude": e.altitude_std_m,
+                   noise_std={"body_velocity": e.body_velocity_std_m_s, "velocity_ned": e.body_velocity_std_m_s,
+                              "position_ne": e.position_std_m, "altitude": e.altitude_std_m,
                               "yaw": e.yaw_std_rad, "attitude": e.attitude_std_rad},
                    gate_probability=e.gate_probability, x=x, P=P, stamp_s=stamp_s)
 
@@ -87,6 +93,15 @@ class Estimator:
                            std_scale: float = 1.0) -> Rejection | None:
         """Yaw-aligned body velocity; ``std_scale`` > 1 widens the noise for a low-quality sample."""
         return self._fuse(self.body_velocity, (forward_m_s, right_m_s), stamp_s, std_scale)
+
+    def fuse_velocity_ned(self, north_m_s: float, east_m_s: float, stamp_s: float,
+                          std_scale: float = 1.0) -> Rejection | None:
+        """World-frame horizontal velocity (the autopilot's own estimate)."""
+        return self._fuse(self.velocity_ned, (north_m_s, east_m_s), stamp_s, std_scale)
+
+    def fuse_position_ne(self, north_m: float, east_m: float, stamp_s: float, std_scale: float = 1.0) -> Rejection | None:
+        """Horizontal position relative to the odometry origin (the autopilot's own estimate)."""
+        return self._fuse(self.position_ne, (north_m, east_m), stamp_s, std_scale)
 
     def fuse_altitude(self, altitude_m: float, stamp_s: float, std_scale: float = 1.0) -> Rejection | None:
         """Height above the ground; ``std_scale`` > 1 for a coarser source (a barometer)."""

@@ -31,6 +31,7 @@ class FlightMode(enum.Enum):
     HOLD = "hold"           # the autopilot hovers on its own (level, altitude and velocity hold)
     OFFBOARD = "offboard"   # attitude + thrust targets from the companion (PX4 OFFBOARD, AP GUIDED_NOGPS)
     LAND = "land"           # the autopilot descends and disarms on touchdown
+    POSITION = "position"   # a pilot's position-hold mode (PX4 POSCTL, AP LOITER): PX4's default offboard-loss mode
 
 
 # PX4: custom_mode = main << 16 | sub << 24 (px4_custom_mode.h)
@@ -38,13 +39,15 @@ PX4_MAIN_POSCTL, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, PX4_MAIN_STABILIZED = 3, 4, 6
 PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_LAND = 2, 3, 6
 _PX4_MODES = {FlightMode.STANDBY: (PX4_MAIN_STABILIZED, 0), FlightMode.TAKEOFF: (PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF),
               FlightMode.HOLD: (PX4_MAIN_AUTO, PX4_AUTO_LOITER), FlightMode.OFFBOARD: (PX4_MAIN_OFFBOARD, 0),
-              FlightMode.LAND: (PX4_MAIN_AUTO, PX4_AUTO_LAND)}
+              FlightMode.LAND: (PX4_MAIN_AUTO, PX4_AUTO_LAND), FlightMode.POSITION: (PX4_MAIN_POSCTL, 0)}
 # ArduPilot Copter mode numbers (ArduCopter/mode.h). GUIDED takes off and holds; GUIDED_NOGPS flies attitude.
-AP_STABILIZE, AP_GUIDED, AP_LAND, AP_GUIDED_NOGPS = 0, 4, 9, 20
+AP_STABILIZE, AP_GUIDED, AP_LOITER, AP_LAND, AP_GUIDED_NOGPS = 0, 4, 5, 9, 20
 _AP_MODES = {FlightMode.STANDBY: AP_STABILIZE, FlightMode.TAKEOFF: AP_GUIDED, FlightMode.HOLD: AP_GUIDED,
-             FlightMode.OFFBOARD: AP_GUIDED_NOGPS, FlightMode.LAND: AP_LAND}
+             FlightMode.OFFBOARD: AP_GUIDED_NOGPS, FlightMode.LAND: AP_LAND, FlightMode.POSITION: AP_LOITER}
 _AP_MODE_NAMES = {AP_STABILIZE: FlightMode.STANDBY, AP_GUIDED: FlightMode.HOLD, AP_LAND: FlightMode.LAND,
-                  AP_GUIDED_NOGPS: FlightMode.OFFBOARD}
+                  AP_GUIDED_NOGPS: FlightMode.OFFBOARD, AP_LOITER: FlightMode.POSITION}
+AP_MODE_TEXT = {AP_STABILIZE: "STABILIZE", AP_GUIDED: "GUIDED", AP_LOITER: "LOITER", AP_LAND: "LAND",
+                AP_GUIDED_NOGPS: "GUIDED_NOGPS"}   # the names ArduPilot's own messages use
 
 
 def px4_custom_mode(mode: FlightMode) -> int:
@@ -64,7 +67,7 @@ def mode_from_custom(autopilot: int, custom_mode: int) -> FlightMode | None:
         for mode, (m, s) in _PX4_MODES.items():
             if m == main and (s == sub or m != PX4_MAIN_AUTO):
                 return mode
-        return FlightMode.HOLD if main == PX4_MAIN_POSCTL else None
+        return None
     return _AP_MODE_NAMES.get(custom_mode)
 
 
@@ -78,9 +81,12 @@ def set_mode_params(autopilot: int, mode: FlightMode) -> tuple[float, float, flo
 
 
 def custom_from_set_mode_params(autopilot: int, param2: float, param3: float) -> int:
+    """The ``custom_mode`` a MAV_CMD_DO_SET_MODE asks for (a NaN sub mode is 0: NaN means "unset")."""
+    main = int(param2) if math.isfinite(param2) else 0
+    sub = int(param3) if math.isfinite(param3) else 0
     if autopilot == mavlink.MAV_AUTOPILOT_PX4:
-        return (int(param2) << 16) | (int(param3) << 24)
-    return int(param2)
+        return (main << 16) | (sub << 24)
+    return main
 
 
 def euler_to_quaternion(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:

@@ -202,9 +202,16 @@ class MavlinkLink:
 
     def send(self, msg) -> None:
         """Pack ``msg`` with this link's system/component id and sequence number and write it to every peer."""
-        if self._closed:
-            return
-        buf = msg.pack(self.mav)
+        if not self._closed:
+            self._write(msg.pack(self.mav))
+
+    def send_frame(self, build) -> None:
+        """Write a frame this link's pymavlink dialect cannot pack (PX4's EVENT): ``build(seq)`` returns its
+        bytes for the next sequence number."""
+        if not self._closed:
+            self._write(build(self.mav.seq))
+
+    def _write(self, buf: bytes) -> None:
         self.mav.seq = (self.mav.seq + 1) % 256
         self.sent += 1
         if self.tlog is not None:

@@ -14,7 +14,6 @@ rangefinder:
   max_range_m: 6.0
   noise_m: 0.03
 odometry:
-  rate_hz: 30
   noise_m_s: 0.05
   bias_frd_m_s: [0.0, 0.0]
   scale_error_pct: 1.0

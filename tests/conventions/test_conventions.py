@@ -40,7 +40,7 @@ def test_message_float_fields_carry_units(cls):
     assert cls.__dataclass_params__.frozen
 
 
-EXEMPT_PROFILE_KEYS = {"kp", "ki", "kd", "tilt_accel_gain", "distortion"}  # gains: unit per loop (docs/profiles.md); OpenCV distortion coefficients are dimensionless
+EXEMPT_PROFILE_KEYS = {"kp", "ki", "kd", "tilt_accel_gain", "distortion", "value"}  # gains: unit per loop (docs/profiles.md); OpenCV distortion coefficients are dimensionless; sim.autopilot_params.value is in the autopilot parameter's own unit (cm/s, s, a bitmask)
 
 
 def test_profile_float_keys_carry_units():

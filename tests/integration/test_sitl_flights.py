@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import csv
 import json
+import math
 import os
 import signal
 import subprocess
@@ -18,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from companion.report import PAPER_TABLE1
+from tests.conftest import REPO
 
 pytestmark = pytest.mark.slow
 SPEEDUP = "3"  # not 5: a loaded 2-core CI machine keeps 3x with margin (docs/results.md: 10x at best, idle)
@@ -162,20 +164,46 @@ def test_sigint_mid_flight_lands_the_vehicle(tmp_path, free_port):
         stop(sitl)
 
 
-def test_companion_crash_triggers_the_autopilot_failsafe(tmp_path, free_port):
+def test_companion_crash_meets_px4s_own_failsafe_position_mode_by_default(tmp_path, free_port):
+    # PX4's default COM_OBL_RC_ACT 0: 1.118 s after the last setpoint it falls back to Position mode (recorded)
+    # and holds there; it does not land by itself.
     sitl = start_sitl(tmp_path, free_port)
     log_dir = tmp_path / "flight"
     try:
         run = start_run_in_trajectory(log_dir, free_port)
         run.kill()  # no clean-up at all: the setpoint stream just stops
         run.communicate(timeout=10)
-        wait_for(lambda: last_truth_row(tmp_path / "truth.csv")["mode"] == "hold", 10, "failsafe hold")
-        wait_for(lambda: last_truth_row(tmp_path / "truth.csv")["armed"] == "0", 60, "failsafe landing")
+        wait_for(lambda: last_truth_row(tmp_path / "truth.csv")["mode"] == "position", 10, "Position mode")
+        held = last_truth_row(tmp_path / "truth.csv")
+        time.sleep(5.0 / float(SPEEDUP))
+        now = last_truth_row(tmp_path / "truth.csv")
+        assert now["mode"] == "position" and now["armed"] == "1" and now["landed"] == "0"
+        moved = math.dist([float(held["north_m"]), float(held["east_m"])], [float(now["north_m"]), float(now["east_m"])])
+        assert moved < 1.0   # it holds its position (it braked from trajectory speed first)
+    finally:
+        out = stop(sitl)
+    assert "failsafe position (COM_OBL_RC_ACT 0)" in out
+    assert "event Failsafe activated, triggering fallback_posctrl" in out
+
+
+def test_companion_crash_with_com_obl_rc_act_land_lands_the_vehicle(tmp_path, free_port):
+    # the setting docs/drivers.md recommends without GPS: COM_OBL_RC_ACT 4 (Land)
+    profile = tmp_path / "quad-land.yaml"
+    text = (REPO / "profiles" / "sitl-quad.yaml").read_text()
+    profile.write_text(text.replace("sim:\n", "sim:\n  autopilot_params:\n    - {name: COM_OBL_RC_ACT, value: 4}\n"))
+    sitl = cli("sitl", "--profile", str(profile), "--connect", f"udpout:127.0.0.1:{free_port}", "--speedup", SPEEDUP,
+               "--truth", str(tmp_path / "truth.csv"))
+    log_dir = tmp_path / "flight"
+    try:
+        run = start_run_in_trajectory(log_dir, free_port)
+        run.kill()
+        run.communicate(timeout=10)
+        wait_for(lambda: last_truth_row(tmp_path / "truth.csv")["mode"] == "land", 10, "the failsafe landing")
+        wait_for(lambda: last_truth_row(tmp_path / "truth.csv")["armed"] == "0", 60, "touchdown and disarm")
         assert last_truth_row(tmp_path / "truth.csv")["landed"] == "1"
     finally:
         out = stop(sitl)
-    assert "Failsafe: no offboard setpoint for 1 s, holding" in out
-    assert "Failsafe: landing" in out
+    assert "failsafe land (COM_OBL_RC_ACT 4)" in out
 
 
 def test_lost_link_ends_the_mission_with_a_clear_error(tmp_path, free_port):
@@ -224,3 +252,68 @@ def test_mavsdk_discovers_the_sitl_and_reads_its_telemetry(tmp_path, free_port):
     assert battery.remaining_percent == pytest.approx(100.0) and battery.voltage_v == pytest.approx(16.8, abs=0.01)
     assert armed is False
     assert landed.name == "ON_GROUND"
+
+
+def test_mavsdk_action_arms_takes_off_and_lands_the_sitl(tmp_path, free_port):
+    # A real client's commands, NaN parameters included (MAVSDK's arm sends param2 = NaN, its take-off a NaN
+    # altitude that PX4 reads as MIS_TAKEOFF_ALT): every one must be answered as PX4 answers it.
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    sitl = start_sitl(tmp_path, free_port)
+
+    async def until(generator, condition, timeout_s):
+        async def watch():
+            async for item in generator:
+                if condition(item):
+                    return item
+        return await asyncio.wait_for(watch(), timeout_s)
+
+    async def fly():
+        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{free_port}")
+            system = await mavsdk.first_autopilot(timeout_s=15.0)
+            assert system is not None, "MAVSDK found no autopilot"
+            action, telemetry = ActionAsync(system), TelemetryAsync(system)
+            await action.arm()
+            await until(telemetry.subscribe_armed(), lambda armed: armed, 10)
+            await action.takeoff()
+            await until(telemetry.subscribe_in_air(), lambda in_air: in_air, 20)
+            await asyncio.sleep(3.0 / float(SPEEDUP))
+            airborne_height = -float(last_truth_row(tmp_path / "truth.csv")["down_m"])
+            await action.land()
+            await until(telemetry.subscribe_landed_state(), lambda state: state.name == "ON_GROUND", 60)
+            await until(telemetry.subscribe_armed(), lambda armed: not armed, 30)
+            return airborne_height
+
+    try:
+        height = asyncio.run(fly())
+    finally:
+        out = stop(sitl)
+    assert height > 1.0   # climbing to MIS_TAKEOFF_ALT (2.5 m), as PX4 takes a NaN take-off altitude
+    end = last_truth_row(tmp_path / "truth.csv")
+    assert end["landed"] == "1" and end["armed"] == "0"
+    assert "Using minimum takeoff altitude: 2.50 m" in out
+
+
+@pytest.mark.parametrize("scenario, says", [
+    ("no-position", ["refusing to take off: no horizontal velocity: never measured",
+                     "ODOMETRY at 30 Hz: DENIED (No ap_message for mavlink id (331))",
+                     "no LOCAL_POSITION_NED received"]),
+    ("no-altitude", ["refusing to take off: no altitude: never measured", "no DISTANCE_SENSOR received",
+                     "HIGHRES_IMU: no pressure altitude in it"]),
+])
+def test_the_companion_refuses_to_take_off_blind(tmp_path, scenario, says):
+    # ArduCopter with nothing that gives the quantity: the companion names what it asked for and what the
+    # autopilot answered, and never arms (an estimate with no altitude once climbed to 62.5 m)
+    proc = cli("demo", "--autopilot", "ardupilot", "--scenario", scenario, "--speedup", SPEEDUP,
+               "--log-dir", str(tmp_path))
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 1, out
+    for text in says:
+        assert text in out, out
+    with open(tmp_path / "truth.csv", newline="") as f:
+        assert all(row["armed"] == "0" for row in csv.DictReader(f))
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    assert "ODOMETRY at 30 Hz: DENIED (No ap_message for mavlink id (331))" in meta["refused_streams"]

@@ -8,10 +8,11 @@ import pytest
 
 from companion.units import GRAVITY_M_S2
 from drivers.mavlink.conventions import (IGNORE_PITCH_RATE, IGNORE_ROLL_RATE, FlightMode, climb_rate_to_ardupilot_thrust,
-                                         euler_to_quaternion)
+                                         euler_to_quaternion, mavlink)
 from profiles import load_profile
 from profiles.schema import AutopilotKind
-from sitl.autopilot import Refused, SimAutopilot
+from sitl.autopilot import WARM_BOOT_S, Refused, SimAutopilot
+from sitl.personalities import PositionSource, personality
 from sitl.dynamics import VehicleCommand, VehicleParams, VehicleState, step
 
 PARAMS = VehicleParams()
@@ -79,11 +80,14 @@ def test_attitude_follows_with_first_order_lag():
     assert s.roll_rad == pytest.approx(math.radians(10) * (1 - math.exp(-1)), rel=0.02)
 
 
-# ---- simulated autopilot -------------------------------------------------------------------------
+# ---- simulated autopilot (personalities from tests/data/*/README.md) -----------------------------------
 
-def autopilot(kind: AutopilotKind, **sim_changes) -> SimAutopilot:
-    sim = replace(load_profile("sitl-quad").sim, autopilot=kind, **sim_changes)
-    return SimAutopilot(sim)
+def autopilot(kind: AutopilotKind, position=PositionSource.GPS, boot_offset_s=WARM_BOOT_S, **params) -> SimAutopilot:
+    return SimAutopilot(personality(kind), load_profile("sitl-quad").sim, position, boot_offset_s, params)
+
+
+def on_ground():
+    return VehicleState(position_ned_m=np.zeros(3), velocity_ned_m_s=np.zeros(3), landed=True)
 
 
 def level_q():
@@ -93,37 +97,45 @@ def level_q():
 def test_px4_refuses_offboard_without_streamed_setpoints_then_accepts():
     ap, truth = autopilot(AutopilotKind.PX4), airborne()
     ap.armed = True
-    with pytest.raises(Refused, match="OFFBOARD refused"):
+    with pytest.raises(Refused) as refused:
         ap.set_mode(FlightMode.OFFBOARD, truth, 10.0)
-    assert ap.set_attitude_target(IGNORE_ROLL_RATE | IGNORE_PITCH_RATE, level_q(), 0.0, 0.5, 10.0)
+    assert refused.value.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert ap.set_attitude_target(IGNORE_ROLL_RATE | IGNORE_PITCH_RATE, level_q(), 0.0, 0.5, 10.0)  # in any mode
     ap.set_mode(FlightMode.OFFBOARD, truth, 10.1)
     assert ap.mode is FlightMode.OFFBOARD
-    assert ap.command(truth, 10.2).thrust_norm == 0.5
+    assert ap.command(truth, 10.2).thrust_norm == 0.5   # raw thrust
 
 
-def test_offboard_loss_holds_then_lands_then_disarms():
-    ap, truth = autopilot(AutopilotKind.PX4, offboard_timeout_s=1.0, failsafe_land_after_s=5.0), airborne()
-    ap.armed = True
-    ap.set_attitude_target(0, level_q(), 0.0, 0.5, 0.0)
-    ap.set_mode(FlightMode.OFFBOARD, truth, 0.0)
-    ap.command(truth, 0.9)
-    assert ap.mode is FlightMode.OFFBOARD          # still fresh
-    ap.command(truth, 1.05)
-    assert ap.mode is FlightMode.HOLD and ap.failsafe
-    ap.command(truth, 5.9)
-    assert ap.mode is FlightMode.HOLD
-    ap.command(truth, 6.1)
-    assert ap.mode is FlightMode.LAND
-    ap.command(replace(truth, landed=True), 20.0)
-    assert not ap.armed
+def test_px4_offboard_loss_runs_com_obl_rc_act_after_com_of_loss_t():
+    for action, mode in ((0, FlightMode.POSITION), (4, FlightMode.LAND), (5, FlightMode.HOLD)):
+        ap, truth = autopilot(AutopilotKind.PX4, COM_OBL_RC_ACT=action), airborne()
+        ap.armed = True
+        ap.set_attitude_target(0, level_q(), 0.0, 0.5, 0.0)
+        ap.set_mode(FlightMode.OFFBOARD, truth, 0.0)
+        ap.command(truth, 1.1)
+        assert ap.mode is FlightMode.OFFBOARD              # 1.0 s + 0.118 s (recorded) not yet passed
+        ap.command(truth, 1.13)
+        assert ap.mode is mode and ap.failsafe
+        assert [e[0] for e in ap.events] == ["commander_failsafe_enter_generic"]
+
+
+def test_ardupilot_setpoint_timeout_levels_and_holds_the_climb_rate_in_the_same_mode():
+    ap, truth = autopilot(AutopilotKind.ARDUPILOT), airborne()
+    ap.armed, ap.mode = True, FlightMode.OFFBOARD
+    thrust = climb_rate_to_ardupilot_thrust(-0.3, 2.5, 1.5)
+    assert ap.set_attitude_target(0, euler_to_quaternion(0.1, -0.1, 0.0), 0.0, thrust, 0.0)
+    assert ap.command(truth, 2.9).velocity_down_m_s == pytest.approx(-0.3)  # GUID_TIMEOUT 3 s
+    command = ap.command(truth, 3.1)
+    assert (command.roll_rad, command.pitch_rad, command.velocity_down_m_s) == (0.0, 0.0, 0.0)
+    assert ap.mode is FlightMode.OFFBOARD and not ap.failsafe and not ap.texts   # silent, no mode change
 
 
 def test_ardupilot_ignores_setpoints_outside_guided_and_maps_thrust_to_climb_rate():
     ap, truth = autopilot(AutopilotKind.ARDUPILOT), airborne()
     ap.armed = True
-    assert not ap.set_attitude_target(0, level_q(), 0.0, 0.5, 0.0)  # STANDBY: ignored
+    assert not ap.set_attitude_target(0, level_q(), 0.0, 0.5, 0.0)  # STABILIZE: ignored
     ap.set_mode(FlightMode.OFFBOARD, truth, 0.0)
-    thrust = climb_rate_to_ardupilot_thrust(-1.0, ap.sim.climb_speed_up_m_s, ap.sim.climb_speed_down_m_s)
+    thrust = climb_rate_to_ardupilot_thrust(-1.0, 2.5, 1.5)   # WPNAV_SPEED_UP/DN firmware defaults
     assert ap.set_attitude_target(0, level_q(), 0.0, thrust, 0.1)
     command = ap.command(truth, 0.2)
     assert command.thrust_norm is None and command.velocity_down_m_s == pytest.approx(-1.0)
@@ -138,17 +150,56 @@ def test_invalid_setpoints_are_ignored_and_counted():
     assert ap.rejected_setpoints == 3 and ap.setpoint is None
 
 
+def test_ardupilot_cold_boot_arming_refusals_follow_the_recording():
+    ap = autopilot(AutopilotKind.ARDUPILOT, boot_offset_s=0.0)
+    for boot_s, text in ((1.0, "Arm: System not initialised"), (3.0, "Arm: Accels inconsistent"),
+                         (10.0, "Arm: Accels inconsistent"), (20.0, "Arm: Gyros inconsistent")):
+        with pytest.raises(Refused, match=text) as refused:
+            ap.arm(True, on_ground(), boot_s)
+        assert refused.value.result == mavlink.MAV_RESULT_FAILED
+    ap.texts.clear()
+    ap.arm(True, on_ground(), 23.3)
+    assert ap.armed and ap.texts == [(mavlink.MAV_SEVERITY_INFO, "Arming motors")]
+
+
+def test_ardupilot_guided_needs_a_position_and_land_is_not_armable():
+    ap = autopilot(AutopilotKind.ARDUPILOT, position=PositionSource.GPS, boot_offset_s=0.0)
+    with pytest.raises(Refused, match="Mode change to GUIDED failed: requires position"):
+        ap.set_mode(FlightMode.HOLD, on_ground(), 30.0)        # GPS in use from 41.5 s after boot
+    ap.set_mode(FlightMode.HOLD, on_ground(), 42.0)
+    ap.set_mode(FlightMode.LAND, on_ground(), 43.0)
+    with pytest.raises(Refused, match="Arm: LAND mode not armable"):
+        ap.arm(True, on_ground(), 44.0)
+
+
+def test_ardupilot_barometer_is_amsl_once_it_has_an_origin():
+    gps = autopilot(AutopilotKind.ARDUPILOT, position=PositionSource.GPS, boot_offset_s=0.0)
+    assert gps.baro_offset_m(10.0) == 0.0 and gps.baro_offset_m(20.0) == pytest.approx(584.09)
+    flow = autopilot(AutopilotKind.ARDUPILOT, position=PositionSource.FLOW, boot_offset_s=0.0)
+    assert flow.baro_offset_m(100.0) == 0.0 and autopilot(AutopilotKind.PX4).baro_offset_m(0.0) == pytest.approx(32.42)
+
+
 def test_arming_rules():
     ap = autopilot(AutopilotKind.PX4)
     with pytest.raises(Refused, match="not on the ground"):
-        ap.arm(True, airborne())
+        ap.arm(True, airborne(), 0.0)
     with pytest.raises(Refused, match="not armed"):
-        ap.takeoff(2.0, airborne(z=0.0, landed=True))
-    ap.arm(True, VehicleState(position_ned_m=np.zeros(3), velocity_ned_m_s=np.zeros(3), landed=True))
+        ap.takeoff(2.0, on_ground(), 0.0)
+    ap.arm(True, on_ground(), 0.0)
     with pytest.raises(Refused, match="out of"):
-        ap.takeoff(500.0, airborne(z=0.0, landed=True))
+        ap.takeoff(500.0, on_ground(), 0.0)
     with pytest.raises(Refused, match="in the air"):
-        ap.arm(False, airborne())
+        ap.arm(False, airborne(), 0.0)
+
+
+def test_armed_idle_on_the_ground_disarms_after_the_personalitys_delay():
+    ap = autopilot(AutopilotKind.ARDUPILOT)
+    ap.mode = FlightMode.HOLD
+    ap.arm(True, on_ground(), 0.0)
+    ap.command(on_ground(), 9.9)
+    assert ap.armed
+    ap.command(on_ground(), 10.1)   # DISARM_DELAY 10 s (recorded: armed 23.20 s, disarmed 33.15 s)
+    assert not ap.armed
 
 
 def test_payload_raises_the_true_hover_thrust():

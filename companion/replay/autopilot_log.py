@@ -1,0 +1,193 @@
+"""Replay of a recorded autopilot session (.tlog, both directions) through the driver's telemetry decoder
+and the companion's estimator, against the simulator's ground truth recorded in the same log.
+
+The recordings in ``tests/data/ardupilot-copter-sitl`` (ArduCopter with and without GPS) and
+``tests/data/px4-sih-sitl`` (PX4 1.14.3 SIH) hold what the autopilot sent (component 1), what the
+scripted companion sent (component 191), and the simulator's truth: ArduPilot's SIM_STATE (altitude
+AMSL, NED velocity) or PX4 SIH's HIL_STATE_QUATERNION (altitude in mm, velocity in cm/s). Time is the
+tlog's receipt time, the same clock the live driver stamps samples with.
+
+What comes out: the companion's height and horizontal velocity against the truth while airborne,
+where each quantity came from, the stream requests and how the autopilot answered them, and every
+refused command with the autopilot's reasons (STATUSTEXT, or PX4's EVENT arming checks).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from companion.estimation.fusion import SampleFusion
+from companion.messages import VelocityNedSample
+from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID, custom_from_set_mode_params,
+                                         mavlink)
+from drivers.mavlink.px4_events import EVENT_ID, decode_event
+from drivers.mavlink.refusals import TEXT_WINDOW_S, Refusals
+from drivers.mavlink.streams import StreamRequest, command_name, result_name, warn_refused
+from drivers.mavlink.telemetry import Quantity, Telemetry
+
+AIRBORNE_M = 0.3   # truth height above which the vehicle counts as flying
+
+
+@dataclass(frozen=True)
+class Refusal:
+    stamp_s: float
+    command: str
+    result: str
+    reasons: str
+
+
+@dataclass
+class AutopilotReplay:
+    autopilot: int | None = None
+    truth_t_s: list = field(default_factory=list)
+    truth_height_m: list = field(default_factory=list)
+    truth_velocity_ne_m_s: list = field(default_factory=list)
+    estimate_height_m: list = field(default_factory=list)
+    estimate_velocity_ne_m_s: list = field(default_factory=list)
+    reported_velocity_ne_m_s: list = field(default_factory=list)   # the autopilot's own latest velocity, NaN if none
+    streams: dict[int, StreamRequest] = field(default_factory=dict)
+    refusals: list[Refusal] = field(default_factory=list)
+    sources: dict[str, str] = field(default_factory=dict)
+    events: list[tuple[float, str]] = field(default_factory=list)   # PX4 EVENT texts
+    statustexts: list[tuple[float, str]] = field(default_factory=list)
+
+    def _airborne(self) -> np.ndarray:
+        return np.asarray(self.truth_height_m) > AIRBORNE_M
+
+    @property
+    def height_errors_m(self) -> np.ndarray:
+        h = np.asarray(self.estimate_height_m) - np.asarray(self.truth_height_m)
+        return h[self._airborne()]
+
+    @property
+    def velocity_errors_m_s(self) -> np.ndarray:
+        v = np.asarray(self.estimate_velocity_ne_m_s) - np.asarray(self.truth_velocity_ne_m_s)
+        return np.hypot(v[:, 0], v[:, 1])[self._airborne()]
+
+    @property
+    def reported_velocity_errors_m_s(self) -> np.ndarray:
+        """The autopilot's own velocity against the truth (what the companion's estimate is compared with)."""
+        v = np.asarray(self.reported_velocity_ne_m_s) - np.asarray(self.truth_velocity_ne_m_s)
+        errors = np.hypot(v[:, 0], v[:, 1])[self._airborne()]
+        return errors[np.isfinite(errors)]
+
+    def summary(self) -> dict:
+        h, v = self.height_errors_m, self.velocity_errors_m_s
+        reported = self.reported_velocity_errors_m_s
+        return {"airborne_samples": int(len(h)),
+                "height_rms_m": float(np.sqrt(np.mean(h ** 2))), "height_max_m": float(np.max(np.abs(h))),
+                "velocity_rms_m_s": float(np.sqrt(np.mean(v ** 2))), "velocity_max_m_s": float(np.max(v)),
+                "autopilot_velocity_rms_m_s": float(np.sqrt(np.mean(reported ** 2))) if len(reported) else None,
+                "sources": dict(self.sources)}
+
+
+def read_tlog(path: Path):
+    """(receipt time s, message) for every packet of a .tlog, both directions."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    while True:
+        msg = log.recv_match()
+        if msg is None:
+            return
+        yield msg._timestamp, msg
+
+
+def _truth(msg) -> tuple[float, float, float] | None:
+    """(altitude AMSL m, v_north m/s, v_east m/s) from the simulator's truth message, if ``msg`` is one."""
+    kind = msg.get_type()
+    if kind == "SIM_STATE":   # ArduPilot SITL: alt m, vn/ve m/s
+        return float(msg.alt), float(msg.vn), float(msg.ve)
+    if kind == "HIL_STATE_QUATERNION":  # PX4 SIH: alt mm, vx/vy cm/s
+        return msg.alt / 1000.0, msg.vx / 100.0, msg.vy / 100.0
+    return None
+
+
+def replay_autopilot_log(path: Path, profile, odometry: str = "vehicle", without: frozenset = frozenset()) -> AutopilotReplay:
+    """Replay ``path``; ``without``: message types to leave out (e.g. DISTANCE_SENSOR, to see what the height
+    comes from on a vehicle without a rangefinder)."""
+    telemetry, fusion, refusals, out = Telemetry(), SampleFusion(profile, odometry), Refusals(), AutopilotReplay()
+    pending_commands: dict[int, tuple] = {}     # command -> (param1, param2, param3) of the last request
+    unexplained: list[tuple] = []   # refusals waiting for the autopilot's texts around them
+    custom_mode: int | None = None
+    ground_truth_m: float | None = None
+    reported = (math.nan, math.nan)
+    t0 = None
+    for stamp, msg in read_tlog(path):
+        t0 = stamp if t0 is None else t0
+        now = stamp - t0
+        while unexplained and now - unexplained[0][0] > TEXT_WINDOW_S:
+            _explain(out, refusals, *unexplained.pop(0))
+        kind = msg.get_type()
+        if kind == f"UNKNOWN_{EVENT_ID}":
+            event = decode_event(bytes(msg.get_msgbuf()))
+            if event is not None:
+                out.events.append((now, refusals.event(event, now)))
+            continue
+        source = msg.get_srcComponent()
+        if kind in without:
+            continue
+        if source == COMPANION_COMPONENT_ID:
+            if kind == "COMMAND_LONG":
+                pending_commands[msg.command] = (msg.param1, msg.param2, msg.param3)
+                if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and msg.param2 > 0:
+                    out.streams[int(msg.param1)] = StreamRequest(int(msg.param1), 1e6 / msg.param2)
+            continue
+        if source != AUTOPILOT_COMPONENT_ID:
+            continue
+        truth = _truth(msg)
+        if truth is not None:
+            if ground_truth_m is None:
+                ground_truth_m = truth[0]
+            if fusion.estimator is not None:
+                est = fusion.estimator
+                est.predict_to(now, fusion.attitude.yaw_rate_rad_s if fusion.attitude else None)
+                out.truth_t_s.append(now)
+                out.truth_height_m.append(truth[0] - ground_truth_m)
+                out.truth_velocity_ne_m_s.append(truth[1:])
+                out.estimate_height_m.append(-float(est.x[2]))
+                out.estimate_velocity_ne_m_s.append((float(est.x[3]), float(est.x[4])))
+                out.reported_velocity_ne_m_s.append(reported)
+            continue
+        if kind == "HEARTBEAT":
+            out.autopilot, custom_mode = msg.autopilot, msg.custom_mode
+        elif kind == "STATUSTEXT":
+            refusals.statustext(msg.text, msg.severity, now)
+            out.statustexts.append((now, msg.text))
+        elif kind == "COMMAND_ACK":
+            params = pending_commands.get(msg.command)
+            request = None
+            if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and params is not None:
+                request = out.streams.get(int(params[0]))
+                if request is not None and request.result is None:
+                    request.answered(msg.result, now)
+            if msg.result not in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
+                mode = custom_mode
+                if msg.command == mavlink.MAV_CMD_DO_SET_MODE and params is not None and out.autopilot is not None:
+                    mode = custom_from_set_mode_params(out.autopilot, params[1], params[2])
+                unexplained.append((now, msg.command, msg.result, mode, request))
+        for sample in telemetry.handle(msg, now):
+            if isinstance(sample, VelocityNedSample):
+                reported = (sample.north_m_s, sample.east_m_s)
+            fusion.fuse(sample)
+    for refusal in unexplained:
+        _explain(out, refusals, *refusal)
+    for request in out.streams.values():
+        if request.refused:
+            warn_refused(request)
+    out.sources = {q: telemetry.used[q] for q in (Quantity.ATTITUDE, Quantity.ALTITUDE, Quantity.VELOCITY,
+                                                  Quantity.POSITION) if q in telemetry.used}
+    return out
+
+
+def _explain(out: AutopilotReplay, refusals: Refusals, at: float, command: int, result: int, mode: int | None,
+             request: StreamRequest | None) -> None:
+    """A refusal with the autopilot's reasons around it (a stream denial's STATUSTEXT is only INFO)."""
+    if request is not None:
+        request.reason = refusals.explain(at, None, mavlink.MAV_SEVERITY_INFO)
+    reasons = request.reason if request is not None else refusals.explain(at, mode)
+    out.refusals.append(Refusal(at, command_name(command), result_name(result), reasons))
