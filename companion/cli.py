@@ -385,8 +385,8 @@ def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, defa
     p.add_argument("--profile", default=default_profile, help=f"vehicle profile (default {default_profile})")
     p.add_argument("--odometry", choices=["vehicle", "vehicle-position", "flow"],
                    help="what the estimate takes horizontal motion from: vehicle = the autopilot's own velocity "
-                        "(ODOMETRY, or LOCAL_POSITION_NED on ArduPilot); vehicle-position = its velocity and its "
-                        "position estimate (GPS, or its own flow sensor); flow = the down-facing camera's optical "
+                        "(ODOMETRY, or LOCAL_POSITION_NED on ArduPilot); vehicle-position = its position estimate "
+                        "(GPS, or its own flow sensor); flow = the down-facing camera's optical "
                         "flow, with the odometry envelope on the speed (default: the profile's "
                         "estimation.odometry_source)")
     p.add_argument("--arm-timeout", type=_positive(float), default=90.0, metavar="S",

@@ -4,7 +4,7 @@ What the EKF must keep receiving, by odometry source (``companion.estimation.fus
 
 - always: attitude, and a height above the ground (an estimate with no altitude once climbed for
   60 s to 62.5 m against a real ArduCopter);
-- ``vehicle``: the vehicle's horizontal velocity; ``vehicle-position``: its velocity and position
+- ``vehicle``: the vehicle's horizontal velocity; ``vehicle-position``: its position estimate
   (without them the estimate is dead reckoning on attitude, and a square flown 2.7-7 m off was
   reported as completed);
 - ``flow``: the camera's velocity is watched by the odometry envelope and ``flow.lost_land_after_s``.
@@ -22,7 +22,7 @@ import math
 
 from companion.estimation.fusion import ALTITUDE, ATTITUDE, POSITION, VELOCITY
 
-REQUIRED = {"vehicle": (ATTITUDE, ALTITUDE, VELOCITY), "vehicle-position": (ATTITUDE, ALTITUDE, VELOCITY, POSITION),
+REQUIRED = {"vehicle": (ATTITUDE, ALTITUDE, VELOCITY), "vehicle-position": (ATTITUDE, ALTITUDE, POSITION),
             "flow": (ATTITUDE, ALTITUDE)}
 MAX_AGE_S = 1.0   # the slowest stream used is 20 Hz; 1 s is 20 samples missed
 

@@ -153,7 +153,7 @@ class OdometrySource(enum.Enum):
     """What the EKF takes horizontal motion from (companion/estimation/fusion.py)."""
 
     VEHICLE = "vehicle"                    # the vehicle's own velocity (ODOMETRY, LOCAL_POSITION_NED, navdata)
-    VEHICLE_POSITION = "vehicle-position"  # the vehicle's own velocity and position estimate (GPS or its own flow)
+    VEHICLE_POSITION = "vehicle-position"  # the vehicle's own position estimate (GPS or its own flow)
     FLOW = "flow"                          # the companion's camera flow (needs a camera)
 
 
@@ -162,9 +162,8 @@ class EstimationSettings:
     """EKF: point-mass prediction from the measured attitude (Eqs. 4-5) and measurement noise."""
 
     odometry_source: OdometrySource = spec(OdometrySource.VEHICLE,
-                                           doc="vehicle: the vehicle's velocity; vehicle-position: its velocity and "
-                                               "position estimate; flow: the camera's optical flow (--odometry "
-                                               "overrides)")
+                                           doc="vehicle: the vehicle's velocity; vehicle-position: its position "
+                                               "estimate; flow: the camera's optical flow (--odometry overrides)")
 
     tilt_accel_gain: float = spec(1.0, unit="1", minimum=0.1, maximum=10.0,
                                   doc="gain on g*tilt in the horizontal model (original ktr)")

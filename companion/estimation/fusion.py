@@ -5,8 +5,11 @@ the samples a driver publishes. The odometry source (``estimation.odometry_sourc
 
 - ``vehicle``: the vehicle's own horizontal velocity (ODOMETRY, LOCAL_POSITION_NED velocity, the
   AR.Drone's navdata), no position: the paper's setting, dead reckoning on odometry;
-- ``vehicle-position``: the vehicle's own velocity and its position estimate (when the autopilot
-  has one: GPS, or its own flow and rangefinder), fused as measurements;
+- ``vehicle-position``: the vehicle's own position estimate (when the autopilot has one: GPS, or its
+  own flow and rangefinder), fused as a measurement; its velocity is not fused beside it: both come
+  from the same estimator, and in the recorded PX4 session its velocity was 0.3 m/s rms off the truth
+  while its position stayed within 0.21 m (fusing both: 1.1 m rms, position alone: 0.23 m rms,
+  docs/results.md); the companion's EKF derives the velocity;
 - ``flow``: the companion's camera flow only; the vehicle's velocity and position are ignored.
 
 Attitude and altitude are fused whatever the source. The estimator starts at the odometry origin on
@@ -45,8 +48,8 @@ class SampleFusion:
         if isinstance(sample, AltitudeSample):
             return ALTITUDE
         if isinstance(sample, (BodyVelocitySample, VelocityNedSample)):
-            from_flow = getattr(sample, "source", "") == "flow"
-            return VELOCITY if from_flow == (self.odometry == "flow") else None
+            wanted = {"vehicle": sample.source != "flow", "flow": sample.source == "flow", "vehicle-position": False}
+            return VELOCITY if wanted[self.odometry] else None
         if isinstance(sample, PositionNeSample):
             return POSITION if self.odometry == "vehicle-position" else None
         return None

@@ -14,6 +14,7 @@ refused command with the autopilot's reasons (STATUSTEXT, or PX4's EVENT arming 
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,9 +50,11 @@ class AutopilotReplay:
     estimate_height_m: list = field(default_factory=list)
     estimate_velocity_ne_m_s: list = field(default_factory=list)
     reported_velocity_ne_m_s: list = field(default_factory=list)   # the autopilot's own latest velocity, NaN if none
+    truth_position_ne_m: list = field(default_factory=list)         # from where the estimator started
+    estimate_position_ne_m: list = field(default_factory=list)
     streams: dict[int, StreamRequest] = field(default_factory=dict)
     refusals: list[Refusal] = field(default_factory=list)
-    sources: dict[str, str] = field(default_factory=dict)
+    sources: dict[str, str] = field(default_factory=dict)     # per quantity, what it came from most while airborne
     events: list[tuple[float, str]] = field(default_factory=list)   # PX4 EVENT texts
     statustexts: list[tuple[float, str]] = field(default_factory=list)
 
@@ -78,7 +81,10 @@ class AutopilotReplay:
     def summary(self) -> dict:
         h, v = self.height_errors_m, self.velocity_errors_m_s
         reported = self.reported_velocity_errors_m_s
+        p = np.asarray(self.estimate_position_ne_m) - np.asarray(self.truth_position_ne_m)
+        position = np.hypot(p[:, 0], p[:, 1])[self._airborne()]
         return {"airborne_samples": int(len(h)),
+                "position_rms_m": float(np.sqrt(np.mean(position ** 2))), "position_end_m": float(position[-1]),
                 "height_rms_m": float(np.sqrt(np.mean(h ** 2))), "height_max_m": float(np.max(np.abs(h))),
                 "velocity_rms_m_s": float(np.sqrt(np.mean(v ** 2))), "velocity_max_m_s": float(np.max(v)),
                 "autopilot_velocity_rms_m_s": float(np.sqrt(np.mean(reported ** 2))) if len(reported) else None,
@@ -97,14 +103,24 @@ def read_tlog(path: Path):
         yield msg._timestamp, msg
 
 
-def _truth(msg) -> tuple[float, float, float] | None:
-    """(altitude AMSL m, v_north m/s, v_east m/s) from the simulator's truth message, if ``msg`` is one."""
+EARTH_RADIUS_M = 6371000.0
+
+
+def _truth(msg) -> tuple[float, float, float, float, float] | None:
+    """(altitude AMSL m, v_north m/s, v_east m/s, latitude deg, longitude deg) from the simulator's truth
+    message, if ``msg`` is one."""
     kind = msg.get_type()
-    if kind == "SIM_STATE":   # ArduPilot SITL: alt m, vn/ve m/s
-        return float(msg.alt), float(msg.vn), float(msg.ve)
-    if kind == "HIL_STATE_QUATERNION":  # PX4 SIH: alt mm, vx/vy cm/s
-        return msg.alt / 1000.0, msg.vx / 100.0, msg.vy / 100.0
+    if kind == "SIM_STATE":   # ArduPilot SITL: alt m, vn/ve m/s, lat/lon deg (lat_int/lon_int 1e7)
+        return float(msg.alt), float(msg.vn), float(msg.ve), msg.lat_int / 1e7, msg.lon_int / 1e7
+    if kind == "HIL_STATE_QUATERNION":  # PX4 SIH: alt mm, vx/vy cm/s, lat/lon 1e7
+        return msg.alt / 1000.0, msg.vx / 100.0, msg.vy / 100.0, msg.lat / 1e7, msg.lon / 1e7
     return None
+
+
+def _north_east_m(lat: float, lon: float, lat0: float, lon0: float) -> tuple[float, float]:
+    """Local flat-earth north/east offsets (metres) of a truth position from the first one."""
+    return (math.radians(lat - lat0) * EARTH_RADIUS_M,
+            math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0)))
 
 
 def replay_autopilot_log(path: Path, profile, odometry: str = "vehicle", without: frozenset = frozenset()) -> AutopilotReplay:
@@ -115,6 +131,8 @@ def replay_autopilot_log(path: Path, profile, odometry: str = "vehicle", without
     unexplained: list[tuple] = []   # refusals waiting for the autopilot's texts around them
     custom_mode: int | None = None
     ground_truth_m: float | None = None
+    origin: tuple[float, float] | None = None   # the truth's lat/lon when the estimator started
+    airborne_sources: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     reported = (math.nan, math.nan)
     t0 = None
     for stamp, msg in read_tlog(path):
@@ -144,14 +162,21 @@ def replay_autopilot_log(path: Path, profile, odometry: str = "vehicle", without
             if ground_truth_m is None:
                 ground_truth_m = truth[0]
             if fusion.estimator is not None:
+                origin = origin or truth[3:]
                 est = fusion.estimator
                 est.predict_to(now, fusion.attitude.yaw_rate_rad_s if fusion.attitude else None)
                 out.truth_t_s.append(now)
                 out.truth_height_m.append(truth[0] - ground_truth_m)
-                out.truth_velocity_ne_m_s.append(truth[1:])
+                out.truth_velocity_ne_m_s.append(truth[1:3])
                 out.estimate_height_m.append(-float(est.x[2]))
                 out.estimate_velocity_ne_m_s.append((float(est.x[3]), float(est.x[4])))
                 out.reported_velocity_ne_m_s.append(reported)
+                out.truth_position_ne_m.append(_north_east_m(*truth[3:], *origin))
+                out.estimate_position_ne_m.append((float(est.x[0]), float(est.x[1])))
+                if out.truth_height_m[-1] > AIRBORNE_M:
+                    for quantity, message in telemetry.used.items():
+                        if telemetry.source(quantity, now) is not None:
+                            airborne_sources[quantity][message] += 1
             continue
         if kind == "HEARTBEAT":
             out.autopilot, custom_mode = msg.autopilot, msg.custom_mode
@@ -179,8 +204,9 @@ def replay_autopilot_log(path: Path, profile, odometry: str = "vehicle", without
     for request in out.streams.values():
         if request.refused:
             warn_refused(request)
-    out.sources = {q: telemetry.used[q] for q in (Quantity.ATTITUDE, Quantity.ALTITUDE, Quantity.VELOCITY,
-                                                  Quantity.POSITION) if q in telemetry.used}
+    out.sources = {q: airborne_sources[q].most_common(1)[0][0] for q in (Quantity.ATTITUDE, Quantity.ALTITUDE,
+                                                                          Quantity.VELOCITY, Quantity.POSITION)
+                   if airborne_sources[q]}
     return out
 
 

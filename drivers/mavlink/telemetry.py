@@ -79,14 +79,19 @@ class GroundReference:
     jumped: str | None = None     # why the source is unusable until the next landing
     last: float | None = None
     last_s: float | None = None
+    fixed_after_takeoff: bool = False   # horizontal position: the companion's origin is where it first took off
+    flown: bool = False
 
     def update(self, reading: float, now_s: float, on_ground: bool) -> float | None:
         """The reading minus the reference (None while there is no usable reference). ``on_ground``:
-        the vehicle stands on the ground, not taking off: the reference follows the reading."""
+        the vehicle stands on the ground, not taking off: the reference follows the reading (for a
+        ``fixed_after_takeoff`` reference only until the first take-off)."""
         previous, self.last = self.last, reading
         dt = now_s - self.last_s if self.last_s is not None else None
         self.last_s = now_s
-        if on_ground:
+        if not on_ground and self.value is not None:
+            self.flown = True
+        if on_ground and not (self.fixed_after_takeoff and self.flown):
             self.jumped = None
             if self.value is None or abs(reading - self.value) > JUMP_M:
                 self.value = reading
@@ -167,8 +172,8 @@ class Telemetry:
         self.range_valid_s: float | None = None
         self.baro = GroundReference()
         self.local_z = GroundReference()
-        self.local_n = GroundReference()
-        self.local_e = GroundReference()
+        self.local_n = GroundReference(fixed_after_takeoff=True)
+        self.local_e = GroundReference(fixed_after_takeoff=True)
         self.estimator_flags: int | None = None
         self.odometry_reset: int | None = None
         self.unsupported_frames: collections.Counter = collections.Counter()

@@ -42,10 +42,13 @@ def rms(values) -> float:
 
 # ---- ArduCopter ----------------------------------------------------------------------------------
 
-def test_arducopter_gps_height_and_velocity_from_local_position_ned(replays):
+def test_arducopter_gps_height_from_the_relative_barometer_velocity_from_local_position_ned(replays):
+    # The recording armed at 23 s, before ArduPilot had a position (41.6 s): LOCAL_POSITION_NED first came in
+    # flight, with no ground reference for its z, x and y, so the height came from the barometer, relative to
+    # the ground reference it had after its 0 -> 584 m jump, and there was no position to fuse.
     r = replays(AP_GPS)
-    assert r.sources == {Quantity.ATTITUDE: "ATTITUDE", Quantity.ALTITUDE: "LOCAL_POSITION_NED",
-                         Quantity.VELOCITY: "LOCAL_POSITION_NED", Quantity.POSITION: "LOCAL_POSITION_NED"}
+    assert r.sources == {Quantity.ATTITUDE: "ATTITUDE", Quantity.ALTITUDE: "HIGHRES_IMU",
+                         Quantity.VELOCITY: "LOCAL_POSITION_NED"}
     # ArduPilot's own vertical error in this log: rms 0.016 m, max 0.069 m (README); the estimate adds filter lag
     assert rms(r.height_errors_m) < 0.05 and np.max(np.abs(r.height_errors_m)) < 0.2
     # its velocity (GPS-aided, within 0.01-0.02 m/s per axis of the truth): the estimate stays within 0.1 m/s
@@ -114,6 +117,16 @@ def test_px4_odometry_in_local_ned_is_used_and_tracked(replays):
     # over ~2.5 s): the estimate cannot be better than its only velocity source, and is not worse
     reported = rms(r.reported_velocity_errors_m_s)
     assert 0.2 < reported < 0.45 and rms(r.velocity_errors_m_s) <= reported + 0.02
+
+
+def test_px4_position_estimate_beats_dead_reckoning_on_its_velocity(replays):
+    # PX4's GPS position stays within 0.21 m rms of SIH's truth in this log while its velocity is 0.3 m/s off:
+    # on vehicle odometry the estimate dead-reckons that velocity, on vehicle-position it follows the position
+    dead_reckoning = replays(PX4, "vehicle").summary()
+    on_position = replays(PX4, "vehicle-position").summary()
+    assert on_position["position_rms_m"] < 0.35 < 2.0 < dead_reckoning["position_rms_m"]
+    # and the EKF's own velocity, from the positions, is better than PX4's reported one
+    assert on_position["velocity_rms_m_s"] < 0.5 * on_position["autopilot_velocity_rms_m_s"]
 
 
 def test_px4_without_the_rangefinder_height_comes_from_odometry_z_relative_to_the_ground(replays):
