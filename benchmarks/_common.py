@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shutil
 import time
 from pathlib import Path
 
@@ -18,4 +19,12 @@ def write_result(name: str, data: dict) -> Path:
             "cpus": os.cpu_count(), **data}
     path = OUT_DIR / f"{name}.json"
     path.write_text(json.dumps(data, indent=2) + "\n")
+    return path
+
+
+def fresh_dir(path: Path) -> Path:
+    """An empty directory at ``path`` (a previous run's flight log, state directory included, removed)."""
+    if path.exists():
+        shutil.rmtree(path)
+    path.mkdir(parents=True)
     return path

@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from _common import OUT_DIR, write_result  # noqa: E402
+from _common import OUT_DIR, fresh_dir, write_result  # noqa: E402
 
 from companion.flight import demo  # noqa: E402
 from companion.replay.autopilot_log import replay_autopilot_log  # noqa: E402
@@ -63,10 +63,7 @@ def flights(laps: int, speedup: float) -> dict:
     for autopilot, scenario, odometry in FLIGHTS:
         key = f"{autopilot}/{scenario}" + (f"/{odometry}" if odometry else "")
         log_dir = OUT_DIR / "autopilots" / key.replace("/", "-")
-        if log_dir.exists():
-            for f in log_dir.rglob("*"):
-                if f.is_file():
-                    f.unlink()
+        fresh_dir(log_dir)
         print(f"flying the square ({laps} laps) on {key}, speedup {speedup:g} ...", flush=True)
         outcome, log_dir, wall_s = demo("sitl-quad", "square", scenario, speedup, log_dir, laps, autopilot, odometry)
         entry = {"completed": outcome.completed, "message": outcome.message, "wall_s": wall_s}

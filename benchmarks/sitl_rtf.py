@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import OUT_DIR, write_result  # noqa: E402
+from _common import OUT_DIR, fresh_dir, write_result  # noqa: E402
 
 from companion.flight import demo  # noqa: E402
 from companion.report import analyse  # noqa: E402
@@ -36,11 +36,11 @@ def main() -> int:
     print(f"{'requested':>10}{'achieved':>10}{'wall[s]':>9}{'sim[s]':>8}{'completed':>10}{'d_mean_true':>12}{'d_max_true':>11}")
     for speedup in args.speedups:
         log_dir = OUT_DIR / "sitl_rtf" / f"x{speedup:g}"
-        if log_dir.exists():
-            for f in log_dir.iterdir():
-                f.unlink()
+        fresh_dir(log_dir)
         outcome, log_dir, wall_s = demo(args.profile, args.mission, "calm", speedup, log_dir, 1)
-        stats = json.loads((log_dir / "sitl_stats.json").read_text())
+        stats_path = log_dir / "sitl_stats.json"   # missing when the SITL had to be killed
+        stats = json.loads(stats_path.read_text()) if stats_path.exists() else {"achieved_speedup": float("nan"),
+                                                                                "simulated_s": float("nan")}
         try:
             report, _ = analyse(log_dir)
             d_mean, d_max = report.truth.d_mean_m, report.truth.d_max_m
@@ -48,7 +48,7 @@ def main() -> int:
             d_mean = d_max = float("nan")
         row = {"requested": speedup, "achieved": stats["achieved_speedup"], "wall_s": wall_s,
                "simulated_s": stats["simulated_s"], "completed": outcome.completed, "d_mean_truth_m": d_mean,
-               "d_max_truth_m": d_max}
+               "d_max_truth_m": d_max, "message": outcome.message}
         rows.append(row)
         print(f"{speedup:10g}{row['achieved']:10.2f}{wall_s:9.1f}{row['simulated_s']:8.1f}{str(outcome.completed):>10}"
               f"{d_mean:12.3f}{d_max:11.3f}", flush=True)

@@ -23,7 +23,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import OUT_DIR, write_result  # noqa: E402
+from _common import OUT_DIR, fresh_dir, write_result  # noqa: E402
 
 from companion.flight import demo  # noqa: E402
 from companion.report import PAPER_TABLE1, analyse, format_report, plot_report, write_summary  # noqa: E402
@@ -44,9 +44,7 @@ def main() -> int:
     for mission in args.missions:
         name = "table1" if args.odometry == "vehicle" else "table1-flow"
         log_dir = OUT_DIR / name / mission
-        if log_dir.exists():
-            for f in log_dir.iterdir():
-                f.unlink()
+        fresh_dir(log_dir)
         print(f"flying {mission} ({args.laps} laps, {args.profile}, {args.scenario}, speedup {args.speedup:g}) ...",
               flush=True)
         outcome, log_dir, wall_s = demo(args.profile, mission, args.scenario, args.speedup, log_dir, args.laps,

@@ -109,6 +109,16 @@ class AttitudeTarget:
 
 # ---- vehicle telemetry, as every driver reports it (drivers/base.py) ---------------------------------
 
+class Quantity:
+    """What a flight needs measured (the names drivers report sources under and the monitor checks)."""
+
+    ATTITUDE = "attitude"
+    ALTITUDE = "altitude"
+    VELOCITY = "horizontal velocity"
+    POSITION = "horizontal position"
+    ALL = (ATTITUDE, ALTITUDE, VELOCITY, POSITION)
+
+
 class DroneMode(enum.Enum):
     """The drone interface's modes (MAVwork's, paper section 3.2)."""
 

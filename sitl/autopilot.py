@@ -26,12 +26,14 @@ errors of the scenario, is the server's job. Refusal texts go out through ``text
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 
 from companion.geometry import world_to_body_xy, wrap_pi
 from drivers.mavlink.conventions import (AP_MODE_TEXT, FlightMode, IGNORE_ATTITUDE, IGNORE_PITCH_RATE,
                                          IGNORE_ROLL_RATE, IGNORE_THROTTLE, IGNORE_YAW_RATE,
                                          ardupilot_thrust_to_climb_rate, mavlink, mode_to_custom, quaternion_to_euler)
+from drivers.mavlink.px4_events import ERROR_LEVEL, catalog
 from sitl.dynamics import VehicleCommand, VehicleState
 from sitl.personalities import px4 as px4_data
 from sitl.personalities.base import Personality, PositionSource, Reporting, ThrustField
@@ -145,7 +147,6 @@ class SimAutopilot:
 
     def _px4_blocking(self, now_s: float, mode: FlightMode) -> list[str]:
         """PX4: the failing error-level checks whose mode set includes ``mode``."""
-        from drivers.mavlink.px4_events import ERROR_LEVEL, catalog
         bit = catalog().mode_group_bit(mode_to_custom(self.personality.mav_autopilot, mode))
         names = []
         for name, levels, args, in self.failing_checks(now_s):
@@ -242,7 +243,6 @@ class SimAutopilot:
         self.hold_point_ned_m = tuple(float(v) for v in truth.position_ned_m)
         self.took_off = True
         if p.reporting is Reporting.EVENTS:
-            import struct
             self.events.append((*px4_data.TAKEOFF_ALTITUDE_EVENT, struct.pack("<f", altitude_m)))
             self.mode = FlightMode.TAKEOFF
         else:

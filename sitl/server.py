@@ -23,7 +23,6 @@ import csv
 import logging
 import math
 import struct
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np

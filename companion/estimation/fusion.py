@@ -23,10 +23,11 @@ from __future__ import annotations
 import math
 
 from companion.estimation.estimator import Estimator
-from companion.messages import (AltitudeSample, AttitudeSample, BodyVelocitySample, PositionNeSample, VelocityNedSample)
+from companion.messages import (AltitudeSample, AttitudeSample, BodyVelocitySample, PositionNeSample, Quantity,
+                                VelocityNedSample)
 
 ODOMETRY_SOURCES = ("vehicle", "vehicle-position", "flow")
-ATTITUDE, ALTITUDE, VELOCITY, POSITION = "attitude", "altitude", "horizontal velocity", "horizontal position"
+ATTITUDE, ALTITUDE, VELOCITY, POSITION = Quantity.ALL
 
 
 class SampleFusion:

@@ -22,13 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from companion.estimation.fusion import SampleFusion
-from companion.messages import VelocityNedSample
+from companion.messages import Quantity, VelocityNedSample
 from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID, custom_from_set_mode_params,
                                          mavlink)
 from drivers.mavlink.px4_events import EVENT_ID, decode_event
 from drivers.mavlink.refusals import TEXT_WINDOW_S, Refusals
 from drivers.mavlink.streams import StreamRequest, command_name, result_name, warn_refused
-from drivers.mavlink.telemetry import Quantity, Telemetry
+from drivers.mavlink.telemetry import Telemetry
 
 AIRBORNE_M = 0.3   # truth height above which the vehicle counts as flying
 
@@ -204,9 +204,7 @@ def replay_autopilot_log(path: Path, profile, odometry: str = "vehicle", without
     for request in out.streams.values():
         if request.refused:
             warn_refused(request)
-    out.sources = {q: airborne_sources[q].most_common(1)[0][0] for q in (Quantity.ATTITUDE, Quantity.ALTITUDE,
-                                                                          Quantity.VELOCITY, Quantity.POSITION)
-                   if airborne_sources[q]}
+    out.sources = {q: airborne_sources[q].most_common(1)[0][0] for q in Quantity.ALL if airborne_sources[q]}
     return out
 
 

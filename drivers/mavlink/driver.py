@@ -44,7 +44,7 @@ from pathlib import Path
 
 from companion.clock import Clock
 from companion.geometry import wrap_pi
-from companion.messages import AttitudeSample, AttitudeTarget, DroneMode, VehicleStatus
+from companion.messages import AttitudeSample, AttitudeTarget, DroneMode, Quantity, VehicleStatus
 from drivers.base import Capabilities, DriverError, DroneDriver
 from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID, IGNORE_PITCH_RATE,
                                          IGNORE_ROLL_RATE, FlightMode, climb_rate_to_ardupilot_thrust,
@@ -54,7 +54,7 @@ from drivers.mavlink.link import MavlinkLink, TlogWriter
 from drivers.mavlink.px4_events import EVENT_ID, catalog, decode_event
 from drivers.mavlink.refusals import TEXT_WINDOW_S, Refusals
 from drivers.mavlink.streams import StreamRequest, command_name, message_name, result_name, warn_refused
-from drivers.mavlink.telemetry import CANDIDATES, Quantity, Telemetry
+from drivers.mavlink.telemetry import CANDIDATES, Telemetry
 
 log = logging.getLogger("companion.driver.mavlink")
 
@@ -62,6 +62,7 @@ M = mavlink
 STREAMS_HZ = {M.MAVLINK_MSG_ID_ATTITUDE: 100, M.MAVLINK_MSG_ID_ODOMETRY: 30, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30,
               M.MAVLINK_MSG_ID_DISTANCE_SENSOR: 20, M.MAVLINK_MSG_ID_HIGHRES_IMU: 20,
               M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2, M.MAVLINK_MSG_ID_SYS_STATUS: 2}
+UNUSED_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,)   # PX4 streams it at 50 Hz unasked; ATTITUDE says the same
 WALL_TIMEOUT_FLOOR_S = 0.3
 RETRY_PERIOD_S = 1.0          # a refused arm or mode change is asked again this often (as the recordings did)
 SOURCES_SETTLE_S = 2.0        # after the stream requests, wait this long for the streams to arrive
@@ -184,6 +185,8 @@ class MavlinkDriver(DroneDriver):
             request.reason = answer.reasons
             if request.refused:
                 warn_refused(request)
+        for message_id in UNUSED_STREAMS:   # interval -1: off (the recorded PX4 session did the same)
+            await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, -1, required=False)
         for name, default in rules.params.items():
             value = await self.read_param(name)
             self.params[name] = value if value is not None else default
@@ -223,7 +226,7 @@ class MavlinkDriver(DroneDriver):
         """Per quantity, the message it is measured from and its rate, or why it is missing."""
         now = self.clock.now_s()
         out = {}
-        for quantity in (Quantity.ATTITUDE, Quantity.ALTITUDE, Quantity.VELOCITY, Quantity.POSITION):
+        for quantity in Quantity.ALL:
             found = self.telemetry_decoder.source(quantity, now)
             out[quantity] = f"{found[0]} {found[1]:.0f} Hz" if found else "none"
         return out
@@ -399,7 +402,10 @@ class MavlinkDriver(DroneDriver):
         if self.armed:
             return None
         answer = await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, required=False)
-        return None if answer.accepted else answer.describe()
+        if answer.accepted:
+            self.armed = True   # the ACK says so; the next 1 Hz heartbeat confirms it
+            return None
+        return answer.describe()
 
     # ---- hooks -----------------------------------------------------------------------------------
     async def _takeoff(self, altitude_m: float) -> None:

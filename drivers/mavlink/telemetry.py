@@ -42,7 +42,8 @@ from dataclasses import dataclass, field
 
 from companion.estimation.models.mm_altitude import altitude_from_range
 from companion.geometry import frd_to_heading_frame
-from companion.messages import AltitudeSample, AttitudeSample, BodyVelocitySample, PositionNeSample, VelocityNedSample
+from companion.messages import (AltitudeSample, AttitudeSample, BodyVelocitySample, PositionNeSample, Quantity,
+                                VelocityNedSample)
 from drivers.mavlink.conventions import mavlink
 
 RATE_WINDOW_S = 2.0        # message rates are counted over this window
@@ -55,13 +56,6 @@ HIGHRES_IMU_PRESSURE_ALT = 1 << 11   # HIGHRES_IMU_UPDATED_PRESSURE_ALT (fields_
 
 # ESTIMATOR_STATUS_FLAGS (common.xml); EKF_STATUS_REPORT.flags uses the same bits (EKF_STATUS_FLAGS)
 VELOCITY_HORIZ, POS_HORIZ_REL, POS_HORIZ_ABS, CONST_POS_MODE = 2, 8, 16, 128
-
-
-class Quantity:
-    ATTITUDE = "attitude"
-    ALTITUDE = "altitude"
-    VELOCITY = "horizontal velocity"
-    POSITION = "horizontal position"
 
 
 # The messages each quantity can come from, in order of preference (see the module docstring)

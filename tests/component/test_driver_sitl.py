@@ -16,11 +16,10 @@ import math
 import pytest
 
 from companion.clock import RealClock
-from companion.messages import AltitudeSample, AttitudeSample, AttitudeTarget, DroneMode, VelocityNedSample
+from companion.messages import AltitudeSample, AttitudeSample, AttitudeTarget, DroneMode, Quantity, VelocityNedSample
 from drivers.base import DriverError
 from drivers.mavlink.conventions import FlightMode, mavlink, mode_to_custom, set_mode_params
 from drivers.mavlink.driver import MavlinkDriver
-from drivers.mavlink.telemetry import Quantity
 from profiles import load_profile
 from profiles.schema import AutopilotKind
 from sitl.scenario import (AutopilotScenario, BootState, PositionSourceSetting, RangefinderSettings,

@@ -11,9 +11,10 @@ import logging
 import numpy as np
 import pytest
 
+from companion.messages import Quantity
 from companion.replay.autopilot_log import read_tlog, replay_autopilot_log
 from drivers.mavlink.conventions import mavlink
-from drivers.mavlink.telemetry import Quantity, Telemetry
+from drivers.mavlink.telemetry import Telemetry
 from profiles import load_profile
 from tests.datafiles import data_file
 

@@ -1,7 +1,6 @@
 """The SITL's physics (sitl/dynamics.py) and its simulated autopilot (sitl/autopilot.py), pure logic."""
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
