@@ -1,4 +1,4 @@
-"""Replays of the real 2013 flight log (../shared/fixtures/mavwork-flight-2013-01-04/PreTest01.txt)."""
+"""Replays of the real 2013 flight log (tests/data/mavwork-flight-2013-01-04/PreTest01.txt.xz)."""
 
 import math
 
