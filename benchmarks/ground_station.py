@@ -29,7 +29,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import OUT_DIR, write_result  # noqa: E402
 
-from companion.flight import free_udp_port, stop_process  # noqa: E402
+from companion.flight import free_port, stop_process  # noqa: E402
 from companion.logs import last_phase  # noqa: E402
 from companion.mission.client import GroundClient  # noqa: E402
 from companion.mission.items import mission_to_items  # noqa: E402
@@ -114,7 +114,7 @@ def main() -> int:
     for old in root.glob("state-*"):  # stored parameters from an earlier run would change this one's profile
         shutil.rmtree(old)
 
-    gcs_port = free_udp_port()
+    gcs_port = free_port()
     log_dir = root / f"protocol-{time.strftime('%H%M%S')}"
     proc = start_demo(log_dir, gcs_port, "--wait-for-start", "--state-dir", str(root / "state-protocol"))
     try:
@@ -125,7 +125,7 @@ def main() -> int:
         stop_process(proc, 60)
 
     if not args.no_flight:
-        gcs_port = free_udp_port()
+        gcs_port = free_port()
         log_dir = root / f"switch-{time.strftime('%H%M%S')}"
         proc = start_demo(log_dir, gcs_port, "--mission", "square", "--laps", "1", "--then", "hover", "--speedup", "3",
                           "--state-dir", str(root / "state-switch"))

@@ -21,12 +21,14 @@ import enum
 import logging
 import math
 import signal
+import time
 
 import numpy as np
 
 from companion.clock import Clock
 from companion.control.cascade import ControllerConfig, ControllerState, control
-from companion.estimation.fusion import ODOMETRY_SOURCES, SampleFusion
+from companion.control.pid import PidState
+from companion.estimation.fusion import ODOMETRY_SOURCES, POSITION, VELOCITY, SampleFusion
 from companion.logs import FlightLog
 from companion.flow.geometry import pixel_speed_limit_m_s
 from companion.flow.node import AttitudeHistory, FlowNode
@@ -96,6 +98,27 @@ class Request:
     yaw_rad: float | None = None
 
 
+@dataclasses.dataclass(frozen=True)
+class Measurement:
+    """The newest horizontal velocity or position fused: where from, which frame, captured and fused when."""
+
+    source: str
+    seq: int | None
+    capture_s: float       # this clock (a flow sample: its frame's capture time; telemetry: its arrival)
+    fused_s: float
+
+
+@dataclasses.dataclass(frozen=True)
+class CycleTiming:
+    """What started a control cycle, the measurement it used, how late it ran and when its command left."""
+
+    trigger: str                       # "measurement" or "timer"
+    measurement: Measurement | None
+    lateness_s: float                  # start - the fuse time (measurement) or the due time (timer)
+    duration_s: float | None           # wall time of the computation
+    command_sent_s: float | None       # this clock; None when no command went out
+
+
 @dataclasses.dataclass
 class FlightOutcome:
     completed: bool            # the whole mission was flown and the vehicle landed
@@ -107,12 +130,13 @@ class FlightOutcome:
 class Companion:
     def __init__(self, profile, driver: DroneDriver, clock: Clock, mission: Mission | None, flight_log: FlightLog | None,
                  on_stop: str = "land", odometry: str = "vehicle", frame_source=None, *, wait_for_start: bool = False,
-                 then: str = "land"):
+                 then: str = "land", lockstep=None):
         """``odometry``: "vehicle" fuses the vehicle's own velocity; "vehicle-position" its velocity and its
         position estimate; "flow" the camera's optical flow from ``frame_source`` (and ignores the vehicle's),
         with the odometry envelope on the speed (companion.estimation.fusion).
         ``wait_for_start``: stay on the ground until a ground station sends MAV_CMD_MISSION_START;
-        ``then``: after the route, "land" or "hover" (and wait for commands)."""
+        ``then``: after the route, "land" or "hover" (and wait for commands); ``lockstep``: a
+        companion.lockstep.LockstepClient driving ``clock`` (then ``frame_source`` is its held frames)."""
         self.profile, self.driver, self.clock, self.mission, self.flight_log = profile, driver, clock, mission, flight_log
         self.on_stop = on_stop
         if then not in ("land", "hover"):
@@ -141,9 +165,14 @@ class Companion:
         if odometry == "flow" and frame_source is None:
             raise ValueError("odometry 'flow' needs a frame source")
         self.odometry = odometry
+        self.lockstep = lockstep
+        if lockstep is not None:
+            lockstep.busy, lockstep.wait_idle = self.busy, self.wait_idle
         self.history = AttitudeHistory()
-        self.flow_node = (FlowNode(profile, frame_source, self.history, self._height_m, self.fuse_flow)
-                          if odometry == "flow" else None)
+        self.flow_node = (FlowNode(profile, frame_source, self.history, self._height_m, self.fuse_flow, clock,
+                                   drop_when_busy=lockstep is None) if odometry == "flow" else None)
+        self.measured = asyncio.Event()            # a horizontal velocity or position was fused: a control cycle runs
+        self.last_measurement: Measurement | None = None
         self.speed_limit_m_s: float | None = None
         self.planner_settings = pl.PlannerStageConfig.from_profile(profile)
         self.controller_config = ControllerConfig.from_profile(profile)
@@ -180,6 +209,8 @@ class Companion:
                     helpers.append(tg.create_task(self.flow_node.run(), name="flow"))
                 if self.ground is not None:
                     helpers.append(tg.create_task(self.ground.run(), name="ground"))
+                if self.lockstep is not None:
+                    helpers.append(tg.create_task(self.lockstep.run(), name="lockstep"))
                 outcome = await tg.create_task(self.execute(), name="executor")
                 for task in helpers:
                     task.cancel()
@@ -230,27 +261,50 @@ class Companion:
     def attitude(self) -> AttitudeSample | None:
         return self.fusion.attitude
 
-    def fuse(self, sample) -> None:
-        """Fuse one telemetry sample (the estimator starts at the odometry origin on the first attitude)."""
+    def fuse(self, sample, seq: int | None = None, capture_s: float | None = None) -> None:
+        """Fuse one telemetry sample (the estimator starts at the odometry origin on the first attitude). A fused
+        horizontal velocity or position triggers a control cycle (``measured``); ``seq`` and ``capture_s`` (on
+        this clock) say which frame it came from, for the latency columns of flight.csv."""
         if isinstance(sample, AttitudeSample):
             self.history.add(sample)
             if self.fusion.estimator is None:
                 log.info("estimator started at the odometry origin, yaw %.1f deg", math.degrees(sample.yaw_rad))
+        before = self.fusion.fused_s.copy()
         self.fusion.fuse(sample)
+        quantity = self.fusion.wanted(sample)
+        if quantity in (VELOCITY, POSITION) and self.fusion.fused_s.get(quantity) != before.get(quantity):
+            self.last_measurement = Measurement(sample.source, seq, sample.stamp_s if capture_s is None else capture_s,
+                                                self.clock.now_s())
+            self.measured.set()
 
-    def fuse_flow(self, sample: FlowSample) -> None:
+    def fuse_flow(self, sample: FlowSample, frame) -> None:
         """A FlowSample from the flow node: fused as body velocity, its noise widened as its quality falls."""
         offset = self.history.vehicle_offset_s()
+        capture_s = frame.vehicle_time_s + offset if offset is not None else None
         if self.flight_log is not None and offset is not None:
             self.flight_log.flow_row(sample.stamp_s - offset, sample, self.flow_node.last_frame_time_s,
-                                     self.flow_node.last_motion)
+                                     self.flow_node.last_motion, frame.seq, capture_s, self.clock.now_s())
         try:
             self.fuse(BodyVelocitySample(stamp_s=sample.stamp_s, forward_m_s=sample.forward_m_s,
                                          right_m_s=sample.right_m_s, std_m_s=sample.std_m_s,
-                                         quality_norm=sample.quality_norm, source="flow"))
+                                         quality_norm=sample.quality_norm, source="flow"), frame.seq, capture_s)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             self.bad_samples += 1
             log.error("estimator: flow sample not fused: %s", exc)
+
+    # ---- lockstep (companion.lockstep): what still has to run before the SITL's next step -------------
+    def busy(self) -> bool:
+        link = getattr(self.driver, "link", None)
+        frames = self.lockstep.frames if self.lockstep is not None else None
+        return (not self.driver.telemetry.empty() or (link is not None and not link.messages.empty())
+                or (self.flow_node is not None and self.flow_node.busy) or (frames is not None and frames.pending > 0))
+
+    async def wait_idle(self) -> None:
+        """While the flow worker thread computes, wait for it instead of spinning the event loop."""
+        if self.flow_node is not None and self.flow_node.busy:
+            await self.flow_node.wait_idle()
+        else:
+            await asyncio.sleep(0)
 
     def _height_m(self) -> float | None:
         if self.estimator is None:
@@ -288,7 +342,7 @@ class Companion:
     def _settled_at(self, point, clearance_m: float) -> bool:
         est = self.estimate()
         error = math.dist(est.position_ned_m, point)
-        return error <= clearance_m and math.hypot(*est.velocity_ned_m_s[:2]) <= SETTLED_SPEED_M_S
+        return error <= clearance_m and math.hypot(*est.velocity_ned_m_s) <= SETTLED_SPEED_M_S   # climbing too
 
     def telemetry_ok(self) -> bool:
         return self.attitude is not None and self.clock.now_s() - self.attitude.stamp_s <= TELEMETRY_TIMEOUT_S
@@ -301,16 +355,23 @@ class Companion:
 
     # ---- control loop --------------------------------------------------------------------------
     async def control_loop(self) -> None:
-        dt = 1.0 / self.profile.control.rate_hz
-        next_t = self.clock.now_s()
+        """A cycle as soon as a horizontal velocity or position is fused, with the profile's rate as a floor: at
+        most 1 / control.rate_hz without one (a timer cycle), so the loop runs even while measurements stop."""
+        period = 1.0 / self.profile.control.rate_hz
+        last = self.clock.now_s()
         while True:
-            next_t += dt
-            await self.clock.sleep_until(next_t)
-            now = self.clock.now_s()
-            if now - next_t > 5 * dt:  # fell behind (a stall): do not try to catch up in a burst
-                next_t = now
+            due = last + period
             try:
-                self.cycle(dt)
+                await self.clock.wait_for(self.measured.wait(), max(due - self.clock.now_s(), 0.0))
+                trigger = "measurement"
+            except TimeoutError:
+                trigger = "timer"
+            self.measured.clear()
+            now = self.clock.now_s()
+            started = time.perf_counter()
+            lateness_s = now - (due if trigger == "timer" else self.last_measurement.fused_s)
+            try:
+                self.cycle(min(now - last, 5 * period) if now > last else period, trigger, lateness_s, started)
             except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
                 # No command goes out this cycle (the driver's timeout hovers the vehicle if it persists);
                 # the flight ends safely.
@@ -318,11 +379,13 @@ class Companion:
                 if self.control_errors == 1:
                     log.exception("control cycle failed: %s", exc)
                 self.request_stop("control cycle failed")
+            last = now
 
-    def cycle(self, dt_s: float) -> None:
+    def cycle(self, dt_s: float, trigger: str = "timer", lateness_s: float = 0.0, started: float | None = None) -> None:
         est = self.estimate()
         if est is None:
             return
+        sent_s = None
         setpoint = command = None
         if self.pending_profile is not None:
             self._apply_profile(est)
@@ -340,6 +403,7 @@ class Companion:
             if self.driver.mode is DroneMode.MOVING:
                 try:
                     self.driver.move(command)
+                    sent_s = self.clock.now_s()
                 except DriverError as exc:
                     self._move_errors += 1
                     if self._move_errors == 1:
@@ -350,9 +414,11 @@ class Companion:
             if self.attitude is not None and self.attitude.vehicle_time_s is not None:
                 vehicle_t = self.attitude.vehicle_time_s + (self.clock.now_s() - self.attitude.stamp_s)
             flow = self.flow_node.last_sample if self.flow_node is not None else None
+            timing = CycleTiming(trigger, self.last_measurement, lateness_s,
+                                 time.perf_counter() - started if started is not None else None, sent_s)
             self.flight_log.row(self.clock.now_s(), vehicle_t, self.phase.value, self.driver.mode.value, est,
                                 setpoint, command, self.speed_limit_m_s, flow.quality_norm if flow else None,
-                                self.run_index)
+                                self.run_index, timing)
 
     # ---- routes ------------------------------------------------------------------------------------
     def _set_route(self, points: list, seqs: list, periodic: bool) -> None:
@@ -572,6 +638,7 @@ class Companion:
         est = self.estimate()
         self.yaw_ref = self.mission.yaw_rad if self.mission.yaw_mode is YawMode.FIXED else est.yaw_rad
         self.planner_state = pl.hold(self.plan, est.position_ned_m, self.yaw_ref)
+        self._take_over_hover_thrust()
         self.cycle(1.0 / self.profile.control.rate_hz)
         await driver.start_moving(self.last_command)
 
@@ -590,6 +657,20 @@ class Companion:
             request = await handler(request)
             if self.stop_requested.is_set():
                 return await self._stopped()
+
+    def _take_over_hover_thrust(self) -> None:
+        """Start the thrust stage from the thrust that held the vehicle up before the handover, when the autopilot
+        says it (PX4: ATTITUDE_TARGET while it hovers), not from the profile's hover thrust: with an unprofiled
+        payload the first seconds otherwise sink the vehicle until the integrator has found the difference."""
+        thrust = self.controller_config.thrust
+        measured = self.driver.hover_thrust_norm()
+        if thrust is None or measured is None or thrust.gains.ki <= 0.0:
+            return
+        measured = max(thrust.thrust_min_norm, min(thrust.thrust_max_norm, measured))
+        log.info("thrust stage starts from the autopilot's hover thrust %.3f (profile %.3f)", measured,
+                 thrust.hover_thrust_norm)
+        self.controller_state = dataclasses.replace(
+            self.controller_state, climb=PidState(integral=(measured - thrust.hover_thrust_norm) / thrust.gains.ki))
 
     def _report_sources(self) -> None:
         """Say what each quantity is measured from (and record it in meta.json)."""

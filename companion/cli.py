@@ -106,10 +106,11 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     connections = args.connect or ["udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550"]
     for c in connections:
         _check_connection(c)
-    if args.camera:
-        _check_connection(args.camera)
+    for extra in (args.camera, args.lockstep):
+        if extra:
+            _check_connection(extra)
     run_sitl(profile, scenario, connections, args.speedup, Path(args.truth) if args.truth else None, args.duration,
-             args.camera)
+             args.camera, args.lockstep)
     return EXIT_OK
 
 
@@ -185,6 +186,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise ConfigError("--camera", [Problem("", str(exc))]) from None
     outcome = run_companion(profile, mission, connection, log_dir, args.speedup, args.on_stop,
                             odometry=odometry, camera=args.camera, gcs=args.gcs, arm_timeout_s=args.arm_timeout,
+                            lockstep=args.lockstep,
                             state_dir=Path(args.state_dir) if args.state_dir else default_state_dir(),
                             wait_for_start=args.wait_for_start, then=args.then,
                             local_int_scale=float(args.local_int_scale), gcs_timeout_s=args.gcs_timeout or None)
@@ -201,7 +203,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                                     args.odometry, gcs=args.gcs, then=args.then, wait_for_start=args.wait_for_start,
                                     state_dir=Path(args.state_dir) if args.state_dir else None,
                                     local_int_scale=float(args.local_int_scale),
-                                    gcs_timeout_s=args.gcs_timeout or None, arm_timeout_s=args.arm_timeout)
+                                    gcs_timeout_s=args.gcs_timeout or None, arm_timeout_s=args.arm_timeout,
+                                    lockstep=args.lockstep)
     code = _print_outcome(outcome, log_dir)
     print(f"wall-clock time {wall_s:.1f} s")
     return code
@@ -381,7 +384,8 @@ def _positive(kind, allow_zero: bool = False):
     return parse
 
 
-def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, default_speedup: float = 1.0) -> None:
+def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, default_speedup: float = 1.0,
+                          speedup_help: str | None = None) -> None:
     p.add_argument("--profile", default=default_profile, help=f"vehicle profile (default {default_profile})")
     p.add_argument("--odometry", choices=["vehicle", "vehicle-position", "flow"],
                    help="what the estimate takes horizontal motion from: vehicle = the autopilot's own velocity "
@@ -395,8 +399,8 @@ def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, defa
                         "with GPS)")
     p.add_argument("--laps", type=_positive(int), help="override the mission's number of laps (periodic missions)")
     p.add_argument("--speedup", type=_positive(float), default=default_speedup,
-                   help="run this many times faster than real time (simulation only: the SITL must run with the "
-                        f"same --speedup; default {default_speedup:g}; 10 is sustained on 2 cores)")
+                   help=speedup_help or "run this many times faster than real time (simulation only: the SITL must "
+                        f"run with the same --speedup; default {default_speedup:g}; 10 is sustained on 2 cores)")
     p.add_argument("--log-dir", help="flight log directory (default flights/DATE-TIME-MISSION)")
 
 
@@ -426,7 +430,8 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n"
                "  companion demo                    # fly the square in the SITL, land, print the metrics\n"
-               "  companion demo --mission octagon --speedup 4\n"
+               "  companion demo --mission octagon          # in lockstep: as fast as the machine goes\n"
+               "  companion demo --no-lockstep --speedup 1   # paced in real time, as a real flight\n"
                "  companion demo --odometry flow              # fly on the rendered camera's optical flow\n"
                "  companion sitl --profile sitl-quad          # a simulator for any MAVLink tool\n"
                "  companion run --profile sitl-quad --connect mavlink:udpin:127.0.0.1:14540 --mission hexagon\n"
@@ -489,6 +494,10 @@ def build_parser() -> argparse.ArgumentParser:
                       help="also render the down-facing camera and serve its frames over TCP (docs/sitl.md)")
     sitl.add_argument("--autopilot", choices=["px4", "ardupilot"],
                       help="override the profile's sim.autopilot: PX4 1.14.3 or ArduCopter 4.7 as recorded")
+    sitl.add_argument("--lockstep", metavar="tcpin:HOST:PORT",
+                      help="step in lockstep with one companion (companion run --lockstep tcp:HOST:PORT) instead of "
+                           "pacing at --speedup: simulated time waits for it, as fast as both can go "
+                           "(docs/sitl.md)")
     sitl.set_defaults(func=_cmd_sitl)
 
     run = sub.add_parser(
@@ -513,6 +522,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "v4l2:/dev/video0, video:FILE, cv:URL-or-GStreamer-pipeline, dir:PATH (docs/flow.md)")
     run.add_argument("--on-stop", choices=["land", "hover"], default="land",
                      help="what the vehicle does when the flight is stopped early (default land)")
+    run.add_argument("--lockstep", metavar="tcp:HOST:PORT",
+                     help="simulation only: take the clock from a SITL started with --lockstep tcpin:HOST:PORT "
+                          "(--speedup is then unused)")
     _add_flight_arguments(run, "sitl-quad")
     _add_service_arguments(run)
     run.set_defaults(func=_cmd_run)
@@ -521,12 +533,20 @@ def build_parser() -> argparse.ArgumentParser:
         "demo", help="fly a mission in the SITL (two processes over MAVLink/UDP), land, print the metrics",
         description="Starts 'companion sitl' as a second process on a free UDP port, flies the mission with "
                     "the companion over MAVLink, lands, then prints the Table 1 metrics against the estimate "
-                    "and against ground truth and writes the plots into the log directory.")
+                    "and against ground truth and writes the plots into the log directory. By default the two "
+                    "processes step in lockstep (a TCP side channel): simulated time waits for the companion, so "
+                    "the flight is the same for the same seed on any machine, and as fast as both can go.")
     demo.add_argument("--mission", default="square", help="square, hexagon, octagon, or a mission file (default square)")
     demo.add_argument("--scenario", default="calm", help="SITL scenario (default calm)")
     demo.add_argument("--autopilot", choices=["px4", "ardupilot"],
                       help="simulate this autopilot instead of the profile's sim.autopilot (the driver adapts)")
-    _add_flight_arguments(demo, "sitl-quad", default_speedup=5.0)
+    demo.add_argument("--no-lockstep", dest="lockstep", action="store_false",
+                      help="pace both processes at --speedup on the wall clock instead of stepping them in lockstep "
+                           "(the default: as fast as they can go, the same flight for the same seed)")
+    _add_flight_arguments(demo, "sitl-quad", default_speedup=5.0,
+                          speedup_help="with --no-lockstep: simulated seconds per wall second for both processes "
+                                       "(default 5; 10 is sustained on 2 cores); in lockstep the pace is as fast as "
+                                       "they can go")
     _add_service_arguments(demo)
     demo.set_defaults(func=_cmd_demo)
 

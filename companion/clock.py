@@ -1,7 +1,9 @@
 """The injected clock: the only source of time for nodes (pure math takes time as an argument).
 
 ``RealClock`` follows the monotonic wall clock for flights; ``SimClock`` is virtual time that moves
-only when advanced, so the same node code runs faster than real time or in lockstep with the SITL.
+only when advanced, so the same node code runs faster than real time or in lockstep with the SITL
+(``companion.lockstep``). Every wait in flight code goes through ``sleep_until`` or ``wait_for``,
+never asyncio's own timers, so nothing depends on the wall clock in lockstep.
 """
 
 from __future__ import annotations
@@ -19,6 +21,31 @@ class Clock(Protocol):
 
     async def sleep_until(self, t_s: float) -> None:
         """Return once ``now_s() >= t_s``."""
+
+    async def wait_for(self, awaitable, timeout_s: float):
+        """The result of ``awaitable``, or TimeoutError once ``timeout_s`` of this clock has passed."""
+
+
+WALL_TIMEOUT_FLOOR_S = 0.3  # a sped-up clock's timeouts never drop below this in wall time
+
+
+async def _with_timer(awaitable, timer, timeout_s: float):
+    """``awaitable``'s result, or TimeoutError when ``timer`` ends first. Not ``asyncio.wait_for``: in Python 3.11
+    it can swallow a cancellation that arrives as the awaitable completes, and a cancelled loop then runs on
+    (a landed flight once never exited)."""
+    task = asyncio.ensure_future(awaitable)
+    timer = asyncio.ensure_future(timer)
+    try:
+        done, _ = await asyncio.wait({task, timer}, return_when=asyncio.FIRST_COMPLETED)
+    except asyncio.CancelledError:
+        task.cancel()
+        raise
+    finally:
+        timer.cancel()
+    if task in done:
+        return task.result()
+    task.cancel()
+    raise TimeoutError(f"no answer within {timeout_s:g} s")
 
 
 class RealClock:
@@ -39,9 +66,15 @@ class RealClock:
         return (time.monotonic() - self._origin) * self.speedup
 
     async def sleep_until(self, t_s: float) -> None:
-        delay = (t_s - self.now_s()) / self.speedup
-        if delay > 0.0:
-            await asyncio.sleep(delay)
+        """Always yields to the event loop, even when ``t_s`` has passed: a loop catching up still lets
+        its I/O run (a late SITL once failsafed on setpoints waiting in its socket)."""
+        await asyncio.sleep(max((t_s - self.now_s()) / self.speedup, 0.0))
+
+    async def wait_for(self, awaitable, timeout_s: float):
+        """Sped up, the timeout shrinks with the speedup but not below WALL_TIMEOUT_FLOOR_S of wall time:
+        an answer's network and processing time does not shrink with it."""
+        wall_s = max(timeout_s / self.speedup, min(timeout_s, WALL_TIMEOUT_FLOOR_S))
+        return await _with_timer(awaitable, asyncio.sleep(wall_s), timeout_s)
 
 
 class SimClock:
@@ -63,18 +96,25 @@ class SimClock:
         heapq.heappush(self._sleepers, (t_s, next(self._order), future))
         await future
 
+    async def wait_for(self, awaitable, timeout_s: float):
+        return await _with_timer(awaitable, self.sleep_until(self._now + timeout_s), timeout_s)
+
     def next_wakeup_s(self) -> float | None:
         while self._sleepers and self._sleepers[0][2].done():  # cancelled sleepers
             heapq.heappop(self._sleepers)
         return self._sleepers[0][0] if self._sleepers else None
 
-    async def advance_to(self, t_s: float) -> None:
-        """Move time forward to ``t_s``, waking every sleeper due on the way, in order."""
+    async def advance_to(self, t_s: float, settle=None) -> None:
+        """Move time forward to ``t_s``, waking every sleeper due on the way, in order; ``settle()`` (if given)
+        is awaited after each wake-up, so the woken task and whatever it starts run before the next one."""
         if t_s < self._now:
             raise ValueError(f"time cannot go back ({t_s} < {self._now})")
         while (wake := self.next_wakeup_s()) is not None and wake <= t_s:
             due, _, future = heapq.heappop(self._sleepers)
             self._now = due
             future.set_result(None)
-            await asyncio.sleep(0)  # let the woken task run before the next one
+            if settle is not None:
+                await settle()
+            else:
+                await asyncio.sleep(0)  # let the woken task run before the next one
         self._now = t_s

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from companion.clock import RealClock
+from companion.clock import RealClock, SimClock
 from companion.logs import FlightLog
 
 log = logging.getLogger("companion.flight")
@@ -26,8 +26,9 @@ def default_log_dir(mission_name: str) -> Path:
     return Path("flights") / f"{stamp}-{mission_name}"
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A loopback port free right now (UDP by default; ``socket.SOCK_STREAM`` for TCP)."""
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
@@ -61,14 +62,18 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
                   meta_extra: dict | None = None, odometry: str | None = None, camera: str | None = None, *,
                   gcs: list[str] | None = None, state_dir: Path | None = None, wait_for_start: bool = False,
                   then: str = "land", local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0,
-                  arm_timeout_s: float = 90.0):
+                  arm_timeout_s: float = 90.0, lockstep: str | None = None):
     """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome.
+
+    ``lockstep`` (``tcp:HOST:PORT``, a SITL started with ``--lockstep tcpin:HOST:PORT``): the companion's
+    clock is the SITL's simulated time, stepped as companion/lockstep.py describes; ``speedup`` is unused.
 
     With ``state_dir``, the parameters stored there are applied over the profile, the stored mission is
     flown when ``mission`` is None, and uploads and parameter sets are persisted there. ``gcs``: extra
     MAVLink links where ground stations reach component 191 (it also answers on the autopilot link)."""
     from companion.app import Companion
     from companion.flow.frames import open_frame_source
+    from companion.lockstep import HeldFrames, LockstepClient
     from companion.gcs import GroundStationLink
     from companion.params import with_params
     from companion.store import StateStore
@@ -106,21 +111,26 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
             "connection": connection, "speedup": speedup, "started": _dt.datetime.now().isoformat(timespec="seconds"),
             "profile_data": _profile_data(profile), "route_ned_m": [list(p) for p in route],
             "route_periodic": periodic, "yaw_mode": mission.yaw_mode.value if mission else "hold",
-            "odometry": odometry, "camera": camera, "gcs": gcs or [],
+            "odometry": odometry, "camera": camera, "gcs": gcs or [], "lockstep": lockstep,
             "state_dir": str(state_dir) if state_dir is not None else None, "stored_params": stored_params}
     meta.update(meta_extra or {})
     flight_log = FlightLog(log_dir, meta)
 
     async def main():
-        clock = RealClock(speedup)
+        clock = SimClock() if lockstep else RealClock(speedup)
         driver = MavlinkDriver(connection, clock, tlog_path=flight_log.tlog_path, arm_timeout_s=arm_timeout_s)
         source = open_frame_source(camera, clock, profile.camera.rate_hz) if camera else None
+        client = None
+        if lockstep:
+            source = HeldFrames(source) if source is not None else None
+            client = LockstepClient(lockstep, clock, driver.link.hold(), lambda: driver.link.sent, None, source)
         links = [MavlinkLink(c, 1, 191, TlogWriter(Path(log_dir) / f"gcs{i}.tlog")) for i, c in enumerate(gcs or [])]
         try:
+            await driver.open()   # listening before the SITL's first step (in lockstep nothing may be lost)
             for link in links:
                 await link.open()
             app = Companion(profile, driver, clock, mission, flight_log, on_stop, odometry, source,
-                            wait_for_start=wait_for_start, then=then)
+                            wait_for_start=wait_for_start, then=then, lockstep=client)
             app.store = store
             app.gcs_timeout_s = gcs_timeout_s
             ground = GroundStationLink(app, 1, links, driver.link, int_scale=local_int_scale)
@@ -145,11 +155,13 @@ def _profile_data(profile) -> dict:
 
 
 def run_sitl(profile, scenario, connections: list[str], speedup: float, truth_path: Path | None,
-             duration_s: float | None = None, camera: str | None = None) -> float:
-    """Run the simulator until SIGINT/SIGTERM (or ``duration_s`` of simulated time); returns the achieved speedup."""
+             duration_s: float | None = None, camera: str | None = None, lockstep: str | None = None) -> float:
+    """Run the simulator until SIGINT/SIGTERM (or ``duration_s`` of simulated time, or the lockstep companion
+    leaving); returns the achieved speedup."""
     from sitl.server import Sitl
 
-    sitl = Sitl(profile, scenario, connections, speedup, truth_path, camera_connection=camera)
+    sitl = Sitl(profile, scenario, connections, speedup, truth_path, camera_connection=camera,
+                lockstep_connection=lockstep)
 
     async def main():
         task = asyncio.get_running_loop().create_task(sitl.run(duration_s))
@@ -174,7 +186,8 @@ def run_sitl(profile, scenario, connections: list[str], speedup: float, truth_pa
 
 
 def start_sitl_process(profile_name: str, scenario: str, connection: str, speedup: float, truth_path: Path,
-                       stderr_path: Path, autopilot: str | None = None, camera: str | None = None) -> subprocess.Popen:
+                       stderr_path: Path, autopilot: str | None = None, camera: str | None = None,
+                       lockstep: str | None = None) -> subprocess.Popen:
     """The SITL as its own process (``python -m companion.cli sitl``), as a user would start it."""
     cmd = [sys.executable, "-m", "companion.cli", "sitl", "--profile", profile_name, "--scenario", scenario,
            "--connect", connection, "--speedup", f"{speedup:g}", "--truth", str(truth_path)]
@@ -182,7 +195,9 @@ def start_sitl_process(profile_name: str, scenario: str, connection: str, speedu
         cmd += ["--autopilot", autopilot]
     if camera:
         cmd += ["--camera", camera]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if lockstep:
+        cmd += ["--lockstep", lockstep]
+    env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONHASHSEED="0")
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(stderr_path, "w"), env=env)
 
 
@@ -199,8 +214,11 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
 def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, log_dir: Path | None,
          laps: int | None, autopilot: str | None = None, odometry: str | None = None, *, gcs: list[str] | None = None,
          then: str = "land", wait_for_start: bool = False, state_dir: Path | None = None,
-         local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0, arm_timeout_s: float = 90.0):
+         local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0, arm_timeout_s: float = 90.0,
+         lockstep: bool = True):
     """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report.
+    ``lockstep`` (the default): the two step together as fast as they can (``speedup`` is unused), the
+    same flight for the same seed whatever the machine's load; else both run paced at ``speedup``.
     The state directory (uploads, parameters) defaults to LOGDIR/state, so a demo never changes the
     user's stored mission."""
     profile, mission = load_flight_inputs(profile_name, mission_name, laps)
@@ -208,15 +226,18 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, lo
     check_mission_limits(profile, mission, str(mission_name), odometry)
     log_dir = log_dir or default_log_dir(mission.name or Path(mission_name).stem)
     log_dir.mkdir(parents=True, exist_ok=True)
-    port = free_udp_port()
-    camera_port = free_udp_port() if odometry == "flow" else None
+    port = free_port()
+    camera_port = free_port(socket.SOCK_STREAM) if odometry == "flow" else None
+    lockstep_port = free_port(socket.SOCK_STREAM) if lockstep else None
     proc = start_sitl_process(profile_name, scenario, f"udpout:127.0.0.1:{port}", speedup, log_dir / "truth.csv",
                               log_dir / "sitl.log", autopilot,
-                              f"tcpin:127.0.0.1:{camera_port}" if camera_port else None)
+                              f"tcpin:127.0.0.1:{camera_port}" if camera_port else None,
+                              f"tcpin:127.0.0.1:{lockstep_port}" if lockstep_port else None)
     wall0 = time.monotonic()
     try:
         outcome = run_companion(profile, mission, f"udpin:127.0.0.1:{port}", log_dir, speedup,
                                 meta_extra={"scenario": scenario, "simulated": True, "sitl_autopilot": autopilot},
+                                lockstep=f"tcp:127.0.0.1:{lockstep_port}" if lockstep_port else None,
                                 odometry=odometry, camera=f"tcp:127.0.0.1:{camera_port}" if camera_port else None,
                                 gcs=gcs, state_dir=state_dir or log_dir / "state", wait_for_start=wait_for_start,
                                 then=then, local_int_scale=local_int_scale, gcs_timeout_s=gcs_timeout_s,

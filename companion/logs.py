@@ -28,11 +28,14 @@ FLIGHT_COLUMNS = ["t_s", "vehicle_t_s", "phase", "drone_mode", "north_m", "east_
                   "vd_m_s", "roll_rad", "pitch_rad", "yaw_rad", "position_std_m", "control_mode", "fsm_state",
                   "ref_north_m", "ref_east_m", "ref_down_m", "ff_vn_m_s", "ff_ve_m_s", "ff_vd_m_s", "yaw_ref_rad",
                   "planned_speed_m_s", "target_waypoint", "cmd_roll_rad", "cmd_pitch_rad", "cmd_yaw_rate_rad_s",
-                  "cmd_vd_m_s", "cmd_thrust_norm", "speed_limit_m_s", "flow_quality_norm", "run"]
+                  "cmd_vd_m_s", "cmd_thrust_norm", "speed_limit_m_s", "flow_quality_norm", "run",
+                  "trigger", "meas_source", "meas_seq", "meas_capture_s", "meas_fused_s", "lateness_ms", "cycle_ms",
+                  "cmd_sent_s"]
 
 
 FLOW_COLUMNS = ["t_s", "vehicle_t_s", "forward_m_s", "right_m_s", "std_m_s", "quality_norm", "inliers", "features",
-                "frame_vehicle_t_s", "roll0_rad", "pitch0_rad", "p_rad_s", "q_rad_s", "r_rad_s", "height0_m", "height1_m"]
+                "frame_vehicle_t_s", "roll0_rad", "pitch0_rad", "p_rad_s", "q_rad_s", "r_rad_s", "height0_m", "height1_m",
+                "frame_seq", "capture_s", "fused_s"]
 
 
 def _f(value: float | None, digits: int = 4) -> str:
@@ -75,7 +78,7 @@ class FlightLog:
 
     def row(self, t_s: float, vehicle_t_s: float | None, phase: str, drone_mode: str, est: StateEstimate,
             sp: Setpoint | None, cmd: AttitudeTarget | None, speed_limit_m_s: float | None = None,
-            flow_quality_norm: float | None = None, run: int | None = None) -> None:
+            flow_quality_norm: float | None = None, run: int | None = None, timing=None) -> None:
         r = [_f(t_s, 3), _f(vehicle_t_s, 3), phase, drone_mode, *(_f(v) for v in est.position_ned_m),
              *(_f(v) for v in est.velocity_ned_m_s), _f(est.roll_rad, 5), _f(est.pitch_rad, 5), _f(est.yaw_rad, 5),
              _f(est.position_std_m)]
@@ -91,6 +94,14 @@ class FlightLog:
         else:
             r += [""] * 5
         r += [_f(speed_limit_m_s, 3), _f(flow_quality_norm, 3), "" if run is None else str(run)]
+        if timing is not None:
+            m = timing.measurement
+            r += [timing.trigger, m.source if m else "", "" if m is None or m.seq is None else str(m.seq),
+                  _f(m.capture_s if m else None, 4), _f(m.fused_s if m else None, 4), _f(1e3 * timing.lateness_s, 2),
+                  _f(1e3 * timing.duration_s if timing.duration_s is not None else None, 3),
+                  _f(timing.command_sent_s, 4)]
+        else:
+            r += [""] * 8
         self._csv.writerow(r)
         self.rows += 1
         if t_s - self._flushed_s >= 1.0:  # at most a second behind on disk: tail -f, and little lost in a crash
@@ -103,8 +114,10 @@ class FlightLog:
             f.write(json.dumps({"run": run, "t_s": t_s, "mission": name, "route_ned_m": [list(p) for p in route_ned_m],
                                 "route_periodic": periodic, "profile_data": profile_data}, default=str) + "\n")
 
-    def flow_row(self, vehicle_t_s: float, sample, frame_vehicle_t_s: float | None = None, motion=None) -> None:
-        """One optical-flow sample (flow.csv, written only when flying on the camera)."""
+    def flow_row(self, vehicle_t_s: float, sample, frame_vehicle_t_s: float | None = None, motion=None,
+                 frame_seq: int | None = None, capture_s: float | None = None, fused_s: float | None = None) -> None:
+        """One optical-flow sample (flow.csv, written only when flying on the camera): with its frame's sequence
+        number and capture time and the time it was fused, on the companion's clock."""
         if self._flow is None:
             self._flow_file = open(self.directory / "flow.csv", "w", newline="", buffering=64 * 1024)
             self._flow = csv.writer(self._flow_file)
@@ -113,7 +126,8 @@ class FlightLog:
                              _f(sample.std_m_s), _f(sample.quality_norm, 3), sample.inliers, sample.features,
                              _f(frame_vehicle_t_s, 4)]
                             + ([_f(motion.roll_rad, 5), _f(motion.pitch_rad, 5), *(_f(r, 5) for r in motion.rates_rad_s),
-                                _f(motion.height0_m), _f(motion.height1_m)] if motion is not None else [""] * 7))
+                                _f(motion.height0_m), _f(motion.height1_m)] if motion is not None else [""] * 7)
+                            + ["" if frame_seq is None else str(frame_seq), _f(capture_s, 4), _f(fused_s, 4)])
 
     def close(self) -> None:
         self._file.close()

@@ -92,6 +92,11 @@ class DroneDriver(abc.ABC):
     def refused_streams(self) -> list[str]:
         return []
 
+    def hover_thrust_norm(self) -> float | None:
+        """The thrust that held the vehicle in its own hover before the companion took over (e.g. what the
+        autopilot's hover-thrust estimator found), or None when the vehicle does not say."""
+        return None
+
     async def rest(self) -> None:
         """Landed and disarmed: leave the vehicle ready to be armed again (e.g. in the mode it boots in)."""
 

@@ -19,16 +19,19 @@ estimate gets wrong (noise, drift, bias, scale) is the scenario's ``odometry`` s
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import csv
 import logging
 import math
 import struct
+import time
 from pathlib import Path
 
 import numpy as np
 
 from companion.clock import RealClock
 from companion.flow.frames import encode_frame
+from companion.lockstep import ARRIVAL_TIMEOUT_S, DONE, LockstepError, decode_done, encode_step
 from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, FlightMode, custom_from_set_mode_params,
                                          euler_to_quaternion, mavlink, mode_from_custom, mode_to_custom, statustexts)
 from drivers.mavlink.link import MavlinkLink, parse_connection
@@ -76,7 +79,8 @@ def euler_rates_to_body(before: VehicleState, after: VehicleState, dt_s: float) 
 
 class Sitl:
     def __init__(self, profile: Profile, scenario: Scenario, connections: list[str], speedup: float = 1.0,
-                 truth_path: Path | None = None, system_id: int = 1, camera_connection: str | None = None):
+                 truth_path: Path | None = None, system_id: int = 1, camera_connection: str | None = None,
+                 lockstep_connection: str | None = None):
         self.profile, self.scenario, self.sim = profile, scenario, profile.sim
         self.personality = personality(self.sim.autopilot)
         self.params = VehicleParams.from_sim(profile.sim, scenario.payload_kg)
@@ -121,6 +125,9 @@ class Sitl:
         self._event_sequence = 0
         self._boot_texts_sent = 0
         self.camera_connection = camera_connection
+        self.lockstep_connection = lockstep_connection
+        self.handled = [0] * len(connections)   # messages handled per link (lockstep waits on the first)
+        self.frames_written = 0
         self.camera: GroundCamera | None = None
         self._camera_clients: list[asyncio.StreamWriter] = []
         self._camera_server = None
@@ -150,29 +157,14 @@ class Sitl:
         self._skip_past_boot_texts()
         if ready is not None:
             ready.set()
-        tick_s = 1.0 / TICK_HZ
-        substeps = max(1, round(self.scenario.physics_rate_hz / TICK_HZ))
-        wall0 = self.clock.now_s()
-        behind_warned = False
         try:
             async with asyncio.TaskGroup() as tg:
                 for link in self.links:
                     tg.create_task(self._receive(link))
-                while duration_s is None or self.t_s < duration_s:
-                    await self.clock.sleep_until(wall0 + self.t_s + tick_s)
-                    lag = self.clock.now_s() - wall0 - self.t_s
-                    if lag > 0.5 and not behind_warned:
-                        log.warning("SITL running slower than speedup %g (%.2f s behind)", self.clock.speedup, lag)
-                        behind_warned = True
-                    self._tick(tick_s, substeps)
-                    if writer:
-                        self._write_truth(writer)
-                    self._publish()
-                    if self.camera is not None and self.t_s + 1e-9 >= self._next_frame_s:
-                        self._next_frame_s += 1.0 / self.profile.camera.rate_hz
-                        self._send_frame()
-                    elapsed = self.clock.now_s() - wall0
-                    self.achieved_speedup = self.clock.speedup * self.t_s / elapsed if elapsed > 0 else 0.0
+                if self.lockstep_connection:
+                    await self._run_lockstep(duration_s, writer)
+                else:
+                    await self._run_paced(duration_s, writer)
                 raise _Done
         except* _Done:
             pass
@@ -186,13 +178,91 @@ class Sitl:
             for client in self._camera_clients:
                 client.close()
 
+    def _step(self, writer) -> None:
+        """One tick: physics, truth row, telemetry (one datagram per link), camera frame."""
+        self._tick(1.0 / TICK_HZ, max(1, round(self.scenario.physics_rate_hz / TICK_HZ)))
+        if writer:
+            self._write_truth(writer)
+        with contextlib.ExitStack() as batches:
+            for link in self.links:
+                batches.enter_context(link.batch())
+            self._say_what_happened()
+            self._publish()
+        if self.camera is not None and self.t_s + 1e-9 >= self._next_frame_s:
+            self._next_frame_s += 1.0 / self.profile.camera.rate_hz
+            self._send_frame()
+
+    async def _run_paced(self, duration_s: float | None, writer) -> None:
+        """Real-time pacing at ``speedup``: for tools that do not speak the lockstep protocol."""
+        tick_s = 1.0 / TICK_HZ
+        wall0 = self.clock.now_s()
+        behind_warned = False
+        while duration_s is None or self.t_s < duration_s:
+            await self.clock.sleep_until(wall0 + self.t_s + tick_s)   # yields to I/O even when late
+            lag = self.clock.now_s() - wall0 - self.t_s
+            if lag > 0.5 and not behind_warned:
+                log.warning("SITL running slower than speedup %g (%.2f s behind)", self.clock.speedup, lag)
+                behind_warned = True
+            self._step(writer)
+            elapsed = self.clock.now_s() - wall0
+            self.achieved_speedup = self.clock.speedup * self.t_s / elapsed if elapsed > 0 else 0.0
+
+    async def _companion_done(self, reader) -> bool:
+        """The companion's DONE, and every MAVLink message it says it sent by then, handled; False when it left."""
+        try:
+            _, companion_sent = decode_done(await reader.readexactly(DONE.size))
+        except asyncio.IncompleteReadError:
+            log.info("lockstep: the companion closed the channel at t=%.2f s", self.t_s)
+            return False
+        deadline = time.monotonic() + ARRIVAL_TIMEOUT_S
+        while self.handled[0] < companion_sent:
+            if time.monotonic() > deadline:
+                raise LockstepError(f"t={self.t_s:.2f} s: {companion_sent - self.handled[0]} messages of the "
+                                    "companion announced but never received")
+            await asyncio.sleep(0)
+        return True
+
+    async def _run_lockstep(self, duration_s: float | None, writer) -> None:
+        """Lockstep (companion/lockstep.py): each STEP waits for the companion's DONE of the previous one, and for
+        every MAVLink message it says it sent; as fast as the two can go."""
+        endpoint = parse_connection(self.lockstep_connection)
+        if endpoint.kind != "tcpin":
+            raise ValueError(f"--lockstep {self.lockstep_connection!r}: the SITL serves the lockstep channel "
+                             "(tcpin:HOST:PORT)")
+        connected: asyncio.Queue = asyncio.Queue()
+        server = await asyncio.start_server(lambda r, w: connected.put_nowait((r, w)), endpoint.host, endpoint.port)
+        log.info("lockstep: waiting for the companion on %s", self.lockstep_connection)
+        reader, lockstep_writer = await connected.get()
+        if self.camera is not None:
+            while not self._camera_clients:   # its frames count from the first tick
+                await asyncio.sleep(0.01)
+        link = self.links[0]
+        wall0 = time.monotonic()
+        waiting = None   # the step the companion is working on
+        try:
+            while duration_s is None or self.t_s < duration_s:
+                # Pipelined: this tick is integrated while the companion works on the previous step; what it
+                # sent for that step is handled at the end of this tick, so it acts on the next one (a fixed
+                # 10 ms transport delay, as over a real link).
+                self._step(writer)
+                if waiting is not None and not await self._companion_done(reader):
+                    return
+                lockstep_writer.write(encode_step(self.t_s, link.sent, self.frames_written))
+                waiting = self.t_s
+                self.achieved_speedup = self.t_s / max(time.monotonic() - wall0, 1e-9)
+        finally:
+            lockstep_writer.close()
+            server.close()
+
     async def _receive(self, link: MavlinkLink) -> None:
+        index = self.links.index(link)
         while True:
             msg = await link.recv()
             try:
                 self.handle(msg, link)
             except Exception:  # a bad message must never stop the vehicle
                 log.exception("error handling %s", msg.get_type())
+            self.handled[index] += 1
 
     # ---- the down-facing camera -----------------------------------------------------------------
     async def _open_camera(self) -> None:
@@ -229,10 +299,11 @@ class Sitl:
         for writer in list(self._camera_clients):
             if writer.is_closing():
                 continue
-            if writer.transport.get_write_buffer_size() > 4 * len(packet):  # a slow reader: drop, never queue
-                self.frames_dropped += 1
+            if not self.lockstep_connection and writer.transport.get_write_buffer_size() > 4 * len(packet):
+                self.frames_dropped += 1   # a slow reader: drop, never queue (in lockstep the reader keeps up)
                 continue
             writer.write(packet)
+            self.frames_written += 1
         self.frames_sent += 1
 
     # ---- physics and sensors --------------------------------------------------------------------
@@ -254,7 +325,6 @@ class Sitl:
             self.energy_used_wh += self.sim.hover_power_w * ratio ** 1.5 * tick_s / 3600.0
         self.t_s += tick_s
         self._update_estimate(tick_s)
-        self._say_what_happened()
 
     # ---- what the autopilot says ----------------------------------------------------------------------
     def _skip_past_boot_texts(self) -> None:
@@ -397,6 +467,8 @@ class Sitl:
             self.broadcast(M.MAVLink_attitude_message(boot_ms, roll, pitch, yaw, *gyro))
         if attitude_valid and self._due(M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
             self.broadcast(M.MAVLink_attitude_quaternion_message(boot_ms, *euler_to_quaternion(roll, pitch, yaw), *gyro))
+        if attitude_valid and self._due(M.MAVLINK_MSG_ID_ATTITUDE_TARGET):
+            self.broadcast(self._attitude_target(boot_ms))
         rot = rotation_body_to_ned(t.roll_rad, t.pitch_rad, t.yaw_rad)
         if self._due(M.MAVLINK_MSG_ID_HIGHRES_IMU):
             self.broadcast(self._highres_imu(rot, gyro))
@@ -426,6 +498,21 @@ class Sitl:
         if self._due(M.MAVLINK_MSG_ID_ESTIMATOR_STATUS):
             self.broadcast(M.MAVLink_estimator_status_message(int(boot * 1e6), self._estimator_flags(),
                                                               0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0))
+
+    def _attitude_target(self, boot_ms: int):
+        """PX4's ATTITUDE_TARGET (tests/data/px4-sih-sitl/README.md, "Attitude tracking"): in OFFBOARD the commanded
+        q and thrust echoed exactly; in its own modes its controller's attitude and thrust (AUTO.LOITER: its
+        hover-thrust estimate, 0.492 for a physical 0.490) -- here the simulated vehicle's own."""
+        ap, t = self.autopilot, self.truth
+        sp = ap.setpoint
+        if ap.mode is FlightMode.OFFBOARD and sp is not None and sp.thrust_norm is not None:
+            roll, pitch, yaw, thrust = sp.roll_rad, sp.pitch_rad, sp.yaw_rad if sp.yaw_rad is not None else t.yaw_rad, \
+                sp.thrust_norm
+        else:
+            roll, pitch, yaw, thrust = t.roll_rad, t.pitch_rad, t.yaw_rad, t.thrust_norm
+        ignore_rates = 0b111
+        return M.MAVLink_attitude_target_message(boot_ms, ignore_rates, euler_to_quaternion(roll, pitch, yaw),
+                                                 0.0, 0.0, 0.0, float(thrust))
 
     def _highres_imu(self, rot: np.ndarray, gyro: np.ndarray):
         t, sc, ap, p = self.truth, self.scenario, self.autopilot, self.personality

@@ -1,4 +1,4 @@
-"""Extended Kalman filter, functional core (filterpy's ``predict``/``update`` do the covariance algebra).
+"""Extended Kalman filter, functional core.
 
 State (``companion.estimation.state``): world NED position and velocity, roll, pitch, yaw.
 
@@ -17,18 +17,20 @@ level vehicle (friction-only deceleration) instead of extrapolating a biased til
 Update: innovations are gated with the squared Mahalanobis distance nu^T S^-1 nu against the
 chi-square quantile of the profile's gate probability (the original computed nu^T S nu, and had
 the gate effectively off). Non-finite or out-of-range measurements are rejected before that.
+
+The covariance algebra is filterpy's (P = F P F^T + Q; the covariance update), written out here on
+the 9x9 state because filterpy's general routines cost 3x more per call, and the EKF runs a few
+hundred times per simulated second (tests/unit/test_ekf.py checks both against filterpy).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from statistics import NormalDist
 
 import numpy as np
-from filterpy.kalman import predict as kf_predict
-from filterpy.kalman import update as kf_update
-
 from companion.estimation.models.base import MeasurementModel, Rejection
 from companion.estimation.state import D, DIM, E, N, PITCH, ROLL, VD, VE, VN, YAW
 from companion.geometry import wrap_pi
@@ -112,8 +114,10 @@ def transition_jacobian(x: np.ndarray, model: ProcessModel, dt_s: float) -> np.n
     return F
 
 
+@functools.lru_cache(maxsize=256)
 def process_noise(model: ProcessModel, dt_s: float) -> np.ndarray:
-    """Discrete white-noise acceleration for position/velocity, random-walk noise for the angles."""
+    """Discrete white-noise acceleration for position/velocity, random-walk noise for the angles (a function of
+    the model and dt only: cached; do not modify the returned array)."""
     q = np.zeros((DIM, DIM))
     for pos, vel, sigma in ((N, VN, model.accel_noise_m_s2), (E, VE, model.accel_noise_m_s2),
                             (D, VD, model.vertical_accel_noise_m_s2)):
@@ -134,9 +138,10 @@ def predict(x: np.ndarray, P: np.ndarray, dt_s: float, model: ProcessModel,
     steps = max(1, math.ceil(dt_s / model.step_max_s - 1e-9))
     h = dt_s / steps
     x = np.array(x, dtype=float)
+    Q = process_noise(model, h)
     for _ in range(steps):
         F = transition_jacobian(x, model, h)
-        _, P = kf_predict(x, P, F, process_noise(model, h))
+        P = F @ P @ F.T + Q
         accel = horizontal_acceleration(x, model)
         x = x.copy()
         x[N:D + 1] += x[VN:VD + 1] * h
@@ -151,6 +156,18 @@ def predict(x: np.ndarray, P: np.ndarray, dt_s: float, model: ProcessModel,
     return x, 0.5 * (P + P.T)
 
 
+def _inverse(S: np.ndarray) -> np.ndarray:
+    """The inverse of a small symmetric innovation covariance (closed forms for 1 and 2 dimensions, the
+    measurements here; numpy's general inverse costs more than the rest of the update)."""
+    if S.shape == (1, 1):
+        return np.array([[1.0 / S[0, 0]]])
+    if S.shape == (2, 2):
+        a, b, c, d = S[0, 0], S[0, 1], S[1, 0], S[1, 1]
+        det = a * d - b * c
+        return np.array([[d, -b], [-c, a]]) / det
+    return np.linalg.inv(S)
+
+
 def update(x: np.ndarray, P: np.ndarray, model: MeasurementModel, z: np.ndarray, R: np.ndarray,
            gate_chi2: float | None) -> UpdateResult:
     """Fuse one measurement, or reject it (state unchanged) with the reason."""
@@ -160,13 +177,16 @@ def update(x: np.ndarray, P: np.ndarray, model: MeasurementModel, z: np.ndarray,
         return UpdateResult(x, P, rejection, math.nan)
     H = model.jacobian(x)
     nu = model.residual(z, model.h(x))
-    S = H @ P @ H.T + R
-    mahalanobis_sq = float(nu @ np.linalg.solve(S, nu))
+    PHt = P @ H.T
+    S_inv = _inverse(H @ PHt + R)
+    mahalanobis_sq = float(nu @ S_inv @ nu)
     if gate_chi2 is not None and mahalanobis_sq > gate_chi2:
         return UpdateResult(x, P, Rejection.GATED, mahalanobis_sq)
-    # filterpy's update forms the residual as z - H x; hand it H x + nu so that the (wrapped,
-    # nonlinear) EKF innovation is the one used. It applies the Joseph-form covariance update.
-    x_new, P_new = kf_update(x, P, H @ x + nu, R, H)
-    x_new = np.asarray(x_new, dtype=float)
+    # The (wrapped, nonlinear) EKF innovation nu. With the optimal gain the Joseph form filterpy uses,
+    # (I - KH) P (I - KH)^T + K R K^T, equals P - K H P (tests/unit/test_ekf.py checks it against filterpy);
+    # this costs half as much, and the result is symmetrised.
+    K = PHt @ S_inv
+    x_new = x + K @ nu
     x_new[YAW] = wrap_pi(float(x_new[YAW]))
+    P_new = P - K @ PHt.T
     return UpdateResult(x_new, 0.5 * (P_new + P_new.T), None, mahalanobis_sq)

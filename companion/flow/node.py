@@ -16,6 +16,7 @@ import math
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
+import cv2
 import numpy as np
 
 from companion.flow.velocity import FlowEstimator, FrameMotion
@@ -24,8 +25,8 @@ from companion.messages import AttitudeSample, FlowSample
 log = logging.getLogger("companion.flow")
 
 HISTORY_S = 2.0
-ATTITUDE_WAIT_POLL_S = 0.002
-ATTITUDE_WAIT_POLLS = 25          # wall time: at most 50 ms
+ATTITUDE_WAIT_S = 0.05            # at most this long for the attitude to cover a frame's capture time
+TIME_QUANTUM_S = 1e-3             # autopilots stamp attitude in whole milliseconds (time_boot_ms)
 QUALITY_TAU_S = 0.2
 
 
@@ -37,6 +38,7 @@ class AttitudeHistory:
     def __init__(self):
         self._t: deque[float] = deque()
         self._samples: deque[AttitudeSample] = deque()
+        self.updated = asyncio.Event()   # set by each new sample (the flow node waits on it)
 
     def add(self, sample: AttitudeSample) -> None:
         t = sample.vehicle_time_s if sample.vehicle_time_s is not None else sample.stamp_s
@@ -44,6 +46,7 @@ class AttitudeHistory:
             return  # duplicate or reordered
         self._t.append(t)
         self._samples.append(sample)
+        self.updated.set()
         while self._t and t - self._t[0] > HISTORY_S:
             self._t.popleft()
             self._samples.popleft()
@@ -92,10 +95,18 @@ class AttitudeHistory:
 
 
 class FlowNode:
-    def __init__(self, profile, source, history: AttitudeHistory, height_m, on_sample):
-        """``height_m()`` gives the current height above the ground; ``on_sample(FlowSample)`` consumes results."""
+    def __init__(self, profile, source, history: AttitudeHistory, height_m, on_sample, clock, drop_when_busy=True):
+        """``height_m()`` gives the current height above the ground; ``on_sample(FlowSample, frame)`` consumes
+        results. ``drop_when_busy``: keep only the newest waiting frame (real time); in lockstep every frame
+        is processed (the lockstep waits for the worker)."""
+        cv2.setNumThreads(1)   # OpenCV's own threads cost 28 % more CPU per frame and compete with the loop
         self.estimator = FlowEstimator(profile.camera, profile.flow)
         self.source, self.history, self.height_m, self.on_sample = source, history, height_m, on_sample
+        self.clock, self.drop_when_busy = clock, drop_when_busy
+        self.processing = False        # a frame taken from the mailbox and not finished
+        self.awaiting_attitude = False  # ... but waiting for the attitude that covers it (an input, not work)
+        self.idle = asyncio.Event()     # set while nothing can progress without new input
+        self.idle.set()
         self.frames_in = self.frames_dropped = self.frames_processed = 0
         self.last_sample: FlowSample | None = None
         self.last_motion: FrameMotion | None = None
@@ -116,56 +127,89 @@ class FlowNode:
         finally:
             self._worker.shutdown(wait=False, cancel_futures=True)
 
+    @property
+    def busy(self) -> bool:
+        """Work in hand that needs no new input: a frame computing or ready to compute. A frame waiting for
+        its attitude is not: in lockstep that attitude comes with a later step (a deadlock otherwise)."""
+        return not self.awaiting_attitude and (self.processing or not self._mailbox.empty())
+
+    async def wait_idle(self) -> None:
+        await self.idle.wait()
+
     async def _read(self) -> None:
         async for frame in self.source.frames():
             self.frames_in += 1
-            if self._mailbox.full():
+            if self._mailbox.full() and self.drop_when_busy:
                 self._mailbox.get_nowait()
                 self.frames_dropped += 1
-            self._mailbox.put_nowait(frame)
+            await self._mailbox.put(frame)   # waits only when not dropping (lockstep)
+            self.idle.clear()
+
+    async def _attitude_covers(self, vehicle_time_s: float) -> None:
+        """Frames and attitude arrive on different links: wait (at most ATTITUDE_WAIT_S of the clock) until the
+        attitude reaches the frame's capture time, to the autopilot's millisecond, so derotation never
+        extrapolates."""
+        deadline = self.clock.now_s() + ATTITUDE_WAIT_S
+        while (latest := self.history.latest_time_s) is None or latest < vehicle_time_s - TIME_QUANTUM_S:
+            left = deadline - self.clock.now_s()
+            if left <= 0:
+                return
+            self.history.updated.clear()
+            self.awaiting_attitude = True
+            self.idle.set()
+            try:
+                await self.clock.wait_for(self.history.updated.wait(), left)
+            except TimeoutError:
+                return
+            finally:
+                self.awaiting_attitude = False
+                self.idle.clear()
 
     async def _process(self) -> None:
-        loop = asyncio.get_running_loop()
         while True:
+            if self._mailbox.empty():
+                self.idle.set()
             frame = await self._mailbox.get()
-            # Frames and attitude arrive on different links: wait (briefly) until the attitude covers the
-            # frame's capture time, so derotation never extrapolates.
-            offset = self.history.vehicle_offset_s()
-            if frame.companion_clock:  # a camera read by the companion: its stamp is the companion's clock
-                if offset is None:
-                    continue
-                frame = dataclasses.replace(frame, vehicle_time_s=frame.vehicle_time_s - offset, companion_clock=False)
-            for _ in range(ATTITUDE_WAIT_POLLS):
-                latest = self.history.latest_time_s
-                if latest is not None and latest >= frame.vehicle_time_s - 1e-6:
-                    break
-                await asyncio.sleep(ATTITUDE_WAIT_POLL_S)
-            offset = self.history.vehicle_offset_s()
-            attitude = self.history.attitude_at(frame.vehicle_time_s)
-            height = self.height_m()
-            if offset is None or attitude is None or height is None:
-                continue  # no attitude yet: the frame cannot be placed in time
-            t = frame.vehicle_time_s
-            if self._previous is None:
-                motion = FrameMotion(attitude[0], attitude[1], (0.0, 0.0, 0.0), height, height)
-            else:
-                t0, roll0, pitch0, h0 = self._previous
-                motion = FrameMotion(roll0, pitch0, self.history.mean_rates(t0, t), h0, height)
-            self._previous = (t, attitude[0], attitude[1], height)
-            self.last_motion, self.last_frame_time_s = motion, t
-            # Intervals on the vehicle's clock (capture times); only the result moves to the companion's clock
-            # (its offset jitters with the link's latency, which must not enter the frame interval).
-            sample = await loop.run_in_executor(self._worker, self.estimator.process, frame.image, t, motion)
-            self.frames_processed += 1
-            if sample is not None:
-                sample = dataclasses.replace(sample, stamp_s=sample.stamp_s + offset)
-                if self._quality_t is None:
-                    self.quality_norm = sample.quality_norm
-                else:  # first-order smoothing with time constant QUALITY_TAU_S
-                    a = 1.0 - math.exp(-max(sample.stamp_s - self._quality_t, 0.0) / QUALITY_TAU_S)
-                    self.quality_norm += a * (sample.quality_norm - self.quality_norm)
-                self._quality_t = sample.stamp_s
-                if sample.quality_norm >= self.low_quality_norm:
-                    self.last_good_s = sample.stamp_s
-                self.last_sample = sample
-                self.on_sample(sample)
+            self.processing = True
+            try:
+                await self._process_frame(frame)
+            finally:
+                self.processing = False
+
+    async def _process_frame(self, frame) -> None:
+        loop = asyncio.get_running_loop()
+        offset = self.history.vehicle_offset_s()
+        if frame.companion_clock:  # a camera read by the companion: its stamp is the companion's clock
+            if offset is None:
+                return
+            frame = dataclasses.replace(frame, vehicle_time_s=frame.vehicle_time_s - offset, companion_clock=False)
+        await self._attitude_covers(frame.vehicle_time_s)
+        offset = self.history.vehicle_offset_s()
+        attitude = self.history.attitude_at(frame.vehicle_time_s)
+        height = self.height_m()
+        if offset is None or attitude is None or height is None:
+            return  # no attitude yet: the frame cannot be placed in time
+        t = frame.vehicle_time_s
+        if self._previous is None:
+            motion = FrameMotion(attitude[0], attitude[1], (0.0, 0.0, 0.0), height, height)
+        else:
+            t0, roll0, pitch0, h0 = self._previous
+            motion = FrameMotion(roll0, pitch0, self.history.mean_rates(t0, t), h0, height)
+        self._previous = (t, attitude[0], attitude[1], height)
+        self.last_motion, self.last_frame_time_s = motion, t
+        # Intervals on the vehicle's clock (capture times); only the result moves to the companion's clock
+        # (its offset jitters with the link's latency, which must not enter the frame interval).
+        sample = await loop.run_in_executor(self._worker, self.estimator.process, frame.image, t, motion)
+        self.frames_processed += 1
+        if sample is not None:
+            sample = dataclasses.replace(sample, stamp_s=sample.stamp_s + offset)
+            if self._quality_t is None:
+                self.quality_norm = sample.quality_norm
+            else:  # first-order smoothing with time constant QUALITY_TAU_S
+                a = 1.0 - math.exp(-max(sample.stamp_s - self._quality_t, 0.0) / QUALITY_TAU_S)
+                self.quality_norm += a * (sample.quality_norm - self.quality_norm)
+            self._quality_t = sample.stamp_s
+            if sample.quality_norm >= self.low_quality_norm:
+                self.last_good_s = sample.stamp_s
+            self.last_sample = sample
+            self.on_sample(sample, frame)

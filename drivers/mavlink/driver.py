@@ -39,6 +39,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -59,16 +60,16 @@ from drivers.mavlink.telemetry import CANDIDATES, Telemetry
 log = logging.getLogger("companion.driver.mavlink")
 
 M = mavlink
-STREAMS_HZ = {M.MAVLINK_MSG_ID_ATTITUDE: 100, M.MAVLINK_MSG_ID_ODOMETRY: 30, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30,
+STREAMS_HZ = {M.MAVLINK_MSG_ID_ATTITUDE: 50, M.MAVLINK_MSG_ID_ODOMETRY: 30, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30,
               M.MAVLINK_MSG_ID_DISTANCE_SENSOR: 20, M.MAVLINK_MSG_ID_HIGHRES_IMU: 20,
               M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2, M.MAVLINK_MSG_ID_SYS_STATUS: 2}
 UNUSED_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,)   # PX4 streams it at 50 Hz unasked; ATTITUDE says the same
-WALL_TIMEOUT_FLOOR_S = 0.3
 RETRY_PERIOD_S = 1.0          # a refused arm or mode change is asked again this often (as the recordings did)
 SOURCES_SETTLE_S = 2.0        # after the stream requests, wait this long for the streams to arrive
 TAKEOFF_TIMEOUT_S = 60.0
 MODE_CONFIRM_S = 1.5          # a mode change counts once a heartbeat shows it (1 Hz heartbeats)
 REPEAT_QUIET_S = 10.0         # the same STATUSTEXT again within this is logged at DEBUG only
+HOVER_THRUST_WINDOW_S = 1.0   # the autopilot's own thrust (ATTITUDE_TARGET) is averaged over its last second
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,7 @@ RULES = {
     M.MAV_AUTOPILOT_PX4: AutopilotRules(
         "PX4", climb_rate_thrust=False, arm_mode=FlightMode.HOLD, arm_modes=(FlightMode.HOLD, FlightMode.TAKEOFF),
         offboard_first=False, rest_mode=FlightMode.HOLD, takeoff_altitude_param="MIS_TAKEOFF_ALT",
-        takeoff_ends_in_hold=True, streams_hz={M.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 5},
+        takeoff_ends_in_hold=True, streams_hz={M.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 5, M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10},
         params={"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0, "MPC_THR_HOVER": 0.5, "NAV_MC_ALT_RAD": 0.8}),
 }
 GUID_OPTIONS_THRUST = 8       # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is raw thrust
@@ -119,6 +120,7 @@ class MavlinkDriver(DroneDriver):
         self.armed = False
         self.landed = True
         self.landed_state = M.MAV_LANDED_STATE_UNDEFINED
+        self._own_thrust: deque[tuple[float, float]] = deque()   # (time, thrust x tilt cos) in the autopilot's modes
         self.battery_pct: float | None = None
         self.battery_v: float | None = None
         self.params: dict[str, float] = {}
@@ -252,11 +254,6 @@ class MavlinkDriver(DroneDriver):
     def refused_streams(self) -> list[str]:
         return [request.describe() for request in self.streams.values() if request.refused]
 
-    def _wall(self, clock_s: float) -> float:
-        """Clock seconds -> wall seconds (for asyncio timeouts when the clock runs sped up), never below
-        WALL_TIMEOUT_FLOOR_S: an answer's network and processing time does not shrink with the speedup."""
-        return max(clock_s / getattr(self.clock, "speedup", 1.0), min(clock_s, WALL_TIMEOUT_FLOOR_S))
-
     async def run(self) -> None:
         async with asyncio.TaskGroup() as tg:
             tg.create_task(self._read())
@@ -304,8 +301,7 @@ class MavlinkDriver(DroneDriver):
             self.link.send(M.MAVLink_command_long_message(self.target_system, AUTOPILOT_COMPONENT_ID, command,
                                                           attempt, *p))
             try:
-                async with asyncio.timeout(self._wall(timeout_s)):
-                    result = await future
+                result = await self.clock.wait_for(future, timeout_s)
                 break
             except TimeoutError:
                 continue
@@ -328,8 +324,7 @@ class MavlinkDriver(DroneDriver):
             self.link.send(M.MAVLink_param_request_read_message(self.target_system, AUTOPILOT_COMPONENT_ID,
                                                                 name.encode(), -1))
             try:
-                async with asyncio.timeout(self._wall(timeout_s)):
-                    return await asyncio.shield(future)
+                return await self.clock.wait_for(asyncio.shield(future), timeout_s)
             except TimeoutError:
                 continue
         self._param_waiters.pop(name, None)
@@ -343,8 +338,7 @@ class MavlinkDriver(DroneDriver):
             self.link.send(M.MAVLink_param_set_message(self.target_system, AUTOPILOT_COMPONENT_ID, name.encode(),
                                                        float(value), M.MAV_PARAM_TYPE_REAL32))
             try:
-                async with asyncio.timeout(self._wall(timeout_s)):
-                    echoed = await future
+                echoed = await self.clock.wait_for(future, timeout_s)
             except TimeoutError:
                 continue
             if math.isclose(echoed, value, rel_tol=1e-6, abs_tol=1e-6):
@@ -578,6 +572,8 @@ class MavlinkDriver(DroneDriver):
             future = self._param_waiters.pop(name.rstrip("\x00"), None)
             if future is not None and not future.done():
                 future.set_result(float(msg.param_value))
+        elif kind == "ATTITUDE_TARGET":
+            self._note_own_thrust(msg, now)
         elif kind == "SYS_STATUS":
             self.battery_v = msg.voltage_battery / 1000.0 if msg.voltage_battery != 65535 else None
             self.battery_pct = float(msg.battery_remaining) if msg.battery_remaining >= 0 else None
@@ -588,6 +584,25 @@ class MavlinkDriver(DroneDriver):
                 self.landed_state = msg.landed_state
                 self.landed = msg.landed_state == M.MAV_LANDED_STATE_ON_GROUND
                 self._follow_vehicle()
+
+    def _note_own_thrust(self, msg, now: float) -> None:
+        """PX4's ATTITUDE_TARGET: while it flies the vehicle itself (take-off, hold), its thrust is what holds the
+        vehicle up (in AUTO.LOITER the recorded 0.492 was its hover-thrust estimate, physically 0.490)."""
+        own = self.vehicle_mode in (FlightMode.TAKEOFF, FlightMode.HOLD, FlightMode.POSITION)
+        if not (own and self.armed and not self.landed and math.isfinite(msg.thrust) and 0.0 < msg.thrust < 1.0):
+            return
+        w, x, y, z = msg.q
+        tilt_cos = 1.0 - 2.0 * (x * x + y * y)   # the body z axis against the vertical
+        if tilt_cos < 0.5:
+            return
+        self._own_thrust.append((now, msg.thrust * tilt_cos))
+        while self._own_thrust and self._own_thrust[0][0] < now - HOVER_THRUST_WINDOW_S:
+            self._own_thrust.popleft()
+
+    def hover_thrust_norm(self) -> float | None:
+        if not self._own_thrust or self.clock.now_s() - self._own_thrust[-1][0] > HOVER_THRUST_WINDOW_S:
+            return None
+        return sum(t for _, t in self._own_thrust) / len(self._own_thrust)
 
     def _follow_vehicle(self, mode_changed: bool = False) -> None:
         """Track what the autopilot does on its own (failsafe hold or land, touchdown)."""

@@ -16,6 +16,7 @@ format MAVProxy, QGroundControl and ``pymavlink.mavutil`` read.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import os
 import struct
@@ -99,6 +100,10 @@ class MavlinkLink:
         self.bad_packets = 0
         self.dropped_messages = 0
         self.sent = 0
+        self.unsent = 0
+        self.received = 0
+        self.held = None   # companion.lockstep.Held: in lockstep, messages wait there until released
+        self._batch: list[bytes] | None = None
         self._parsers: dict[object, mavlink.MAVLink] = {}
         self._peers: dict[object, object] = {}  # key -> writer (transport / stream writer / fd)
         self._transport = None
@@ -185,12 +190,26 @@ class MavlinkLink:
             if msg.get_type() == "BAD_DATA":
                 self.bad_packets += 1
                 continue
+            self.received += 1
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf())
-            if self.messages.full():
-                self.messages.get_nowait()
-                self.dropped_messages += 1
-            self.messages.put_nowait(msg)
+            if self.held is not None:
+                self.held.put(msg)
+            else:
+                self._enqueue(msg)
+
+    def _enqueue(self, msg) -> None:
+        if self.messages.full():
+            self.messages.get_nowait()
+            self.dropped_messages += 1
+        self.messages.put_nowait(msg)
+
+    def hold(self):
+        """Lockstep: hold received messages until ``held.release(n)``; returns the Held."""
+        from companion.lockstep import Held
+
+        self.held = Held(self._enqueue)
+        return self.held
 
     async def recv(self):
         return await self.messages.get()
@@ -211,11 +230,32 @@ class MavlinkLink:
         if not self._closed:
             self._write(build(self.mav.seq))
 
+    @contextlib.contextmanager
+    def batch(self):
+        """Frames sent inside go out together, one datagram (or write) per peer when the block ends: a tick's
+        telemetry costs one system call, as PX4 packs its MAVLink stream into datagrams."""
+        self._batch = []
+        try:
+            yield
+        finally:
+            frames, self._batch = self._batch, None
+            if frames:
+                self._send_bytes(b"".join(frames))
+
     def _write(self, buf: bytes) -> None:
         self.mav.seq = (self.mav.seq + 1) % 256
-        self.sent += 1
         if self.tlog is not None:
             self.tlog.write(buf)
+        if not self._peers:
+            self.unsent += 1   # udpin before anyone has spoken to us: nobody to send to
+            return
+        self.sent += 1         # frames written to the peers (the lockstep counts them)
+        if self._batch is not None:
+            self._batch.append(buf)
+            return
+        self._send_bytes(buf)
+
+    def _send_bytes(self, buf: bytes) -> None:
         for key, writer in list(self._peers.items()):
             try:
                 if self.endpoint.kind in ("udpin", "udpout"):

@@ -30,7 +30,7 @@ PX4 = Personality(
     takeoff_altitude_param="MIS_TAKEOFF_ALT",   # NAV_TAKEOFF with NaN: "Using minimum takeoff altitude: 3.0 m"
     unasked_hz={M.MAVLINK_MSG_ID_ATTITUDE: 100, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50,
                 M.MAVLINK_MSG_ID_HIGHRES_IMU: 50, M.MAVLINK_MSG_ID_ODOMETRY: 30, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30,
-                M.MAVLINK_MSG_ID_DISTANCE_SENSOR: 10, M.MAVLINK_MSG_ID_SYS_STATUS: 5,
+                M.MAVLINK_MSG_ID_DISTANCE_SENSOR: 10, M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10, M.MAVLINK_MSG_ID_SYS_STATUS: 5,
                 M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5, M.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 1,
                 M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5, CURRENT_EVENT_SEQUENCE_ID: 0.2},   # the onboard-mode
     #                                                               streams this SITL can produce

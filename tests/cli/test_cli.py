@@ -128,15 +128,19 @@ def test_report_covers_each_mission_run_of_a_flight(tmp_path):
     # check the report's layout: one summary and plot set per run, in LOGDIR/run-N.
     import json
     log = tmp_path / "log"
-    result = run("demo", "--mission", "corridor", "--speedup", "4", "--log-dir", str(log))
+    result = run("demo", "--mission", "corridor", "--log-dir", str(log))
     assert result.returncode == 0, result.stdout + result.stderr
-    rows = (log / "flight.csv").read_text().splitlines()
+    import csv
+    with open(log / "flight.csv", newline="") as f:
+        header, *rows = list(csv.reader(f))
     runs = [json.loads(line) for line in (log / "runs.jsonl").read_text().splitlines()]
-    assert len(runs) == 1 and rows[0].endswith(",run")
-    traj = [i for i, r in enumerate(rows) if ",trajectory," in r]
-    half = traj[len(traj) // 2]
-    rows = rows[:half] + [r[: r.rindex(",")] + ",1" for r in rows[half:]]
-    (log / "flight.csv").write_text("\n".join(rows) + "\n")
+    run_col, phase_col = header.index("run"), header.index("phase")
+    assert len(runs) == 1 and {r[run_col] for r in rows} <= {"", "0"}   # "" before the run starts
+    traj = [i for i, r in enumerate(rows) if r[phase_col] == "trajectory"]
+    for r in rows[traj[len(traj) // 2]:]:
+        r[run_col] = "1"
+    with open(log / "flight.csv", "w", newline="") as f:
+        csv.writer(f).writerows([header, *rows])
     (log / "runs.jsonl").write_text("\n".join(json.dumps(dict(runs[0], run=k)) for k in (0, 1)) + "\n")
     report = run("report", str(log), "--no-plots")
     assert report.returncode == 0, report.stderr

@@ -98,6 +98,7 @@ def test_px4_take_off_odometry_in_local_ned_and_amsl_barometer(free_port):
         assert on_ground and all(abs(s.altitude_m) < 0.35 for s in on_ground)           # heights, not AMSL
         with pytest.raises(DriverError, match="move refused in mode idle"):
             driver.move(level(0.5))
+        assert driver.hover_thrust_norm() is None   # on the ground PX4's thrust holds nothing up
         await driver.takeoff(2.0)
         # PX4 ends its take-off within NAV_MC_ALT_RAD (0.8 m) of MIS_TAKEOFF_ALT (recorded: 2.32 m for 3.0 m):
         # the driver asks for 2.8 m, the vehicle stops near 2.0 m
@@ -105,6 +106,11 @@ def test_px4_take_off_odometry_in_local_ned_and_amsl_barometer(free_port):
         assert driver.mode is DroneMode.HOVERING and -2.3 <= sitl.truth.position_ned_m[2] <= -1.8
         kinds = {type(s) for s in drain(driver)}
         assert {AttitudeSample, AltitudeSample, VelocityNedSample} <= kinds
+        # Holding by itself, PX4 says in ATTITUDE_TARGET what thrust holds the vehicle up (recorded in AUTO.LOITER:
+        # 0.492 for a physical 0.490); the thrust stage starts from it. Within 0.05: PX4's hold still brakes the
+        # take-off climb over the averaged second.
+        await clock.sleep_until(clock.now_s() + 1.5)
+        assert driver.hover_thrust_norm() == pytest.approx(sitl.profile.sim.hover_thrust_norm, abs=0.05)
         await land_and_wait(driver, clock)
 
     asyncio.run(with_vehicle("sitl-quad", free_port, body))

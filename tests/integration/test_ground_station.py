@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil, mavwp
 
-from companion.flight import free_udp_port
+from companion.flight import free_port
 from companion.logs import last_phase
 from companion.mission.formats import write_wpl
 from companion.mission.mission_file import load_mission
@@ -36,7 +36,7 @@ class Companion:
     def __init__(self, root: Path, *run_args: str, speedup: str = "1", ready: str = "waiting"):
         self.root, self.run_args, self.speedup, self.ready = root, run_args, speedup, ready
         self.state = root / "state"
-        self.port, self.gcs_port = free_udp_port(), free_udp_port()
+        self.port, self.gcs_port = free_port(), free_port()
         self.gcs = f"udpout:127.0.0.1:{self.gcs_port}"
         self.log_dir = root / "flight"
         self.log_dir.mkdir(exist_ok=True)

@@ -1,6 +1,8 @@
 """The SITL and the companion as separate processes over MAVLink on UDP loopback, as users run them.
 
-Flights run at --speedup 3 (the SITL and the companion both sped up); each takes 15-35 s of wall time.
+``companion demo`` flights run in lockstep (its default: deterministic, as fast as both processes go, a few
+seconds each); the flights of a separate ``companion sitl`` and ``companion run`` are paced on the wall clock
+at --speedup 3, as a user runs them beside other MAVLink tools, so real-time pacing stays tested too.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from companion.report import PAPER_TABLE1
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.slow
-SPEEDUP = "3"  # not 5: a loaded 2-core CI machine keeps 3x with margin (docs/results.md: 10x at best, idle)
+SPEEDUP = "3"  # paced flights: a loaded 2-core CI machine keeps 3x with margin (docs/results.md: 10x at best, idle)
 
 
 def cli(*args, **kw) -> subprocess.Popen:
@@ -59,7 +61,7 @@ def flight_phase(log_dir: Path) -> str:
 def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
     # The Table 1 setting (ardrone2 profile, moderate wind), one lap each to keep CI short.
     proc = cli("demo", "--mission", mission, "--profile", "ardrone2", "--scenario", "wind-moderate", "--laps", "1",
-               "--speedup", SPEEDUP, "--log-dir", str(tmp_path))
+               "--log-dir", str(tmp_path))
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
     assert "flight COMPLETED" in out and "vs ground truth" in out
@@ -87,7 +89,9 @@ def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
 
 def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):
     # 25 % payload: the profile's hover thrust (0.5) is wrong by 25 %; the thrust stage's integrator finds it.
-    proc = cli("demo", "--scenario", "payload", "--laps", "1", "--speedup", SPEEDUP, "--log-dir", str(tmp_path))
+    # paced on the wall clock (--no-lockstep), so demo's real-time path stays tested
+    proc = cli("demo", "--scenario", "payload", "--laps", "1", "--no-lockstep", "--speedup", SPEEDUP,
+               "--log-dir", str(tmp_path))
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -98,7 +102,7 @@ def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):
 def test_flight_on_camera_optical_flow_only(tmp_path):
     # The SITL renders the down-facing camera and streams it over TCP; the companion ignores the vehicle's
     # ODOMETRY and fuses its own optical flow. Issue 4's target: drift <= 3 % of the distance travelled.
-    proc = cli("demo", "--odometry", "flow", "--laps", "1", "--speedup", SPEEDUP, "--log-dir", str(tmp_path))
+    proc = cli("demo", "--odometry", "flow", "--laps", "1", "--log-dir", str(tmp_path))
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -110,9 +114,27 @@ def test_flight_on_camera_optical_flow_only(tmp_path):
     assert "frames in" in (tmp_path / "events.log").read_text()
 
 
+def test_lockstep_flights_with_the_same_seed_are_identical(tmp_path):
+    # The camera, the flow worker thread and OpenCV all take part: in lockstep none of their timing can change
+    # the flight, so two runs give the same ground-truth trajectory sample for sample (issue 11: below 1 mm).
+    truths = []
+    for k in (1, 2):
+        log = tmp_path / f"run{k}"
+        proc = cli("demo", "--odometry", "flow", "--mission", "corridor", "--log-dir", str(log))
+        out, _ = proc.communicate(timeout=300)
+        assert proc.returncode == 0, out
+        with open(log / "truth.csv", newline="") as f:
+            truths.append([(float(r["t_s"]), float(r["north_m"]), float(r["east_m"]), float(r["down_m"]))
+                           for r in csv.DictReader(f)])
+    first, second = truths
+    assert len(first) == len(second) > 1000
+    worst = max(max(abs(a - b) for a, b in zip(p, q)) for p, q in zip(first, second))
+    assert worst < 1e-3, f"runs differ by up to {worst:.4f} m"
+
+
 def test_textureless_patch_slows_recovers_and_stays_in_the_corridor(tmp_path):
     proc = cli("demo", "--mission", "corridor", "--scenario", "textureless-patch", "--odometry", "flow",
-               "--speedup", SPEEDUP, "--log-dir", str(tmp_path))
+               "--log-dir", str(tmp_path))
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out  # completed and landed
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -307,8 +329,7 @@ def test_mavsdk_action_arms_takes_off_and_lands_the_sitl(tmp_path, free_port):
 def test_the_companion_refuses_to_take_off_blind(tmp_path, scenario, says):
     # ArduCopter with nothing that gives the quantity: the companion names what it asked for and what the
     # autopilot answered, and never arms (an estimate with no altitude once climbed to 62.5 m)
-    proc = cli("demo", "--autopilot", "ardupilot", "--scenario", scenario, "--speedup", SPEEDUP,
-               "--log-dir", str(tmp_path))
+    proc = cli("demo", "--autopilot", "ardupilot", "--scenario", scenario, "--log-dir", str(tmp_path))
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 1, out
     for text in says:

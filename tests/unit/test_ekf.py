@@ -132,3 +132,28 @@ def test_persistent_gating_resets_instead_of_locking_out():
 
 def test_altitude_from_range_corrects_tilt():
     assert altitude_from_range(2.0, math.radians(10), 0.0) == pytest.approx(2.0 * math.cos(math.radians(10)))
+
+
+def test_predict_and_update_match_filterpy():
+    # The covariance algebra is written out for speed (ekf.py); filterpy's general routines are the reference.
+    from filterpy.kalman import predict as kf_predict
+    from filterpy.kalman import update as kf_update
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        x = random_state(rng)
+        A = rng.normal(size=(DIM, DIM))
+        P = A @ A.T * 0.1 + np.eye(DIM) * 0.01
+        dt = 0.01
+        x1, P1 = ekf.predict(x, P, dt, MODEL)
+        _, P_ref = kf_predict(x, P, ekf.transition_jacobian(x, MODEL, dt), ekf.process_noise(MODEL, dt))
+        assert P1 == pytest.approx(0.5 * (P_ref + P_ref.T), abs=1e-12)
+        for model, z in ((AttitudeModel(), np.array([0.05, -0.03])), (BodyVelocityModel(5.0), np.array([0.4, -0.2])),
+                         (AltitudeModel(-1.0, 10.0), np.array([1.2]))):
+            R = np.eye(len(z)) * 0.04
+            result = ekf.update(x1, P1, model, z, R, None)
+            H = model.jacobian(x1)
+            x_ref, P_ref = kf_update(x1, P1, H @ x1 + model.residual(z, model.h(x1)), R, H)
+            x_ref = np.asarray(x_ref, dtype=float)
+            x_ref[YAW] = math.remainder(x_ref[YAW], 2 * math.pi)   # the EKF keeps yaw wrapped
+            assert result.x == pytest.approx(x_ref, abs=1e-12)
+            assert result.P == pytest.approx(0.5 * (P_ref + P_ref.T), abs=1e-12)
