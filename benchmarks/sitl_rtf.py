@@ -1,13 +1,14 @@
-"""SITL real-time factor with the companion in the loop: how fast the two processes can fly together.
+"""SITL real-time factor, paced (``--no-lockstep``): how fast the two processes keep up on the wall clock.
 
     python benchmarks/sitl_rtf.py [--speedups 5 10 20 40] [--mission square]
 
-Each run is ``companion demo`` (SITL process + companion process over MAVLink/UDP) with the same
-``--speedup`` for both, one lap of the square with the sitl-quad profile in calm air. Reported per
+Each run is ``companion demo --no-lockstep`` (SITL process + companion process over MAVLink/UDP) with the
+same ``--speedup`` for both, one lap of the square with the sitl-quad profile in calm air. Reported per
 requested speedup: the achieved factor (simulated seconds / wall seconds, from the SITL), the wall
 time, whether the flight completed, and the tracking error against ground truth, which shows when
 the machine stops keeping up (late control cycles degrade the flight before the factor drops).
-Writes benchmarks/out/sitl_rtf.json.
+Writes benchmarks/out/sitl_rtf.json. Lockstep (the demo's default, as fast as both can go) is measured by
+benchmarks/lockstep.py.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def main() -> int:
     for speedup in args.speedups:
         log_dir = OUT_DIR / "sitl_rtf" / f"x{speedup:g}"
         fresh_dir(log_dir)
-        outcome, log_dir, wall_s = demo(args.profile, args.mission, "calm", speedup, log_dir, 1)
+        outcome, log_dir, wall_s = demo(args.profile, args.mission, "calm", speedup, log_dir, 1, lockstep=False)
         stats_path = log_dir / "sitl_stats.json"   # missing when the SITL had to be killed
         stats = json.loads(stats_path.read_text()) if stats_path.exists() else {"achieved_speedup": float("nan"),
                                                                                 "simulated_s": float("nan")}

@@ -118,7 +118,8 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
 
     async def main():
         clock = SimClock() if lockstep else RealClock(speedup)
-        driver = MavlinkDriver(connection, clock, tlog_path=flight_log.tlog_path, arm_timeout_s=arm_timeout_s)
+        driver = MavlinkDriver(connection, clock, tlog_path=flight_log.tlog_path, arm_timeout_s=arm_timeout_s,
+                               attitude_hz=100.0 if odometry == "flow" else 50.0)
         source = open_frame_source(camera, clock, profile.camera.rate_hz) if camera else None
         client = None
         if lockstep:
@@ -201,7 +202,14 @@ def start_sitl_process(profile_name: str, scenario: str, connection: str, speedu
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(stderr_path, "w"), env=env)
 
 
-def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0, exits_by_itself_s: float = 0.0) -> None:
+    """Stop the SITL: give it ``exits_by_itself_s`` to end on its own (in lockstep it does when the companion
+    leaves, and a SIGTERM during its last writes would lose sitl_stats.json), then SIGTERM, then kill."""
+    if exits_by_itself_s > 0.0:
+        try:
+            proc.wait(exits_by_itself_s)
+        except subprocess.TimeoutExpired:
+            pass
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -243,5 +251,5 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, lo
                                 then=then, local_int_scale=local_int_scale, gcs_timeout_s=gcs_timeout_s,
                                 arm_timeout_s=arm_timeout_s)
     finally:
-        stop_process(proc)
+        stop_process(proc, exits_by_itself_s=5.0 if lockstep else 0.0)
     return outcome, log_dir, time.monotonic() - wall0

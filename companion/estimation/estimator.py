@@ -1,14 +1,19 @@
 """The estimator stage: EKF state + measurement models built from a profile. Thin and clock-free.
 
-Time is passed in (``stamp_s``); each ``fuse_*`` call first predicts to the measurement's stamp.
+Time is passed in (``stamp_s``); each ``fuse_*`` call first predicts to the measurement's stamp. A
+measurement stamped in the past (an optical-flow velocity is the mean over the last frame interval and
+arrives after the frame's processing: 20-40 ms old) is compared with the filter's own prediction at that
+stamp, not now: its innovation is ``z - h(x(stamp))``, applied to the current state (the usual shift
+for delayed measurements), so latency neither biases the estimate nor trips the gate while accelerating.
 Rejections are counted per model and returned, so the node can log them and the failsafe logic can
 see a sensor that keeps being rejected.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,6 +27,10 @@ from companion.estimation.models.mm_direct import DirectModel, position_ne_model
 from companion.estimation.models.mm_yaw import YawModel
 from companion.estimation.state import D, DIM, E, N, PITCH, ROLL, VD, VE, VN, YAW
 from companion.messages import StateEstimate
+
+
+PAST_STATES = 128     # states kept for delayed measurements: > 0.5 s of predictions and updates at 100+ Hz
+MAX_DELAY_S = 0.5     # older measurements are fused as they are (no past state that old is kept)
 
 
 @dataclass
@@ -43,6 +52,7 @@ class Estimator:
     gate_reset_s: float = 0.5
     rejections: Counter = field(default_factory=Counter)
     _gated_since_s: dict = field(default_factory=dict)
+    _past: deque = field(default_factory=lambda: deque(maxlen=PAST_STATES))   # (stamp, x) after each change
 
     @classmethod
     def from_profile(cls, profile, stamp_s: float, position_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0) -> "Estimator":
@@ -66,10 +76,23 @@ class Estimator:
         if stamp_s > self.stamp_s:
             self.x, self.P = ekf.predict(self.x, self.P, stamp_s - self.stamp_s, self.process, yaw_rate_rad_s)
             self.stamp_s = stamp_s
+            self._past.append((stamp_s, self.x))
+
+    def _state_at(self, stamp_s: float) -> np.ndarray | None:
+        """The filter's latest state at or before ``stamp_s`` (None beyond what is kept)."""
+        past = self._past
+        if not past or stamp_s < past[0][0] or self.stamp_s - stamp_s > MAX_DELAY_S:
+            return None
+        i = bisect.bisect_right(past, stamp_s, key=lambda entry: entry[0])
+        return past[i - 1][1] if i > 0 else None
 
     def _fuse(self, model, z, stamp_s: float, std_scale: float = 1.0) -> Rejection | None:
         self.predict_to(stamp_s)
         z = np.atleast_1d(np.asarray(z, dtype=float))
+        if stamp_s < self.stamp_s:
+            then = self._state_at(stamp_s)
+            if then is not None:   # delayed: shift by what the filter predicts has changed since the stamp
+                z = z + model.residual(model.h(self.x), model.h(then))
         sigma = self.noise_std[model.name] * std_scale
         R = np.eye(len(z)) * sigma * sigma
         gate = ekf.chi2_threshold(self.gate_probability, len(z)) if self.gate_probability is not None else None
@@ -87,6 +110,7 @@ class Estimator:
         if result.rejection is not None:
             self.rejections[(model.name, result.rejection)] += 1
         self.x, self.P = result.x, result.P
+        self._past.append((self.stamp_s, self.x))
         return result.rejection
 
     def fuse_body_velocity(self, forward_m_s: float, right_m_s: float, stamp_s: float,

@@ -106,8 +106,11 @@ GUID_OPTIONS_THRUST = 8       # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust i
 class MavlinkDriver(DroneDriver):
     def __init__(self, connection: str, clock: Clock, *, system_id: int = 1, tlog_path: Path | None = None,
                  command_timeout_s: float = 0.5, link_timeout_s: float = 3.0, prestream_s: float = 1.0,
-                 arm_timeout_s: float = 90.0):
+                 arm_timeout_s: float = 90.0, attitude_hz: float = 50.0):
+        """``attitude_hz``: the ATTITUDE rate to ask for; 50 Hz serves the estimator, flying on the camera needs 100
+        (a frame waits for the attitude at its capture time: at most 10 ms, 20 at 50 Hz)."""
         super().__init__(clock, command_timeout_s)
+        self.attitude_hz = attitude_hz
         self.link = MavlinkLink(connection, system_id, COMPANION_COMPONENT_ID,
                                 TlogWriter(tlog_path) if tlog_path else None)
         self.link_timeout_s = link_timeout_s
@@ -178,7 +181,7 @@ class MavlinkDriver(DroneDriver):
         and the autopilot's own failsafes. ``uses_thrust_stage``: the profile has a control.thrust stage
         (needed where the thrust field is raw thrust). Raises DriverError when the two cannot fly together."""
         rules = self.rules
-        for message_id, rate in {**STREAMS_HZ, **rules.streams_hz}.items():
+        for message_id, rate in {**STREAMS_HZ, M.MAVLINK_MSG_ID_ATTITUDE: self.attitude_hz, **rules.streams_hz}.items():
             request = self.streams[message_id] = StreamRequest(message_id, rate)
             answer = await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, 1e6 / rate, required=False,
                                         reason_severity=M.MAV_SEVERITY_INFO)

@@ -11,7 +11,7 @@ from companion.estimation.models.mm_altitude import AltitudeModel, altitude_from
 from companion.estimation.models.mm_attitude import AttitudeModel
 from companion.estimation.models.mm_body_velocity import BodyVelocityModel
 from companion.estimation.models.mm_yaw import YawModel
-from companion.estimation.state import DIM, VE, VN, YAW
+from companion.estimation.state import DIM, PITCH, VE, VN, YAW
 from profiles import load_profile
 
 MODEL = ekf.ProcessModel(tilt_accel_gain=2.0, drag_linear_per_s=0.97, drag_quadratic_per_m=0.24, accel_noise_m_s2=0.5,
@@ -157,3 +157,36 @@ def test_predict_and_update_match_filterpy():
             x_ref[YAW] = math.remainder(x_ref[YAW], 2 * math.pi)   # the EKF keeps yaw wrapped
             assert result.x == pytest.approx(x_ref, abs=1e-12)
             assert result.P == pytest.approx(0.5 * (P_ref + P_ref.T), abs=1e-12)
+
+
+def _accelerating_flight(delay_s, stamp_at_capture):
+    """Accelerating north from rest (pitch -5 deg); body-velocity samples 33 ms apart, each ``delay_s`` old when
+    fused, stamped with its capture time (or with the fuse time). Returns (estimated, true) north velocity at the
+    end, and the gate rejections."""
+    profile = load_profile("sitl-quad")
+    est = Estimator.from_profile(profile, 0.0)
+    pitch, dt = math.radians(-5.0), 0.01
+    truth = np.zeros(DIM)
+    truth[PITCH] = pitch
+    history = [(0.0, 0.0)]
+    next_sample = 0.033
+    for k in range(1, 151):
+        t = k * dt
+        truth[VN:VE + 1] += ekf.horizontal_acceleration(truth, est.process) * dt   # the filter's own model
+        history.append((t, float(truth[VN])))
+        est.fuse_attitude(0.0, pitch, t)
+        est.fuse_yaw(0.0, t)
+        if t >= next_sample + delay_s - 1e-9:
+            captured = min(history, key=lambda h: abs(h[0] - next_sample))
+            est.fuse_body_velocity(captured[1], 0.0, next_sample if stamp_at_capture else t)
+            next_sample += 0.033
+    return float(est.x[VN]), float(truth[VN]), sum(v for (name, _), v in est.rejections.items() if name == "body_velocity")
+
+
+def test_a_delayed_velocity_is_compared_with_the_state_at_its_capture_time():
+    # 40 ms: a flow sample's age when fused (half a frame interval plus processing; flight.csv meas_* columns)
+    compensated, truth, gated = _accelerating_flight(0.04, stamp_at_capture=True)
+    naive, _, _ = _accelerating_flight(0.04, stamp_at_capture=False)
+    assert gated == 0
+    assert abs(compensated - truth) < abs(naive - truth) / 3   # the lag's bias (a x 40 ms) mostly gone
+    assert abs(naive - truth) > 0.02                           # ... and it was there to remove
