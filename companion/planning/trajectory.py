@@ -163,25 +163,38 @@ def segment_speed_limit_m_s(direction: np.ndarray | Sequence[float], v_xy_m_s: f
 
 def _merge_close_waypoints(points: list[np.ndarray], indices: list[int], periodic: bool,
                            r_conf_m: float) -> tuple[list[np.ndarray], list[int], list[int]]:
-    """Delete waypoints closer than R_conf to their predecessor; waypoint 0 is always kept."""
-    removed: list[int] = []
-    while len(points) >= 2:
-        n = len(points)
-        short = None
-        for s in range(1, n + 1 if periodic else n):
-            if float(np.linalg.norm(points[s % n] - points[s - 1])) < r_conf_m:
-                short = s % n
-                break
-        if short is None:
-            break
-        if short == 0:  # periodic closing segment: drop the last waypoint, keep the start
-            short = n - 1
-        elif not periodic and short == n - 1 and n > 2:  # keep a non-periodic route's destination
-            short = n - 2
-        removed.append(indices[short])
-        del points[short]
-        del indices[short]
-    return points, indices, removed
+    """Delete waypoints closer than R_conf to their predecessor; waypoint 0 is always kept.
+
+    One pass (linear in the number of waypoints): a waypoint too close to the last one kept is dropped; an
+    open route keeps its destination, dropping the kept waypoints before it instead; a periodic route drops
+    its last waypoints while they are too close to waypoint 0 (the closing segment)."""
+    if len(points) < 2:
+        return points, indices, []
+    kept_points, kept_indices, removed = [points[0]], [indices[0]], []
+
+    def too_close(a, b) -> bool:
+        return math.dist(a, b) < r_conf_m
+
+    last = len(points) - 1
+    for j in range(1, len(points)):
+        p = points[j]
+        if not periodic and j == last:
+            while len(kept_points) >= 2 and too_close(p, kept_points[-1]):
+                kept_points.pop()
+                removed.append(kept_indices.pop())
+            if too_close(p, kept_points[-1]):
+                removed.append(indices[j])      # only waypoint 0 is left and the destination is on it
+                continue
+        elif too_close(p, kept_points[-1]):
+            removed.append(indices[j])
+            continue
+        kept_points.append(p)
+        kept_indices.append(indices[j])
+    if periodic:
+        while len(kept_points) >= 2 and too_close(kept_points[0], kept_points[-1]):
+            kept_points.pop()
+            removed.append(kept_indices.pop())
+    return kept_points, kept_indices, removed
 
 
 def plan_trajectory(waypoints_ned_m: Sequence[Sequence[float]], periodic: bool, config: PlannerConfig) -> TrajectoryPlan:

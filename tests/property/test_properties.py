@@ -126,3 +126,32 @@ def test_state_machine_always_outputs_finite_references(points, periodic, positi
         memory, out = step(plan, memory, p, (0.5, 0.0, 0.0))
         assert all(math.isfinite(c) for c in out.position_ned_m + out.velocity_ff_ned_m_s)
         assert math.isfinite(out.planned_speed_m_s) and out.planned_speed_m_s >= 0.0
+
+
+def _merge_by_repeated_scans(points, periodic, r_conf):
+    """The merge rule as first written (quadratic): delete the first waypoint closer than R_conf to its
+    predecessor and scan again; an open route keeps its destination, a periodic one waypoint 0."""
+    points, indices, removed = [np.asarray(p, dtype=float) for p in points], list(range(len(points))), []
+    while len(points) >= 2:
+        n = len(points)
+        short = next((s % n for s in range(1, n + 1 if periodic else n)
+                      if float(np.linalg.norm(points[s % n] - points[s - 1])) < r_conf), None)
+        if short is None:
+            break
+        if short == 0:
+            short = n - 1
+        elif not periodic and short == n - 1 and n > 2:
+            short = n - 2
+        removed.append(indices[short])
+        del points[short], indices[short]
+    return indices, removed
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-2, -1)), min_size=1, max_size=25),
+       st.booleans())
+def test_the_linear_merge_keeps_and_drops_exactly_what_repeated_scans_do(points, periodic):
+    from companion.planning.trajectory import _merge_close_waypoints
+    arrays = [np.asarray(p, dtype=float) for p in points]
+    _, kept, removed = _merge_close_waypoints(arrays, list(range(len(points))), periodic, CONFIG.r_conf_m)
+    assert (kept, removed) == _merge_by_repeated_scans(points, periodic, CONFIG.r_conf_m)
