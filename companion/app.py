@@ -37,7 +37,7 @@ from companion.monitor import missing_sources
 from companion.mission.mission_file import Mission, YawMode
 from companion.planning import planner as pl
 from companion.planning.fsm import speed_mode
-from companion.planning.trajectory import PlannerConfig, plan_trajectory
+from companion.planning.trajectory import PlannerConfig, plan_trajectory, plan_trajectory_steps
 from drivers.base import DriverError, DroneDriver
 
 log = logging.getLogger("companion.app")
@@ -177,8 +177,11 @@ class Companion:
         self.planner_settings = pl.PlannerStageConfig.from_profile(profile)
         self.controller_config = ControllerConfig.from_profile(profile)
         self.plan = plan_trajectory([], False, PlannerConfig.from_profile(profile))
+        self.route_version = 0                     # counts routes set: a re-plan of an older one is dropped
+        self._replan_task: asyncio.Task | None = None
+        self._replanned: tuple[int, object] | None = None   # (route_version, plan) waiting for the next cycle
         if mission is not None:
-            self._set_route_from_mission(0)
+            self._set_route(*self._route_from_mission(0))
         self.fusion = SampleFusion(profile, odometry)
         self.planner_state: pl.PlannerState | None = None
         self.controller_state = ControllerState()
@@ -223,6 +226,8 @@ class Companion:
                                                               f"{count}" for (name, why), count in
                                                               sorted(self.estimator.rejections.items(), key=str)))
         finally:
+            if self._replan_task is not None:
+                self._replan_task.cancel()
             for sig in (signal.SIGINT, signal.SIGTERM):
                 try:
                     loop.remove_signal_handler(sig)
@@ -389,6 +394,8 @@ class Companion:
         setpoint = command = None
         if self.pending_profile is not None:
             self._apply_profile(est)
+        if self._replanned is not None:
+            self._swap_in_replan()
         if self.planner_state is not None:
             limits = [v for v in (self.envelope_limit_m_s(), self.speed_cap_m_s) if v is not None]
             self.speed_limit_m_s = min(limits) if limits else None
@@ -421,10 +428,56 @@ class Companion:
                                 self.run_index, timing)
 
     # ---- routes ------------------------------------------------------------------------------------
-    def _set_route(self, points: list, seqs: list, periodic: bool) -> None:
-        """Plan ``points`` (seqs: the mission item of each point, None for a point that is not one)."""
+    def _set_route(self, points: list, seqs: list, periodic: bool, plan=None) -> None:
+        """Fly ``points`` from now on (seqs: the mission item of each point, None for a point that is not one),
+        planned as ``plan`` (planned here if not given). Any re-plan of the previous route is dropped."""
+        if plan is None:
+            plan = plan_trajectory(list(points), periodic, self._planner_config())
         self.route_points, self.route_seqs, self.route_periodic = list(points), list(seqs), periodic
-        self.plan = plan_trajectory(self.route_points, periodic, self._planner_config())
+        self.plan = plan
+        self.route_version += 1
+        self._replanned = None
+        if self._replan_task is not None:
+            self._replan_task.cancel()
+            self._replan_task = None
+
+    async def _plan_route(self, points: list, seqs: list, periodic: bool) -> None:
+        """:meth:`_set_route`, planned in slices between control cycles (``Clock.run_steps``): a long route
+        does not stall the loop; the route and its plan change together once it is ready."""
+        plan = await self.clock.run_steps(plan_trajectory_steps(list(points), periodic, self._planner_config()))
+        self._set_route(points, seqs, periodic, plan)
+
+    def _start_replan(self) -> None:
+        """Re-plan the route being flown with the settings now in force, off the control loop; the cycle after
+        it is ready swaps it in (:meth:`_swap_in_replan`). A newer request replaces one still running."""
+        if self._replan_task is not None:
+            self._replan_task.cancel()
+        version, points, periodic, config = self.route_version, list(self.route_points), self.route_periodic, \
+            self._planner_config()
+
+        async def replan() -> None:
+            try:
+                plan = await self.clock.run_steps(plan_trajectory_steps(points, periodic, config))
+            except (ValueError, ArithmeticError) as exc:  # not expected: the route was planned before
+                log.error("re-planning failed (%s): flying on the route as planned before", exc)
+                return
+            if version == self.route_version:
+                self._replanned = (version, plan)
+
+        self._replanned = None
+        self._replan_task = asyncio.get_running_loop().create_task(replan())
+
+    def _swap_in_replan(self) -> None:
+        """At a cycle boundary: the re-planned route replaces the plan, the planner keeping its progress on it
+        (``planner.replanned``)."""
+        version, plan = self._replanned
+        self._replanned = self._replan_task = None
+        if version != self.route_version:
+            return
+        if self.planner_state is not None:
+            self.planner_state = pl.replanned(self.planner_state, plan)
+        self.plan = plan
+        log.info("route re-planned with the new settings at t=%.3f s (%d waypoints)", self.clock.now_s(), len(plan))
 
     def _planner_config(self) -> PlannerConfig:
         """The profile's planner settings, with v_at_max lowered to a MAV_CMD_DO_CHANGE_SPEED cap: the speed
@@ -442,8 +495,8 @@ class Companion:
         if self.pending_profile is None:
             self.pending_profile = self.profile
 
-    def _set_route_from_mission(self, start_seq: int) -> None:
-        """The mission in force, from waypoint ``start_seq`` of its first lap."""
+    def _route_from_mission(self, start_seq: int) -> tuple[list, list, bool]:
+        """The mission in force, from waypoint ``start_seq`` of its first lap: (points, seqs, periodic)."""
         from companion.mission.items import waypoint_seqs
         points, periodic = self.mission.route()
         seqs = waypoint_seqs(self.mission)
@@ -452,7 +505,7 @@ class Companion:
             points, seqs = points[start:] + points[:start], seqs[start:] + seqs[:start]
         else:
             points, seqs = points[start:], seqs[start:]
-        self._set_route(points, seqs, periodic)
+        return points, seqs, periodic
 
     def _remaining_route(self, here) -> tuple[list, list, bool]:
         """What is left of the route being flown: from the estimate ``here`` to the next waypoint on."""
@@ -476,19 +529,16 @@ class Companion:
                 self.current_seq = nxt
 
     def _apply_profile(self, est) -> None:
-        """Parameters set over MAVLink take effect here, between two control cycles: the planner and the
-        controller get the new settings, and a route being flown is re-planned from where the vehicle is."""
+        """Parameters set over MAVLink (and a speed cap) take effect here, between two control cycles: the
+        planner and the controller get the new settings at once (the speed limit in force caps the setpoints
+        meanwhile), and the route is re-planned off the loop, swapped in where the vehicle then is on it."""
         self.profile, self.pending_profile = self.pending_profile, None
         self.planner_settings = pl.PlannerStageConfig.from_profile(self.profile)
         self.controller_config = ControllerConfig.from_profile(self.profile)
-        if self.phase is Phase.TRAJECTORY and self.planner_state is not None:
-            points, seqs, periodic = self._remaining_route(est.position_ned_m)
-            self._set_route(points, seqs, periodic)
-            self.planner_state = pl.start(self.plan, est, self.planner_state.yaw_reference_rad)
-            log.info("parameters applied: route re-planned from (%.2f, %.2f, %.2f) m", *est.position_ned_m)
-        else:
-            self._set_route(self.route_points, self.route_seqs, self.route_periodic)
-            log.info("parameters applied")
+        log.info("parameters applied at t=%.3f s, (%.2f, %.2f, %.2f) m%s", self.clock.now_s(), *est.position_ned_m,
+                 ": re-planning the route" if self.route_points else "")
+        if self.route_points:
+            self._start_replan()
 
     # ---- ground-station commands (validated here, executed by the executor) --------------------------
     def _queue(self, request: Request) -> None:
@@ -715,7 +765,7 @@ class Companion:
             return None
         self.mission_finished = False
         self.current_seq = request.seq
-        self._set_route_from_mission(request.seq)
+        await self._plan_route(*self._route_from_mission(request.seq))
         self.run_index = 0 if self.run_index is None else self.run_index + 1
         if self.flight_log is not None:
             from companion.config.schema import to_mapping
@@ -774,7 +824,7 @@ class Companion:
     async def _continue(self, request: Request) -> Request | None:
         points, seqs, periodic = self.paused_route
         self.paused_route = None
-        self._set_route(points, seqs, periodic)
+        await self._plan_route(points, seqs, periodic)
         return await self._fly_route()
 
     async def _goto(self, request: Request) -> Request | None:

@@ -16,6 +16,14 @@ log = logging.getLogger("companion")
 EXIT_OK, EXIT_BAD_INPUT = 0, 2
 
 
+def _table_rows(distance_m, step_m: float) -> list[int]:
+    """Indices of the first sample at or past each multiple of ``step_m`` along the path (one row each)."""
+    import numpy as np
+    targets = np.arange(0.0, float(distance_m[-1]) + step_m, step_m) if len(distance_m) else np.zeros(0)
+    rows = np.unique(np.searchsorted(distance_m, targets - 1e-9))
+    return rows[rows < len(distance_m)].tolist()
+
+
 def _cmd_plan(args: argparse.Namespace) -> int:
     from companion.mission.mission_file import load_mission
     from companion.planning.speed_profile import speed_profile
@@ -27,35 +35,34 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     points, periodic = mission.route()
     plan = plan_trajectory(points, periodic, PlannerConfig.from_profile(profile))
     prof = speed_profile(plan, args.step_m)
-    out = sys.stdout
     env = profile.envelope
-    print(f"mission {mission.name or args.mission}: {len(mission.waypoints_ned_m)} waypoints, "
-          f"{'periodic' if mission.periodic else 'open'} route"
-          + (f", {mission.laps} laps" if mission.laps else ""), file=out)
-    print(f"profile {profile.name}: v_at_max {env.v_at_max_m_s} m/s, v_ct_max {env.v_ct_max_m_s} m/s, "
-          f"R_conf {env.r_conf_m} m, a_xy_max {env.a_xy_max_m_s2} m/s^2, a_turn_max {env.a_turn_m_s2} m/s^2, "
-          f"t_rv_max {env.t_rv_max_s} s, v_stall_turn {env.v_stall_turn_m_s} m/s", file=out)
+    lines = [f"mission {mission.name or args.mission}: {len(mission.waypoints_ned_m)} waypoints, "
+             f"{'periodic' if mission.periodic else 'open'} route" + (f", {mission.laps} laps" if mission.laps else ""),
+             f"profile {profile.name}: v_at_max {env.v_at_max_m_s} m/s, v_ct_max {env.v_ct_max_m_s} m/s, "
+             f"R_conf {env.r_conf_m} m, a_xy_max {env.a_xy_max_m_s2} m/s^2, a_turn_max {env.a_turn_m_s2} m/s^2, "
+             f"t_rv_max {env.t_rv_max_s} s, v_stall_turn {env.v_stall_turn_m_s} m/s"]
     if plan.removed_indices:
-        print(f"merged waypoints closer than R_conf: {', '.join(map(str, plan.removed_indices))}", file=out)
+        lines.append(f"merged waypoints closer than R_conf: {', '.join(map(str, plan.removed_indices))}")
     shown = plan.waypoints if not args.unique else plan.waypoints[: len(mission.waypoints_ned_m) + 1]
-    print(f"\n{'#':>3} {'north':>8} {'east':>8} {'alt':>6} {'L_in[m]':>8} {'alpha[deg]':>10} {'kind':>8} "
-          f"{'R[m]':>8} {'V_turn':>7} {'s_end[m]':>8}", file=out)
+    lines.append(f"\n{'#':>3} {'north':>8} {'east':>8} {'alt':>6} {'L_in[m]':>8} {'alpha[deg]':>10} {'kind':>8} "
+                 f"{'R[m]':>8} {'V_turn':>7} {'s_end[m]':>8}")
     for i, wp in enumerate(shown):
         n, e, d = wp.position_ned_m
         radius = f"{wp.turn_radius_m:8.4f}" if wp.turn_radius_m is not None else f"{'-':>8}"
         alpha = f"{rad_to_deg(wp.inner_angle_rad):10.1f}" if wp.kind not in (TurnKind.END, TurnKind.SINGLE) else f"{'-':>10}"
-        print(f"{i:>3} {n:8.3f} {e:8.3f} {-d:6.2f} {wp.segment_length_m:8.3f} {alpha} {wp.kind.value:>8} {radius} "
-              f"{wp.turn_speed_m_s:7.4f} {wp.straight_end_m:8.3f}", file=out)
-    print(f"\nplanned speed along the route (every {args.table_step_m:g} m):", file=out)
-    print(f"{'s[m]':>8} {'v_plan[m/s]':>11} {'phase':>9}", file=out)
-    next_s = 0.0
-    for s, v, phase in zip(prof.distance_m, prof.speed_m_s, prof.phase):
-        if s >= next_s - 1e-9:
-            print(f"{s:8.2f} {v:11.3f} {phase:>9}", file=out)
-            next_s += args.table_step_m
-    mean_v = prof.distance_m[-1] / prof.duration_s if prof.duration_s > 0 else math.nan
-    print(f"\npath length {prof.distance_m[-1]:.2f} m, time at plan {prof.duration_s:.1f} s, "
-          f"mean speed {mean_v:.2f} m/s, max {max(prof.speed_m_s):.2f} m/s", file=out)
+        lines.append(f"{i:>3} {n:8.3f} {e:8.3f} {-d:6.2f} {wp.segment_length_m:8.3f} {alpha} {wp.kind.value:>8} "
+                     f"{radius} {wp.turn_speed_m_s:7.4f} {wp.straight_end_m:8.3f}")
+    lines.append(f"\nplanned speed along the route (every {args.table_step_m:g} m):")
+    lines.append(f"{'s[m]':>8} {'v_plan[m/s]':>11} {'phase':>9}")
+    rows = _table_rows(prof.distance_m, args.table_step_m)
+    lines.extend(f"{s_m:8.2f} {v:11.3f} {prof.phase[i]:>9}" for i, s_m, v in
+                 zip(rows, prof.distance_m[rows].tolist(), prof.speed_m_s[rows].tolist()))
+    length_m = float(prof.distance_m[-1])
+    mean_v = length_m / prof.duration_s if prof.duration_s > 0 else math.nan
+    lines.append(f"\npath length {length_m:.2f} m, time at plan {prof.duration_s:.1f} s, "
+                 f"mean speed {mean_v:.2f} m/s, max {float(prof.speed_m_s.max()):.2f} m/s")
+    out = sys.stdout
+    out.write("\n".join(lines) + "\n")
     if args.plot:
         from companion.plotting import plot_plan
         plot_plan(plan, prof, f"{mission.name or args.mission} with profile {profile.name}", args.plot)
@@ -453,8 +460,8 @@ def build_parser() -> argparse.ArgumentParser:
                                       "octagon, pretest01-square")
     plan.add_argument("--profile", default="ardrone2", help="shipped profile name or YAML file (default: ardrone2)")
     plan.add_argument("--plot", metavar="PNG", help="also draw the path (top view) and the speed profile to this PNG")
-    plan.add_argument("--step-m", type=float, default=0.05, help="path sampling step in metres (default 0.05)")
-    plan.add_argument("--table-step-m", type=float, default=1.0, help="spacing of the printed speed table (default 1 m)")
+    plan.add_argument("--step-m", type=_positive(float), default=0.05, help="path sampling step in metres (default 0.05)")
+    plan.add_argument("--table-step-m", type=_positive(float), default=1.0, help="spacing of the printed speed table (default 1 m)")
     plan.add_argument("--unique", action="store_true", help="for missions with laps, list only the first lap's waypoints")
     plan.set_defaults(func=_cmd_plan)
 

@@ -14,6 +14,8 @@ import itertools
 import time
 from typing import Protocol
 
+from companion.slices import finish
+
 
 class Clock(Protocol):
     def now_s(self) -> float:
@@ -25,8 +27,15 @@ class Clock(Protocol):
     async def wait_for(self, awaitable, timeout_s: float):
         """The result of ``awaitable``, or TimeoutError once ``timeout_s`` of this clock has passed."""
 
+    async def run_steps(self, steps):
+        """The result of a sliced computation (a generator that yields between slices, returning its result), run
+        so that no other task waits long for it: see each clock."""
+
 
 WALL_TIMEOUT_FLOOR_S = 0.3  # a sped-up clock's timeouts never drop below this in wall time
+# Wall time a sliced computation runs before it lets the event loop run: a control cycle waits at most about
+# this plus one slice (a re-plan's slices are < 1 ms) behind it, within issue 11's 2 ms.
+SLICE_BUDGET_S = 0.0005
 
 
 async def _with_timer(awaitable, timer, timeout_s: float):
@@ -76,6 +85,19 @@ class RealClock:
         wall_s = max(timeout_s / self.speedup, min(timeout_s, WALL_TIMEOUT_FLOOR_S))
         return await _with_timer(awaitable, asyncio.sleep(wall_s), timeout_s)
 
+    async def run_steps(self, steps):
+        """Slices for about SLICE_BUDGET_S of wall time, then at least as long for the event loop (a timer, not
+        a bare yield: the tasks a measurement wakes run before the next slices, not after them), until done.
+        The control loop and the links keep running while a long route is planned, at under half the pace."""
+        while True:
+            until = time.perf_counter() + SLICE_BUDGET_S
+            try:
+                while time.perf_counter() < until:
+                    next(steps)
+            except StopIteration as done:
+                return done.value
+            await asyncio.sleep(SLICE_BUDGET_S)
+
 
 class SimClock:
     """Virtual time. Sleepers wake in time order when :meth:`advance_to` moves the clock past them."""
@@ -98,6 +120,11 @@ class SimClock:
 
     async def wait_for(self, awaitable, timeout_s: float):
         return await _with_timer(awaitable, self.sleep_until(self._now + timeout_s), timeout_s)
+
+    async def run_steps(self, steps):
+        """All at once: simulated time stands still meanwhile (in lockstep the SITL waits), so the result comes at
+        the same simulated instant whatever the machine's speed, and flights stay deterministic."""
+        return finish(steps)
 
     def next_wakeup_s(self) -> float | None:
         while self._sleepers and self._sleepers[0][2].done():  # cancelled sleepers

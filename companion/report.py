@@ -54,6 +54,34 @@ class FlightReport:
     completed: bool
     run: int | None = None     # which mission run (runs.jsonl), when the flight flew several
     runs: int = 1
+    timing: dict | None = None  # control-loop timing in trajectory mode (timing_stats); None for an older log
+
+
+def _percentiles(values: np.ndarray) -> dict | None:
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return None
+    return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)),
+            "max": float(values.max()), "n": int(values.size)}
+
+
+def timing_series(flight: dict, rows: np.ndarray) -> dict | None:
+    """Per control cycle (flight.csv rows ``rows``): its lateness and its duration, and for the cycles a new
+    measurement triggered, the time from that measurement's capture to the command leaving (ms, NaN where the
+    cycle sent nothing). None for a log written before these columns existed."""
+    if "lateness_ms" not in flight:
+        return None
+    capture, sent = _floats(flight["meas_capture_s"])[rows], _floats(flight["cmd_sent_s"])[rows]
+    triggered = np.array([trig == "measurement" for trig in flight["trigger"]])[rows]
+    return {"lateness_ms": _floats(flight["lateness_ms"])[rows], "cycle_ms": _floats(flight["cycle_ms"])[rows],
+            "capture_to_command_ms": np.where(triggered, 1e3 * (sent - capture), np.nan)}
+
+
+def timing_stats(series: dict | None) -> dict | None:
+    """p50 / p99 / max / n of each timing series."""
+    if series is None:
+        return None
+    return {name: _percentiles(values) for name, values in series.items()}
 
 
 def _floats(column: list[str]) -> np.ndarray:
@@ -155,7 +183,7 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
     arrays = {"t": t - t[0], "pos": pos, "vel": vel, "est_d": est_d, "est_along": est_along, "path": prof.position_ned_m,
               "planned_speed": _floats(flight["planned_speed_m_s"])[in_traj],
               "yaw": _floats(flight["yaw_rad"])[in_traj], "yaw_ref": _floats(flight["yaw_ref_rad"])[in_traj],
-              "waypoints": route}
+              "waypoints": route, "timing": timing_series(flight, in_traj)}
     truth_metrics = drift = drift_pct = None
     distance = float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
     if truth is not None:
@@ -180,7 +208,7 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
                           estimate=est_metrics, truth=truth_metrics, drift_m=drift, drift_pct=drift_pct,
                           distance_flown_m=distance, planned_duration_s=prof.duration_s, min_time_s=min_time,
                           min_time_ratio=duration / min_time if min_time > 0 else math.nan, completed=completed,
-                          run=run, runs=max(len(runs), 1))
+                          run=run, runs=max(len(runs), 1), timing=timing_stats(arrays["timing"]))
     return report, arrays
 
 
@@ -206,6 +234,12 @@ def format_report(report: FlightReport) -> str:
                      f"{report.distance_flown_m:.1f} m flown")
     lines.append(f"time in trajectory mode {report.duration_s:.1f} s; planned {report.planned_duration_s:.1f} s; "
                  f"time-optimal on the same path and limits {report.min_time_s:.1f} s (ratio {report.min_time_ratio:.2f})")
+    for name, label in (("lateness_ms", "control cycle lateness"), ("cycle_ms", "control cycle duration"),
+                        ("capture_to_command_ms", "capture to command")):
+        stats = (report.timing or {}).get(name)
+        if stats:
+            lines.append(f"{label:24} p50 {stats['p50']:6.2f} ms, p99 {stats['p99']:6.2f} ms, max {stats['max']:6.2f} ms "
+                         f"({stats['n']} cycles)")
     return "\n".join(lines)
 
 
@@ -275,4 +309,20 @@ def plot_report(report: FlightReport, arrays: dict, out_dir: Path) -> list[Path]
     written.append(out_dir / "time_series.png")
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
+
+    timing = arrays.get("timing")
+    if timing is not None:
+        fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
+        axes[0].plot(t, timing["lateness_ms"], "b.", ms=2, label="lateness (start behind its measurement or timer)")
+        axes[0].plot(t, timing["cycle_ms"], "k.", ms=2, alpha=0.5, label="duration (computation)")
+        axes[0].set_ylabel("control cycle [ms]"), axes[0].legend(loc="upper right"), axes[0].grid(alpha=0.3)
+        measured = np.isfinite(timing["capture_to_command_ms"])
+        axes[1].plot(t[measured], timing["capture_to_command_ms"][measured], "r.", ms=2)
+        axes[1].set_ylabel("capture to command [ms]"), axes[1].set_xlabel("time in trajectory mode [s]")
+        axes[1].grid(alpha=0.3)
+        fig.suptitle(f"{title}: control-loop timing (flight.csv; on a lockstep run, simulated time)")
+        fig.tight_layout()
+        written.append(out_dir / "timing.png")
+        fig.savefig(written[-1], dpi=110)
+        plt.close(fig)
     return written

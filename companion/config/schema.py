@@ -87,6 +87,10 @@ class _Loader:
             if not isinstance(raw, list):
                 self.problem(path, f"expected a list, got {type(raw).__name__}")
                 return dataclasses.MISSING
+            if (not angle and all(a is float for a in args) and len(raw) == len(args) and not meta.get("unit")
+                    and meta.get("minimum") is None and meta.get("maximum") is None
+                    and all(type(x) in (int, float) and math.isfinite(x) for x in raw)):
+                return tuple(float(x) for x in raw)  # a plain point (a waypoint): what the item-by-item checks give
             if len(args) == 2 and args[1] is Ellipsis:
                 items = [self.value(args[0], item, join_path(path, i), meta, angle) for i, item in enumerate(raw)]
             else:

@@ -17,6 +17,10 @@ from companion.config.errors import ConfigError, Problem
 
 LineMap = dict[str, int]
 
+# libyaml's parser where PyYAML was built with it (its wheels are): the same nodes and marks, about ten times
+# faster on a 10,000-waypoint mission; the pure-Python one otherwise.
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 
 def join_path(parent: str, key: str | int) -> str:
     """Key path notation used in every error message."""
@@ -40,13 +44,23 @@ def _convert(node: yaml.Node, path: str, lines: LineMap, constructor: yaml.const
         return result
     if isinstance(node, yaml.SequenceNode):
         return [_convert(item, join_path(path, i), lines, constructor, source) for i, item in enumerate(node.value)]
+    if node.tag == _FLOAT_TAG and "_" not in node.value and ":" not in node.value:
+        try:
+            return float(node.value)  # what the constructor gives for a plain decimal; it handles the rest
+        except ValueError:
+            pass
+    elif node.tag == _INT_TAG and node.value.lstrip("-").isdigit() and str(int(node.value)) == node.value:
+        return int(node.value)  # a plain decimal integer (not YAML 1.1's octal 010, hex, or 1_000)
     return constructor.construct_object(node, deep=True)
+
+
+_FLOAT_TAG, _INT_TAG = "tag:yaml.org,2002:float", "tag:yaml.org,2002:int"
 
 
 def load_yaml_text(text: str, source: str) -> tuple[Any, LineMap]:
     """Parse YAML text; return (plain data, key path -> line). Raises ConfigError naming the line."""
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        node = yaml.compose(text, Loader=_LOADER)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line = mark.line + 1 if mark is not None else None

@@ -91,6 +91,32 @@ def start_trajectory(plan: TrajectoryPlan, position_ned_m: Vec3) -> FsmMemory:
     return FsmMemory(FsmState.HOVER, target_k=1, true_next_k=0, hold_point_ned_m=first)
 
 
+def carry_over(old: TrajectoryPlan, memory: FsmMemory, new: TrajectoryPlan) -> FsmMemory:
+    """The same progress on ``new``, a re-plan of the route ``old`` was planned from (new settings, same route
+    points): each checkpoint counter moves to the waypoint planned from the same route point (or the next one
+    kept, if merging now drops it), on the same lap. A turn whose waypoint is no longer an arc is left as
+    STRAIGHT (the straight's own checks then move on or hover). POSITION and SPEED modes do not use the plan."""
+    if memory.state in (FsmState.POSITION, FsmState.SPEED) or len(old) == 0 or len(new) == 0:
+        return memory
+    sources = new.waypoints.columns["source_index"]
+
+    def moved(k: int) -> int:
+        if not old.periodic and k >= len(old):
+            return len(new) + (k - len(old))  # past the end of an open route
+        lap, index = divmod(k, len(old)) if old.periodic else (0, old.index(k))
+        j = int(np.searchsorted(sources, old.waypoints[index].source_index))
+        if j == len(new):  # merged into the closing waypoint
+            return (lap + 1) * len(new) if new.periodic else len(new) - 1
+        return lap * len(new) + j
+
+    carried = replace(memory, target_k=moved(memory.target_k), true_next_k=moved(memory.true_next_k))
+    if carried.state is FsmState.TURN:
+        turn_old, turn_new = old.at(memory.target_k - 1), new.at(carried.target_k - 1)
+        if turn_new.kind is not TurnKind.ARC or turn_new.source_index != turn_old.source_index:
+            carried = replace(carried, state=FsmState.STRAIGHT)
+    return carried
+
+
 def position_mode(point_ned_m: Vec3) -> FsmMemory:
     """POSITION mode: hold ``point_ned_m`` with the full v_xy_max available to the position loop."""
     return FsmMemory(FsmState.POSITION, hold_point_ned_m=tuple(point_ned_m))

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from companion.messages import FsmState, Setpoint, StateEstimate
-from companion.planning.fsm import FsmMemory, SafetyZones, position_mode, start_trajectory, step
+from companion.planning.fsm import FsmMemory, SafetyZones, carry_over, position_mode, start_trajectory, step
 from companion.planning.tilt_feedforward import TiltFeedforwardState, tilt_feedforward_step
 from companion.planning.trajectory import TrajectoryPlan
 
@@ -46,6 +46,11 @@ def start(plan: TrajectoryPlan, estimate: StateEstimate, yaw_reference_rad: floa
 def hold(plan: TrajectoryPlan, position_ned_m, yaw_reference_rad: float) -> PlannerState:
     """POSITION mode at ``position_ned_m`` (the current estimate to hover, a waypoint to go there)."""
     return PlannerState(plan, position_mode(position_ned_m), yaw_reference_rad)
+
+
+def replanned(state: PlannerState, plan: TrajectoryPlan) -> PlannerState:
+    """The same flight on ``plan``, a re-plan of the same route with new settings (``fsm.carry_over``)."""
+    return PlannerState(plan, carry_over(state.plan, state.memory, plan), state.yaw_reference_rad, state.tilt)
 
 
 def plan_step(settings: PlannerStageConfig, state: PlannerState, estimate: StateEstimate,

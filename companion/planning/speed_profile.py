@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.planning.trajectory import TrajectoryPlan, TurnKind, planned_speed_m_s, turn_geometry
+from companion.planning.trajectory import TrajectoryPlan, TurnKind, segment_speed_limit_m_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,57 +24,107 @@ class SpeedProfile:
     duration_s: float             # time to fly it at the planned speed
 
 
-def _rotate(vector: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues rotation of ``vector`` about the unit ``axis``."""
-    c, s = math.cos(angle), math.sin(angle)
-    return vector * c + np.cross(axis, vector) * s + axis * float(np.dot(axis, vector)) * (1.0 - c)
+def _plan_arrays(plan: TrajectoryPlan):
+    """The plan's per-waypoint numbers as arrays (index = waypoint index)."""
+    c = plan.waypoints.columns
+    radius = np.nan_to_num(c["turn_radius_m"], nan=0.0)
+    return (c["position_ned_m"], c["direction_in"], c["turn_normal"], c["segment_length_m"], c["straight_end_m"],
+            c["turn_start_m"], c["turn_speed_m_s"], radius, math.pi - c["inner_angle_rad"],
+            c["kind"] == list(TurnKind).index(TurnKind.ARC))
+
+
+def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays) -> np.ndarray:
+    """Planned speed at distance ``s`` along the straight towards unwrapped checkpoint ``k`` (per sample), as the
+    vehicle flying exactly at it would be planned by :func:`planned_speed_m_s`: each pass's speed limit is
+    evaluated at the speed it gives (the fixed point of the t_rv_max margin, solved in closed form)."""
+    cfg = plan.config
+    n = len(plan)
+    _, direction_in, _, length, _, turn_start, turn_speed, _, _, _ = arrays
+    a, t_rv = cfg.a_xy_max_m_s2, cfg.t_rv_max_s
+    idx = (k % n) if plan.periodic else np.clip(k, 0, n - 1)
+    limit_at = np.array([segment_speed_limit_m_s(d, cfg.v_at_max_m_s, cfg.v_at_z_max_m_s) for d in direction_in])
+    v = limit_at[idx].copy()
+    # Forward pass: braking towards turn k + j, with the response-time margin: v = -a t + sqrt((a t)^2 + vt^2 + 2 a m)
+    # solves v = sqrt(vt^2 + 2 a (m - t v)); below m = t vt the turn speed itself.
+    distance = length[idx] - s
+    for j in range(cfg.lookahead_waypoints):
+        kk = k + j
+        valid = np.ones(len(k), bool) if plan.periodic else kk <= n - 1
+        w = (kk % n) if plan.periodic else np.clip(kk, 0, n - 1)
+        if j:
+            distance = distance + length[w]
+        margin = distance - turn_start[w]
+        vt = turn_speed[w]
+        root = -a * t_rv + np.sqrt((a * t_rv) ** 2 + vt * vt + 2.0 * a * np.maximum(margin, 0.0))
+        bound = np.where(margin < t_rv * vt, vt, root)
+        v = np.where(valid, np.minimum(v, bound), v)
+    # Backward pass: accelerating away from turn k - 1 - j.
+    distance = s.copy()
+    for j in range(cfg.lookahead_waypoints):
+        kk = k - 1 - j
+        valid = np.ones(len(k), bool) if plan.periodic else kk >= 0
+        w = (kk % n) if plan.periodic else np.clip(kk, 0, n - 1)
+        if j:
+            nxt = (kk + 1) % n if plan.periodic else np.clip(kk + 1, 0, n - 1)
+            distance = distance + length[nxt]
+        margin = distance - turn_start[w]
+        vt = turn_speed[w]
+        bound = np.where(margin < 0.0, vt, np.sqrt(vt * vt + 2.0 * a * np.maximum(margin, 0.0)))
+        v = np.where(valid, np.minimum(v, bound), v)
+    return v
 
 
 def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
-    """Sample the planned path every ``step_m`` metres with its planned speed."""
+    """Sample the planned path every ``step_m`` metres with its planned speed, computed per segment in closed form
+    (straights: :func:`_straight_speeds`; arcs: V_turn), so a long route costs array operations, not a call of the
+    in-flight speed planner per sample."""
     n = len(plan)
     if n < 2:
         point = np.array([plan.waypoints[0].position_ned_m]) if n else np.zeros((0, 3))
         return SpeedProfile(np.zeros(len(point)), np.zeros(len(point)), point, ("straight",) * len(point), 0.0)
-    positions: list[np.ndarray] = []
-    speeds: list[float] = []
-    phases: list[str] = []
-    speed = plan.waypoints[0].turn_speed_m_s
+    arrays = _plan_arrays(plan)
+    position, direction_in, normal, length, straight_end, turn_start, turn_speed, radius, sweep, arc = arrays
     last_k = n if plan.periodic else n - 1
-    for k in range(1, last_k + 1):
-        wp, prev = plan.at(k), plan.at(k - 1)
-        p0 = np.asarray(prev.position_ned_m)
-        r = np.asarray(wp.direction_in)
-        # An open route's end waypoints are END points, never arcs, so no end-of-route check is needed.
-        start = prev.turn_start_m if prev.kind is TurnKind.ARC else 0.0
-        stop = wp.straight_end_m if wp.kind is TurnKind.ARC else wp.segment_length_m
-        for s in np.arange(start, stop, step_m):
-            point = p0 + s * r
-            speed = planned_speed_m_s(plan, k, point, speed)
-            positions.append(point)
-            speeds.append(speed)
-            phases.append("straight")
-        if wp.kind is TurnKind.ARC:
-            arc = turn_geometry(plan, k)
-            normal, centre = arc.normal, arc.centre_ned_m
-            radius_vec = arc.start_ned_m - centre
-            sweep = wp.turn_angle_rad
-            count = max(2, int(math.ceil(wp.turn_radius_m * sweep / step_m)))
-            for angle in np.linspace(0.0, sweep, count, endpoint=False):
-                positions.append(centre + _rotate(radius_vec, normal, angle))
-                speeds.append(wp.turn_speed_m_s)
-                phases.append("turn")
-            speed = wp.turn_speed_m_s
+    ks = np.arange(1, last_k + 1)
+    wi, pi_ = ks % n, (ks - 1) % n
+    # Straights: from the previous arc's exit (or the waypoint) to this one's entry (or the waypoint). An open
+    # route's end waypoints are END points, never arcs, so no end-of-route check is needed.
+    start = np.where(arc[pi_], turn_start[pi_], 0.0)
+    stop = np.where(arc[wi], straight_end[wi], length[wi])
+    count = np.maximum(np.ceil((stop - start) / step_m - 1e-12), 0).astype(int)
+    seg = np.repeat(np.arange(len(ks)), count)
+    s = start[seg] + step_m * (np.arange(len(seg)) - np.repeat(np.cumsum(count) - count, count))
+    straight_pos = position[pi_][seg] + s[:, None] * direction_in[wi][seg]
+    straight_v = _straight_speeds(plan, ks[seg], s, arrays)
+    # Arcs: the circle through the turn's tangent points, sampled by angle.
+    arcs = np.flatnonzero(arc[wi])
+    aw = wi[arcs]
+    arc_count = np.maximum(2, np.ceil(radius[aw] * sweep[aw] / step_m)).astype(int)
+    arc_id = np.repeat(np.arange(len(arcs)), arc_count)
+    fraction = (np.arange(len(arc_id)) - np.repeat(np.cumsum(arc_count) - arc_count, arc_count)) / arc_count[arc_id]
+    angle = fraction * sweep[aw][arc_id]
+    arc_start = position[pi_[arcs]] + straight_end[aw][:, None] * direction_in[aw]
+    centre = arc_start + radius[aw][:, None] * np.cross(normal[aw], direction_in[aw])
+    radial = (arc_start - centre)[arc_id]
+    axis = normal[aw][arc_id]
+    c, si = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    arc_pos = (centre[arc_id] + radial * c + np.cross(axis, radial) * si
+               + axis * np.sum(axis * radial, axis=1, keepdims=True) * (1.0 - c))
+    arc_v = turn_speed[aw][arc_id]
+    # Path order: straight towards k, then the arc at k.
+    order = np.argsort(np.concatenate([2 * seg, 2 * arcs[arc_id] + 1]), kind="stable")
+    path = np.concatenate([straight_pos, arc_pos])[order]
+    v = np.concatenate([straight_v, arc_v])[order]
+    is_turn = np.concatenate([np.zeros(len(seg), bool), np.ones(len(arc_id), bool)])[order]
     if not plan.periodic:
-        positions.append(np.asarray(plan.waypoints[-1].position_ned_m))
-        speeds.append(0.0)
-        phases.append("straight")
-    path = np.array(positions)
+        path = np.vstack([path, position[-1]])
+        v = np.append(v, 0.0)
+        is_turn = np.append(is_turn, False)
+    phases = tuple(np.where(is_turn, "turn", "straight").tolist())
     steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
     distance = np.concatenate([[0.0], np.cumsum(steps)])
-    v = np.array(speeds)
     mean_speed = np.maximum(0.5 * (v[:-1] + v[1:]), 1e-3)
-    return SpeedProfile(distance, v, path, tuple(phases), float(np.sum(steps / mean_speed)))
+    return SpeedProfile(distance, v, path, phases, float(np.sum(steps / mean_speed)))
 
 
 def time_optimal_duration_s(profile: SpeedProfile, v_max_m_s: float, a_along_m_s2: float, a_lateral_m_s2: float,

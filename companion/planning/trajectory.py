@@ -27,11 +27,12 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Generator, Sequence
 
 import numpy as np
 
 from companion.geometry import Vec3, as_vec3
+from companion.slices import finish
 
 # Forward-pass early exit: stop looking ahead once the margin exceeds this many braking distances
 # (the original code's heuristic, exit = 10 v^2 / (2 a)).
@@ -117,11 +118,79 @@ class PlannedWaypoint:
         return math.pi - self.inner_angle_rad
 
 
-@dataclass(frozen=True, slots=True)
+_KINDS = tuple(TurnKind)
+_VECTORS = ("position_ned_m", "direction_in", "direction_out", "turn_normal")
+_SCALARS = ("segment_length_m", "straight_end_m", "inner_angle_rad", "turn_radius_m", "turn_speed_m_s", "turn_start_m")
+
+
+class WaypointTable(Sequence[PlannedWaypoint]):
+    """A plan's waypoints as columns of arrays (``columns``: each :class:`PlannedWaypoint` field, ``kind`` as the
+    index into TurnKind, ``turn_radius_m`` NaN for None), read as a sequence of PlannedWaypoint built on access.
+
+    A long route is a few arrays rather than tens of thousands of objects: planning it is array operations,
+    and the garbage collector has nothing to walk (building 10,000 waypoint objects in flight triggered
+    20 ms full collections, which stalled control cycles)."""
+
+    __slots__ = ("columns", "_recent")
+
+    def __init__(self, columns: dict[str, np.ndarray]) -> None:
+        self.columns = columns
+        self._recent: dict[int, PlannedWaypoint] = {}   # the few waypoints each cycle reads, built once
+
+    @classmethod
+    def of(cls, waypoints: Sequence[PlannedWaypoint]) -> "WaypointTable":
+        n = len(waypoints)
+        columns = {name: np.array([getattr(w, name) for w in waypoints], dtype=float).reshape(n, 3) for name in _VECTORS}
+        columns |= {name: np.array([getattr(w, name) for w in waypoints], dtype=float) for name in _SCALARS
+                    if name != "turn_radius_m"}
+        columns["turn_radius_m"] = np.array([np.nan if w.turn_radius_m is None else w.turn_radius_m for w in waypoints],
+                                            dtype=float)
+        columns["source_index"] = np.array([w.source_index for w in waypoints], dtype=np.int64)
+        columns["kind"] = np.array([_KINDS.index(w.kind) for w in waypoints], dtype=np.int8)
+        return cls(columns)
+
+    def __len__(self) -> int:
+        return len(self.columns["source_index"])
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        n = len(self)
+        if not -n <= i < n:
+            raise IndexError(f"waypoint {i} of {n}")
+        i = int(i) % n
+        cached = self._recent.get(i)
+        if cached is None:
+            if len(self._recent) >= 64:
+                self._recent.clear()
+            c = self.columns
+            radius = float(c["turn_radius_m"][i])
+            cached = self._recent[i] = PlannedWaypoint(
+                position_ned_m=tuple(c["position_ned_m"][i].tolist()), source_index=int(c["source_index"][i]),
+                segment_length_m=float(c["segment_length_m"][i]), straight_end_m=float(c["straight_end_m"][i]),
+                direction_in=tuple(c["direction_in"][i].tolist()), direction_out=tuple(c["direction_out"][i].tolist()),
+                inner_angle_rad=float(c["inner_angle_rad"][i]), kind=_KINDS[int(c["kind"][i])],
+                turn_radius_m=None if math.isnan(radius) else radius, turn_speed_m_s=float(c["turn_speed_m_s"][i]),
+                turn_normal=tuple(c["turn_normal"][i].tolist()), turn_start_m=float(c["turn_start_m"][i]))
+        return cached
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, WaypointTable):
+            return NotImplemented
+        return self.columns.keys() == other.columns.keys() and all(
+            np.array_equal(v, other.columns[k], equal_nan=True) for k, v in self.columns.items())
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"WaypointTable({len(self)} waypoints)"
+
+
+@dataclass(frozen=True, slots=True, eq=True)
 class TrajectoryPlan:
     """A planned route: waypoints (after merging those closer than R_conf) and the planner settings."""
 
-    waypoints: tuple[PlannedWaypoint, ...]
+    waypoints: WaypointTable
     periodic: bool
     config: PlannerConfig
     removed_indices: tuple[int, ...] = ()
@@ -161,13 +230,9 @@ def segment_speed_limit_m_s(direction: np.ndarray | Sequence[float], v_xy_m_s: f
     return limit
 
 
-def _merge_close_waypoints(points: list[np.ndarray], indices: list[int], periodic: bool,
-                           r_conf_m: float) -> tuple[list[np.ndarray], list[int], list[int]]:
-    """Delete waypoints closer than R_conf to their predecessor; waypoint 0 is always kept.
-
-    One pass (linear in the number of waypoints): a waypoint too close to the last one kept is dropped; an
-    open route keeps its destination, dropping the kept waypoints before it instead; a periodic route drops
-    its last waypoints while they are too close to waypoint 0 (the closing segment)."""
+def _merge_steps(points: list, indices: list[int], periodic: bool, r_conf_m: float,
+                 slice_points: int = 2048) -> Generator[None, None, tuple[list, list[int], list[int]]]:
+    """:func:`_merge_close_waypoints`, yielding every ``slice_points`` points (see :func:`plan_trajectory_steps`)."""
     if len(points) < 2:
         return points, indices, []
     kept_points, kept_indices, removed = [points[0]], [indices[0]], []
@@ -177,6 +242,8 @@ def _merge_close_waypoints(points: list[np.ndarray], indices: list[int], periodi
 
     last = len(points) - 1
     for j in range(1, len(points)):
+        if j % slice_points == 0:
+            yield
         p = points[j]
         if not periodic and j == last:
             while len(kept_points) >= 2 and too_close(p, kept_points[-1]):
@@ -197,6 +264,127 @@ def _merge_close_waypoints(points: list[np.ndarray], indices: list[int], periodi
     return kept_points, kept_indices, removed
 
 
+def _merge_close_waypoints(points: list, indices: list[int], periodic: bool,
+                           r_conf_m: float) -> tuple[list, list[int], list[int]]:
+    """Delete waypoints closer than R_conf to their predecessor; waypoint 0 is always kept.
+
+    One pass (linear in the number of waypoints): a waypoint too close to the last one kept is dropped; an
+    open route keeps its destination, dropping the kept waypoints before it instead; a periodic route drops
+    its last waypoints while they are too close to waypoint 0 (the closing segment)."""
+    return finish(_merge_steps(points, indices, periodic, r_conf_m))
+
+
+def _speed_limits(directions: np.ndarray, v_xy_m_s: float, v_z_m_s: float) -> np.ndarray:
+    """:func:`segment_speed_limit_m_s` of each row of ``directions``."""
+    horizontal = np.hypot(directions[:, 0], directions[:, 1])
+    vertical = np.abs(directions[:, 2])
+    with np.errstate(divide="ignore"):
+        limit = np.where(horizontal > 1e-12, v_xy_m_s / np.where(horizontal > 1e-12, horizontal, 1.0), np.inf)
+        return np.where(vertical > 1e-12, np.minimum(limit, v_z_m_s / np.where(vertical > 1e-12, vertical, 1.0)),
+                        limit)
+
+
+def _plan_slice(points: np.ndarray, indices: np.ndarray, lo: int, hi: int, periodic: bool, config: PlannerConfig,
+                columns: dict[str, np.ndarray]) -> None:
+    """Plan waypoints ``lo:hi`` of the merged route ``points`` (n >= 2) into ``columns`` (a WaypointTable's);
+    each waypoint depends on its two neighbours only."""
+    n = len(points)
+    i = np.arange(lo, hi)
+    p1 = points[lo:hi]
+    has_in = np.full(len(i), True) if periodic else i > 0
+    has_out = np.full(len(i), True) if periodic else i < n - 1
+    delta_in = p1 - points[(i - 1) % n]
+    delta_out = points[(i + 1) % n] - p1
+    length_in = np.where(has_in, np.linalg.norm(delta_in, axis=1), 0.0)
+    length_out = np.linalg.norm(delta_out, axis=1)
+    r_in = np.where(has_in[:, None], delta_in / np.where(length_in > 0.0, length_in, 1.0)[:, None], 0.0)
+    r_out = np.where(has_out[:, None], delta_out / np.where(length_out > 0.0, length_out, 1.0)[:, None], 0.0)
+    v_in = np.where(has_in, _speed_limits(r_in, config.v_at_max_m_s, config.v_at_z_max_m_s), np.inf)
+    v_out = np.where(has_out, _speed_limits(r_out, config.v_at_max_m_s, config.v_at_z_max_m_s), np.inf)
+
+    interior = has_in & has_out
+    cosine = np.clip(np.sum(r_in * r_out, axis=1), -1.0, 1.0)
+    alpha = np.where(interior, math.pi - np.arccos(cosine), math.pi)
+    cross = np.cross(r_in, r_out)
+    cross_norm = np.linalg.norm(cross, axis=1)
+    normal = np.where((interior & (cross_norm > 1e-12))[:, None],
+                      cross / np.where(cross_norm > 1e-12, cross_norm, 1.0)[:, None], 0.0)
+    half_sine = np.sin(alpha / 2.0)
+    with np.errstate(divide="ignore"):
+        radius = np.where(half_sine >= 1.0 - 1e-12, np.inf,
+                          (config.r_conf_m / 2.0) * half_sine / np.where(half_sine < 1.0, 1.0 - half_sine, 1.0))
+    stall = interior & (radius < config.turn_radius_min_m)
+    straight = interior & ~stall & ((radius > config.turn_radius_max_m) | (cross_norm <= 1e-12))
+    arc = interior & ~stall & ~straight
+    turn_start = np.where(arc, (np.where(arc, radius, 0.0) + config.r_conf_m / 2.0) * np.cos(alpha / 2.0), 0.0)
+    straight_end = np.where(arc, length_in - turn_start,
+                            np.where(interior, length_in - config.r_conf_m,
+                                     np.where(has_in, np.maximum(length_in - config.r_conf_m, 0.0), 0.0)))
+    arc_speed = np.minimum(np.sqrt(np.where(arc, radius, 0.0) * config.a_turn_max_m_s2), np.minimum(v_in, v_out))
+    speed = np.where(arc, arc_speed, np.where(straight, np.minimum(v_in, v_out), config.v_stall_turn_m_s))
+    kinds = np.where(arc, _KINDS.index(TurnKind.ARC), np.where(straight, _KINDS.index(TurnKind.STRAIGHT), np.where(
+        stall, _KINDS.index(TurnKind.STALL), _KINDS.index(TurnKind.END))))
+    rows = slice(lo, hi)
+    for name, value in (("position_ned_m", p1), ("direction_in", r_in), ("direction_out", r_out),
+                        ("turn_normal", normal), ("segment_length_m", length_in), ("straight_end_m", straight_end),
+                        ("inner_angle_rad", alpha), ("turn_radius_m", np.where(arc, radius, np.nan)),
+                        ("turn_speed_m_s", speed), ("turn_start_m", turn_start), ("kind", kinds),
+                        ("source_index", indices[lo:hi])):
+        columns[name][rows] = value
+
+
+def plan_trajectory_steps(waypoints_ned_m: Sequence[Sequence[float]], periodic: bool, config: PlannerConfig,
+                          slice_waypoints: int = 32) -> Generator[None, None, TrajectoryPlan]:
+    """:func:`plan_trajectory` in slices: a generator that yields after each slice of about ``slice_waypoints``
+    waypoints and returns the plan (``StopIteration.value``). A flight re-plans a long route this way between
+    control cycles (``Clock.run_steps``) rather than stalling one; :func:`companion.slices.finish` drives it in one go."""
+    chunks: list[np.ndarray] = []
+    for lo in range(0, len(waypoints_ned_m), 4 * slice_waypoints):
+        if lo:
+            yield
+        chunk = waypoints_ned_m[lo:lo + 4 * slice_waypoints]
+        try:
+            array = np.asarray(chunk, dtype=float)
+            valid = array.shape == (len(chunk), 3) and bool(np.all(np.isfinite(array)))
+        except (ValueError, TypeError):
+            valid = False
+        if not valid:
+            for i, point in enumerate(chunk, start=lo):
+                try:
+                    ok = np.shape(point) == (3,) and bool(np.all(np.isfinite(np.asarray(point, dtype=float))))
+                except (ValueError, TypeError):
+                    ok = False
+                if not ok:
+                    raise ValueError(f"waypoint {i} must be three finite numbers, got {point!r}")
+        chunks.append(array)
+    if not chunks:
+        return TrajectoryPlan(WaypointTable.of([]), periodic, config, (), PlanStatus.EMPTY)
+    points = np.concatenate(chunks)
+    gaps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    closing = periodic and len(points) > 1 and math.dist(points[0], points[-1]) < config.r_conf_m
+    removed: list[int] = []
+    indices = np.arange(len(points))
+    if np.any(gaps < config.r_conf_m) or closing:  # only then the one-pass merge, point by point
+        kept, kept_indices, removed = yield from _merge_steps(list(points), list(indices), periodic, config.r_conf_m,
+                                                              slice_points=4 * slice_waypoints)
+        points, indices = np.array(kept).reshape(-1, 3), np.asarray(kept_indices, dtype=np.int64)
+        yield
+    n = len(points)
+    if n == 1:
+        zero = (0.0, 0.0, 0.0)
+        single = PlannedWaypoint(position_ned_m=as_vec3(points[0]), source_index=int(indices[0]), segment_length_m=0.0,
+                                 straight_end_m=0.0, direction_in=zero, direction_out=zero, inner_angle_rad=math.pi,
+                                 kind=TurnKind.SINGLE, turn_radius_m=None, turn_speed_m_s=0.0, turn_normal=zero,
+                                 turn_start_m=0.0)
+        return TrajectoryPlan(WaypointTable.of([single]), periodic, config, tuple(int(i) for i in removed))
+    columns = {name: np.empty((n, 3)) for name in _VECTORS} | {name: np.empty(n) for name in _SCALARS}
+    columns |= {"source_index": np.empty(n, dtype=np.int64), "kind": np.empty(n, dtype=np.int8)}
+    for lo in range(0, n, slice_waypoints):
+        yield
+        _plan_slice(points, indices, lo, min(lo + slice_waypoints, n), periodic, config, columns)
+    return TrajectoryPlan(WaypointTable(columns), periodic, config, tuple(int(i) for i in removed))
+
+
 def plan_trajectory(waypoints_ned_m: Sequence[Sequence[float]], periodic: bool, config: PlannerConfig) -> TrajectoryPlan:
     """Plan turns and turn speeds for a route (original: ``planify_trajectory``).
 
@@ -206,71 +394,7 @@ def plan_trajectory(waypoints_ned_m: Sequence[Sequence[float]], periodic: bool, 
     periodic : whether the route closes (last waypoint -> first) and repeats
     config : planner parameters
     """
-    points = [np.asarray(p, dtype=float) for p in waypoints_ned_m]
-    for i, point in enumerate(points):
-        if point.shape != (3,) or not np.all(np.isfinite(point)):
-            raise ValueError(f"waypoint {i} must be three finite numbers, got {waypoints_ned_m[i]!r}")
-    if not points:
-        return TrajectoryPlan((), periodic, config, (), PlanStatus.EMPTY)
-    points, indices, removed = _merge_close_waypoints(points, list(range(len(points))), periodic, config.r_conf_m)
-    n = len(points)
-    zero = (0.0, 0.0, 0.0)
-    if n == 1:
-        single = PlannedWaypoint(position_ned_m=as_vec3(points[0]), source_index=indices[0], segment_length_m=0.0,
-                                 straight_end_m=0.0, direction_in=zero, direction_out=zero, inner_angle_rad=math.pi,
-                                 kind=TurnKind.SINGLE, turn_radius_m=None, turn_speed_m_s=0.0, turn_normal=zero,
-                                 turn_start_m=0.0)
-        return TrajectoryPlan((single,), periodic, config, tuple(removed))
-
-    half_conf = config.r_conf_m / 2.0
-    planned: list[PlannedWaypoint] = []
-    for i in range(n):
-        has_in = periodic or i > 0
-        has_out = periodic or i < n - 1
-        p1 = points[i]
-        if has_in:
-            delta_in = p1 - points[i - 1]
-            length_in = float(np.linalg.norm(delta_in))
-            r_in = delta_in / length_in
-        else:
-            length_in, r_in = 0.0, np.zeros(3)
-        if has_out:
-            delta_out = points[(i + 1) % n] - p1
-            r_out = delta_out / float(np.linalg.norm(delta_out))
-        else:
-            r_out = np.zeros(3)
-        v_in = segment_speed_limit_m_s(r_in, config.v_at_max_m_s, config.v_at_z_max_m_s) if has_in else math.inf
-        v_out = segment_speed_limit_m_s(r_out, config.v_at_max_m_s, config.v_at_z_max_m_s) if has_out else math.inf
-
-        if has_in and has_out:
-            cosine = float(np.clip(np.dot(r_in, r_out), -1.0, 1.0))
-            alpha = math.pi - math.acos(cosine)
-            cross = np.cross(r_in, r_out)
-            cross_norm = float(np.linalg.norm(cross))
-            normal = cross / cross_norm if cross_norm > 1e-12 else np.zeros(3)
-            radius = turn_radius_m(alpha, config.r_conf_m)
-            if radius < config.turn_radius_min_m:
-                kind, turn_radius, speed = TurnKind.STALL, None, config.v_stall_turn_m_s
-                straight_end, turn_start = length_in - config.r_conf_m, 0.0
-            elif radius > config.turn_radius_max_m or cross_norm <= 1e-12:
-                kind, turn_radius, speed = TurnKind.STRAIGHT, None, min(v_in, v_out)
-                straight_end, turn_start = length_in - config.r_conf_m, 0.0
-            else:
-                kind, turn_radius = TurnKind.ARC, radius
-                speed = min(math.sqrt(radius * config.a_turn_max_m_s2), v_in, v_out)
-                turn_start = (radius + half_conf) * math.cos(alpha / 2.0)
-                straight_end = length_in - turn_start
-        else:
-            alpha, normal = math.pi, np.zeros(3)
-            kind, turn_radius, speed = TurnKind.END, None, config.v_stall_turn_m_s
-            straight_end = max(length_in - config.r_conf_m, 0.0) if has_in else 0.0
-            turn_start = 0.0
-        planned.append(PlannedWaypoint(
-            position_ned_m=as_vec3(p1), source_index=indices[i], segment_length_m=length_in,
-            straight_end_m=straight_end, direction_in=as_vec3(r_in), direction_out=as_vec3(r_out),
-            inner_angle_rad=alpha, kind=kind, turn_radius_m=turn_radius, turn_speed_m_s=speed,
-            turn_normal=as_vec3(normal), turn_start_m=turn_start))
-    return TrajectoryPlan(tuple(planned), periodic, config, tuple(removed))
+    return finish(plan_trajectory_steps(waypoints_ned_m, periodic, config))
 
 
 @dataclass(frozen=True, slots=True)

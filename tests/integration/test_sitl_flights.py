@@ -77,8 +77,12 @@ def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
     assert summary["drift_pct"] < 3.0, out
     end = last_truth_row(tmp_path / "truth.csv")
     assert end["landed"] == "1" and end["armed"] == "0"
-    for name in ("trajectory_3d.png", "top_view.png", "time_series.png", "flight.tlog", "events.log"):
+    for name in ("trajectory_3d.png", "top_view.png", "time_series.png", "timing.png", "flight.tlog", "events.log"):
         assert (tmp_path / name).stat().st_size > 0, name
+    # the loop's timing from flight.csv: every cycle's lateness and duration, the cycles a measurement triggered
+    assert "control cycle lateness" in out and "capture to command" in out
+    timing = summary["timing"]
+    assert timing["lateness_ms"]["n"] == summary["samples"] and 0 < timing["capture_to_command_ms"]["n"] <= summary["samples"]
     # A real flight has no ground truth: the report then gives the estimate's columns only.
     (tmp_path / "truth.csv").rename(tmp_path / "truth.csv.hidden")
     report = cli("report", str(tmp_path), "--no-plots")

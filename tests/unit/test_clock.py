@@ -1,8 +1,9 @@
 import asyncio
+import time
 
 import pytest
 
-from companion.clock import RealClock, SimClock
+from companion.clock import SLICE_BUDGET_S, RealClock, SimClock
 
 
 def test_sim_clock_wakes_sleepers_in_time_order():
@@ -122,3 +123,47 @@ def test_a_cancellation_arriving_with_the_answer_is_not_lost(make_clock):
         with pytest.raises(asyncio.CancelledError):
             await asyncio.wait_for(task, 1.0)
     asyncio.run(scenario())
+
+
+def _slices(n, log):
+    for i in range(n):
+        log.append(("slice", i))
+        yield
+    return "done"
+
+
+def test_real_clock_runs_a_sliced_computation_between_other_tasks():
+    async def scenario():
+        clock, log = RealClock(), []
+
+        async def other():
+            for _ in range(3):
+                log.append(("other",))
+                await asyncio.sleep(0)
+
+        def slow_slices():  # each slice longer than the budget: the loop runs between every two
+            for i in range(3):
+                log.append(("slice", i))
+                until = time.perf_counter() + 2 * SLICE_BUDGET_S
+                while time.perf_counter() < until:
+                    pass
+                yield
+            return "done"
+        task = asyncio.create_task(other())
+        result = await clock.run_steps(slow_slices())
+        await task
+        return result, log
+    result, log = asyncio.run(scenario())
+    assert result == "done"
+    # the other task ran between the slices, not only after the last one
+    assert [entry[0] for entry in log].count("slice") == 3
+    assert log.index(("other",)) < log.index(("slice", 2))
+
+
+def test_sim_clock_runs_a_sliced_computation_at_one_instant():
+    async def scenario():
+        clock, log = SimClock(start_s=4.0), []
+        result = await clock.run_steps(_slices(50, log))
+        return result, clock.now_s(), log
+    result, now, log = asyncio.run(scenario())
+    assert result == "done" and now == 4.0 and len(log) == 50

@@ -1,5 +1,6 @@
 """State machine tests, open loop (positions handed in) and closed loop with the SITL point mass."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -8,15 +9,17 @@ import pytest
 from companion.control.cascade import ControllerConfig, ControllerState, control
 from companion.messages import FsmState, StateEstimate
 from companion.planning import planner as pl
-from companion.planning.fsm import SafetyZones, start_trajectory, step
+from companion.planning.fsm import FsmMemory, SafetyZones, carry_over, start_trajectory, step
 from companion.planning.trajectory import PlannerConfig, plan_trajectory
 from profiles import load_profile
 from sitl.dynamics import VehicleCommand, VehicleParams, VehicleState
 from sitl.dynamics import step as physics_step
 
 
-def fly(points, periodic, profile_name="ardrone2", max_time_s=200.0, until_finished=True, stop_after_s=None):
-    """Closed loop: planner + controller + point-mass physics with perfect state knowledge."""
+def fly(points, periodic, profile_name="ardrone2", max_time_s=200.0, until_finished=True, stop_after_s=None,
+        replan=None):
+    """Closed loop: planner + controller + point-mass physics with perfect state knowledge. ``replan``:
+    (time, PlannerConfig) at which the route is re-planned with those settings and swapped in."""
     profile = load_profile(profile_name)
     plan = plan_trajectory(points, periodic, PlannerConfig.from_profile(profile))
     settings, ccfg = pl.PlannerStageConfig.from_profile(profile), ControllerConfig.from_profile(profile)
@@ -32,6 +35,11 @@ def fly(points, periodic, profile_name="ardrone2", max_time_s=200.0, until_finis
     dt, t = 1.0 / profile.control.rate_hz, 0.0
     log = {"t": [], "pos": [], "ref": [], "state": [], "events": [], "target": []}
     while t < max_time_s:
+        if replan is not None and t >= replan[0]:
+            before = state.memory
+            state = pl.replanned(state, plan_trajectory(points, periodic, replan[1]))
+            log["replanned"] = (before, state.memory)
+            plan, replan = state.plan, None
         state, sp, event = pl.plan_step(settings, state, estimate(t), dt)
         cstate, target, _ = control(ccfg, cstate, sp, estimate(t), dt)
         command = VehicleCommand(target.roll_rad, target.pitch_rad, target.yaw_rate_rad_s, target.velocity_down_m_s)
@@ -71,6 +79,39 @@ def test_periodic_route_keeps_going_and_wraps_waypoints():
     assert state.memory.target_k > 5  # more than one lap of checkpoints
     targets = set(t for t in log["target"] if t is not None)
     assert targets == {0, 1, 2, 3}
+
+
+def test_a_re_plan_in_flight_keeps_the_progress_and_flies_on_without_hovering():
+    """A slower speed plan swapped in mid-route (what a DO_CHANGE_SPEED or a parameter set does): the vehicle
+    stays on the segment or turn it was on and finishes the route, with no hover or safety event."""
+    points = [(0, 0, -2), (6, 0, -2), (6, 6, -3), (0, 6, -2), (0, 12, -2)]
+    slower = dataclasses.replace(PlannerConfig.from_profile(load_profile("ardrone2")), v_at_max_m_s=0.8)
+    for at_s in (4.0, 9.0, 14.0):
+        plan, state, log = fly(points, periodic=False, replan=(at_s, slower))
+        before, after = log["replanned"]
+        assert (after.state, after.target_k, after.true_next_k) == (before.state, before.target_k, before.true_next_k)
+        assert state.memory.finished and not [e for _, e in log["events"] if "safety" in e or "hovering" in e]
+        assert plan.config.v_at_max_m_s == 0.8
+
+
+def test_carried_progress_follows_the_route_point_across_laps_and_merges():
+    square = [(0, 0, -2), (5, 0, -2), (5, 0.1, -2), (5, 5, -2), (0, 5, -2)]
+    config = PlannerConfig.from_profile(load_profile("ardrone2"))
+    old = plan_trajectory(square, True, dataclasses.replace(config, r_conf_m=0.05))     # keeps all 5 points
+    new = plan_trajectory(square, True, config)                                         # merges point 2 away
+    assert len(old) == 5 and len(new) == 4 and [w.source_index for w in new.waypoints] == [0, 1, 3, 4]
+    lap2 = FsmMemory(FsmState.STRAIGHT, target_k=5 + 3, true_next_k=5 + 3)             # towards point 3, lap 2
+    assert carry_over(old, lap2, new) == FsmMemory(FsmState.STRAIGHT, target_k=4 + 2, true_next_k=4 + 2)
+    merged = FsmMemory(FsmState.STRAIGHT, target_k=2, true_next_k=2)                   # towards the merged point
+    assert carry_over(old, merged, new).target_k == 2                                  # ... now point 3
+    turning = FsmMemory(FsmState.TURN, target_k=3, true_next_k=3)                      # in the arc at point 2
+    assert carry_over(old, turning, new).state is FsmState.STRAIGHT
+    hold = FsmMemory(FsmState.POSITION, hold_point_ned_m=(1.0, 2.0, -3.0))
+    assert carry_over(old, hold, new) is hold
+    finished = FsmMemory(FsmState.HOVER, target_k=4, true_next_k=5, finished=True)
+    open_old, open_new = plan_trajectory(square, False, dataclasses.replace(config, r_conf_m=0.05)), \
+        plan_trajectory(square, False, config)
+    assert carry_over(open_old, finished, open_new).true_next_k == len(open_new)
 
 
 def test_stall_turns_really_reach_their_waypoint():
