@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import enum
+import gc
 import logging
 import math
 import signal
@@ -198,6 +199,11 @@ class Companion:
     # ---- the process --------------------------------------------------------------------------
     async def run(self) -> FlightOutcome:
         loop = asyncio.get_running_loop()
+        # Everything loaded so far (modules, profile, mission, plan) lives for the whole flight: out of the
+        # garbage collector's way, so its full passes walk only what the flight allocates (they took several
+        # ms over the whole heap, delaying control cycles).
+        gc.collect()
+        gc.freeze()
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
                 loop.add_signal_handler(sig, self.request_stop, sig.name)

@@ -230,7 +230,7 @@ def segment_speed_limit_m_s(direction: np.ndarray | Sequence[float], v_xy_m_s: f
     return limit
 
 
-def _merge_steps(points: list, indices: list[int], periodic: bool, r_conf_m: float,
+def _merge_steps(points: Sequence, indices: Sequence[int], periodic: bool, r_conf_m: float,
                  slice_points: int = 2048) -> Generator[None, None, tuple[list, list[int], list[int]]]:
     """:func:`_merge_close_waypoints`, yielding every ``slice_points`` points (see :func:`plan_trajectory_steps`)."""
     if len(points) < 2:
@@ -365,10 +365,10 @@ def plan_trajectory_steps(waypoints_ned_m: Sequence[Sequence[float]], periodic: 
     removed: list[int] = []
     indices = np.arange(len(points))
     if np.any(gaps < config.r_conf_m) or closing:  # only then the one-pass merge, point by point
-        kept, kept_indices, removed = yield from _merge_steps(list(points), list(indices), periodic, config.r_conf_m,
-                                                              slice_points=4 * slice_waypoints)
-        points, indices = np.array(kept).reshape(-1, 3), np.asarray(kept_indices, dtype=np.int64)
-        yield
+        _, kept, removed = yield from _merge_steps(points, range(len(points)), periodic, config.r_conf_m,
+                                                   slice_points=4 * slice_waypoints)
+        indices = np.asarray(kept, dtype=np.int64)
+        points = points[indices]
     n = len(points)
     if n == 1:
         zero = (0.0, 0.0, 0.0)
