@@ -225,8 +225,8 @@ class Companion:
                     task.cancel()
             if self.flow_node is not None:
                 n = self.flow_node
-                log.info("flow: %d frames in, %d processed, %d dropped while the worker was busy",
-                         n.frames_in, n.frames_processed, n.frames_dropped)
+                log.info("flow: %d frames in, %d processed, %d dropped while the worker was busy, %d rejected",
+                         n.frames_in, n.frames_processed, n.frames_dropped, n.frames_rejected)
             if self.estimator is not None and self.estimator.rejections:
                 log.info("estimator rejections: %s", ", ".join(f"{name} {why.value if hasattr(why, 'value') else why}: "
                                                               f"{count}" for (name, why), count in
@@ -496,7 +496,10 @@ class Companion:
 
     def set_speed_cap(self, speed_m_s: float | None) -> None:
         """MAV_CMD_DO_CHANGE_SPEED: at most this horizontal speed in every mode (None: the envelope alone);
-        a route being flown is re-planned at the next cycle, as for a parameter change."""
+        a route being flown is re-planned at the next cycle, as for a parameter change (not when the cap stays
+        the same: a stream of repeated commands once re-planned the route for each)."""
+        if speed_m_s == self.speed_cap_m_s:
+            return
         self.speed_cap_m_s = speed_m_s
         if self.pending_profile is None:
             self.pending_profile = self.profile

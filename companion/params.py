@@ -48,6 +48,7 @@ PARAMS: tuple[Param, ...] = (
     Param("FLOW_LOST_LAND", "flow.lost_land_after_s", "no good flow for this long: land, s"),
     Param("FENCE_RADIUS", "geofence.radius_m", "geofence radius around the origin, m"),
     Param("FENCE_ALT_MAX", "geofence.max_altitude_m", "geofence ceiling, m"),
+    Param("FENCE_ALT_MIN", "geofence.min_altitude_m", "geofence floor: lowest waypoint or position target, m"),
 )
 BY_NAME = {p.name: p for p in PARAMS}
 NULL_AS_ZERO = {"A_TURN_MAX"}

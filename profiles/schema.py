@@ -322,6 +322,14 @@ class GeofenceSettings:
     radius_m: float = spec(50.0, unit="m", minimum=0.5, maximum=10000.0,
                            doc="largest horizontal distance from the origin")
     max_altitude_m: float = spec(10.0, unit="m", minimum=0.2, maximum=1000.0, doc="highest altitude above the origin")
+    min_altitude_m: float = spec(0.3, unit="m", minimum=0.0, maximum=100.0,
+                                 doc="lowest altitude above the origin a waypoint or position target may have "
+                                     "(landing is a command, not a target)")
+
+    def problems(self) -> list[tuple[str, str]]:
+        if self.min_altitude_m >= self.max_altitude_m:
+            return [("min_altitude_m", "must be below max_altitude_m")]
+        return []
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

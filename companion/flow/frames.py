@@ -18,12 +18,15 @@ stream cannot be resynchronised, so the source reconnects.
 from __future__ import annotations
 
 import asyncio
+import logging
 import struct
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+log = logging.getLogger("companion.flow")
 
 MAGIC = b"CFRM"
 HEADER = struct.Struct("<4sIdHHBI")
@@ -146,14 +149,17 @@ class DirectorySource:
         if not files:
             raise FrameError(f"{self.directory}: no image files")
         self.files = files
+        self.unreadable = 0
 
     async def frames(self):
         loop = asyncio.get_running_loop()
         next_t = self.clock.now_s()
         for seq, path in enumerate(self.files):
             image = await loop.run_in_executor(None, cv2.imread, str(path), cv2.IMREAD_GRAYSCALE)
-            if image is None:
-                raise FrameError(f"{path}: not a readable image")
+            if image is None:  # one bad file is a missing frame, not the end of the flight
+                self.unreadable += 1
+                log.warning("%s: not a readable image, skipped", path)
+                continue
             next_t += 1.0 / self.rate_hz
             await self.clock.sleep_until(next_t)
             yield Frame(seq, self.clock.now_s(), image, companion_clock=True)

@@ -107,7 +107,8 @@ class FlowNode:
         self.awaiting_attitude = False  # ... but waiting for the attitude that covers it (an input, not work)
         self.idle = asyncio.Event()     # set while nothing can progress without new input
         self.idle.set()
-        self.frames_in = self.frames_dropped = self.frames_processed = 0
+        self.frames_in = self.frames_dropped = self.frames_processed = self.frames_rejected = 0
+        self.frame_size_px = (profile.camera.width_px, profile.camera.height_px)
         self.last_sample: FlowSample | None = None
         self.last_motion: FrameMotion | None = None
         self.last_good_s: float | None = None
@@ -176,8 +177,26 @@ class FlowNode:
             finally:
                 self.processing = False
 
+    def _reject(self, frame, why: str) -> None:
+        """A frame the flow cannot use: counted and logged (the first, then every 100th), never raised (one bad
+        frame must not end the flight); the next frame starts the tracks afresh."""
+        self.frames_rejected += 1
+        if self.frames_rejected == 1 or self.frames_rejected % 100 == 0:
+            log.warning("camera frame %s rejected (%d so far): %s", frame.seq, self.frames_rejected, why)
+        self.estimator.tracker.reset()
+        self._previous = None
+
     async def _process_frame(self, frame) -> None:
         loop = asyncio.get_running_loop()
+        image = frame.image
+        if not isinstance(image, np.ndarray) or image.ndim != 2 or image.dtype != np.uint8:
+            self._reject(frame, "not an 8-bit grey image")
+            return
+        if (image.shape[1], image.shape[0]) != self.frame_size_px:
+            self._reject(frame, f"{image.shape[1]}x{image.shape[0]} pixels, the profile's camera is "
+                                f"{self.frame_size_px[0]}x{self.frame_size_px[1]} (camera.width_px, camera.height_px): "
+                                "its intrinsics do not apply")
+            return
         offset = self.history.vehicle_offset_s()
         if frame.companion_clock:  # a camera read by the companion: its stamp is the companion's clock
             if offset is None:
@@ -199,7 +218,11 @@ class FlowNode:
         self.last_motion, self.last_frame_time_s = motion, t
         # Intervals on the vehicle's clock (capture times); only the result moves to the companion's clock
         # (its offset jitters with the link's latency, which must not enter the frame interval).
-        sample = await loop.run_in_executor(self._worker, self.estimator.process, frame.image, t, motion)
+        try:
+            sample = await loop.run_in_executor(self._worker, self.estimator.process, frame.image, t, motion)
+        except (cv2.error, ValueError, ArithmeticError) as exc:
+            self._reject(frame, f"the flow failed on it: {exc}")
+            return
         self.frames_processed += 1
         if sample is not None:
             sample = dataclasses.replace(sample, stamp_s=sample.stamp_s + offset)

@@ -35,6 +35,9 @@ def point_problem(profile, point_ned_m, odometry: str) -> tuple[int, str] | None
         if not low <= -down <= high:
             return RESULT_Z, (f"altitude {-down:g} m is outside the optical flow's band {low:g}-{high:g} m "
                     f"(profile {profile.name}: flow.min_height_m, flow.max_height_m, estimation.altitude_max_m)")
+    if -down < fence.min_altitude_m:
+        return RESULT_Z, (f"altitude {-down:g} m is below the geofence floor (geofence.min_altitude_m = "
+                          f"{fence.min_altitude_m:g} in profile {profile.name}; z is down, negative above the ground)")
     return None
 
 

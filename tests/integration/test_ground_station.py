@@ -357,6 +357,8 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
         wait_phase("position", 10)
         far = cli_run("command", "goto", "80", "0", "-2", "--connect", gcs)
         assert far.returncode == 1 and "outside the geofence" in far.stderr, far.stderr
+        underground = cli_run("command", "goto", "2", "1", "5", "--connect", gcs)   # z is down: 5 m below the ground
+        assert underground.returncode == 1 and "below the geofence floor" in underground.stderr, underground.stderr
         for args in (("mission", "upload", str(slow)), ("param", "set", "V_AT_MAX", "0.8"),
                      ("param", "set", "A_XY_MAX", "0.6"), ("command", "start")):
             result = cli_run(*args, "--connect", gcs)

@@ -176,8 +176,10 @@ def test_directory_source_replays_image_files(tmp_path):
 
     for k, image in enumerate(_motion_frames()):
         cv2.imwrite(str(tmp_path / f"frame{k:04d}.png"), image)
-    samples = _velocities_from_source(DirectorySource(tmp_path, RealClock(speedup=50.0), PROFILE.camera.rate_hz))
-    assert len(samples) == 29 and rms(samples, 1.0) <= RMS_LIMIT_M_S
+    (tmp_path / "frame9999.png").write_bytes(b"not an image")  # skipped with a warning, not the end of the replay
+    source = DirectorySource(tmp_path, RealClock(speedup=50.0), PROFILE.camera.rate_hz)
+    samples = _velocities_from_source(source)
+    assert len(samples) == 29 and rms(samples, 1.0) <= RMS_LIMIT_M_S and source.unreadable == 1
 
 
 def test_video_file_source_decodes_with_opencv(tmp_path):
@@ -215,3 +217,45 @@ def test_motion_blur_smears_the_image():
     blurred = camera.render_exposure(*pose, exposure_s=0.03)  # 9 cm of travel: ~15 px at 1.5 m
     assert cv2.Laplacian(blurred, cv2.CV_32F).var() < 0.5 * cv2.Laplacian(sharp, cv2.CV_32F).var()
     assert abs(float(blurred.mean()) - float(sharp.mean())) < 5.0  # blur, not a change of exposure
+
+
+def test_a_bad_frame_is_rejected_and_the_flow_goes_on():
+    """A frame of another size, a colour or float image, or one OpenCV fails on: counted, logged, skipped; the
+    node keeps running and the frames after it give samples again (issue 12: one bad frame once ended the
+    flight's whole TaskGroup)."""
+    import asyncio
+
+    from companion.clock import SimClock
+    from companion.flow.frames import Frame
+    from companion.flow.node import AttitudeHistory, FlowNode
+    from companion.messages import AttitudeSample
+
+    good = _motion_frames(n=12)
+    frames = ([Frame(k, k * DT, good[k]) for k in range(4)]
+              + [Frame(4, 4 * DT, np.zeros((120, 160), np.uint8)),           # another size
+                 Frame(5, 5 * DT, good[5].astype(np.float32)),                # not 8-bit
+                 Frame(6, 6 * DT, np.dstack([good[6]] * 3))]                  # colour
+              + [Frame(k, k * DT, good[k]) for k in range(7, 12)])
+
+    class Source:
+        async def frames(self):
+            for frame in frames:
+                yield frame
+
+    async def scenario():
+        history, samples = AttitudeHistory(), []
+        for k in range(40):  # attitude covering every frame, on the vehicle's clock
+            history.add(AttitudeSample(stamp_s=k * 0.01, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, vehicle_time_s=k * 0.01))
+        node = FlowNode(PROFILE, Source(), history, lambda: 3.0, lambda sample, frame: samples.append(frame.seq),
+                        SimClock(), drop_when_busy=False)
+        task = asyncio.create_task(node.run())
+        for _ in range(2000):
+            if node.frames_processed + node.frames_rejected == len(frames):
+                break
+            await asyncio.sleep(0.005)
+        task.cancel()
+        return node, samples
+
+    node, samples = asyncio.run(scenario())
+    assert node.frames_rejected == 3 and node.frames_processed == len(frames) - 3
+    assert samples[:3] == [1, 2, 3] and samples[3:] == [8, 9, 10, 11]  # frame 7 restarts the tracks

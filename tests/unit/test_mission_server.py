@@ -244,3 +244,14 @@ def test_a_partial_update_is_refused_whole_missions_only(setup):
     out = wire.replies(server.handle(wire(mavlink.MAVLink_mission_write_partial_list_message(*US, 1, 2, 0)), 0.0))
     assert out[0].type == mavlink.MAV_MISSION_UNSUPPORTED and "upload the whole mission" in out[1].text + out[2].text
     assert state["mission"] is old
+
+
+def test_targets_below_the_geofence_floor_or_above_its_ceiling_are_refused():
+    from companion.mission.limits import RESULT_Z, point_problem
+    from profiles import load_profile
+    profile = load_profile("sitl-quad")
+    assert point_problem(profile, (2.0, 1.0, -2.5), "vehicle") is None
+    code, why = point_problem(profile, (2.0, 1.0, 5.0), "vehicle")      # z is down: 5 m under the ground
+    assert code == RESULT_Z and "below the geofence floor" in why and "min_altitude_m = 0.3" in why
+    assert point_problem(profile, (0.0, 0.0, -0.1), "vehicle")[0] == RESULT_Z
+    assert "above the geofence" in point_problem(profile, (0.0, 0.0, -11.0), "vehicle")[1]
