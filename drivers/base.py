@@ -56,6 +56,7 @@ class DroneDriver(abc.ABC):
     def __init__(self, clock: Clock, command_timeout_s: float = 0.5, telemetry_queue: int = 1000):
         self.clock = clock
         self.command_timeout_s = command_timeout_s
+        self._timeout_hover: asyncio.Task | None = None
         self.mode = DroneMode.IDLE
         self.status: VehicleStatus | None = None
         self.telemetry: asyncio.Queue = asyncio.Queue(maxsize=telemetry_queue)
@@ -112,12 +113,14 @@ class DroneDriver(abc.ABC):
 
     async def hover(self) -> None:
         self._require("hover")
+        await self._after_timeout_hover()
         await self._hover()
         self._set_mode(DroneMode.HOVERING)
 
     async def start_moving(self, first: AttitudeTarget) -> None:
         """Enter MOVING: the vehicle follows ``move`` commands from now on (``first`` until the next)."""
         self._require("start_moving")
+        await self._after_timeout_hover()
         await self._start_moving(first)
         self._last_command_s = self.clock.now_s()
         self._set_mode(DroneMode.MOVING)
@@ -132,11 +135,12 @@ class DroneDriver(abc.ABC):
     async def land(self) -> None:
         self._require("land")
         self._set_mode(DroneMode.LANDING)
+        await self._after_timeout_hover()
         await self._land()
 
     async def emergency_stop(self) -> None:
         self._set_mode(DroneMode.EMERGENCY)
-        await self._emergency()
+        await self._emergency()   # at once: a pending hover's answer is not worth waiting for
 
     def check_command_timeout(self) -> bool:
         """Called by the driver's own loop: hover when MOVING commands stopped. Returns True if it fired."""
@@ -147,8 +151,15 @@ class DroneDriver(abc.ABC):
         self.timeouts += 1
         log.warning("no command for %.2f s in MOVING: hovering", self.clock.now_s() - self._last_command_s)
         self._set_mode(DroneMode.HOVERING)
-        asyncio.get_running_loop().create_task(self._hover_quietly())
+        self._timeout_hover = asyncio.get_running_loop().create_task(self._hover_quietly())
         return True
+
+    async def _after_timeout_hover(self) -> None:
+        """A command timeout's hover still going out is finished first, so that the command given now is the
+        last word: a land sent in the same millisecond was once overridden by it, and the vehicle held for ever."""
+        task, self._timeout_hover = self._timeout_hover, None
+        if task is not None and not task.done():
+            await asyncio.shield(task)
 
     async def _hover_quietly(self) -> None:
         try:

@@ -158,6 +158,25 @@ def test_px4_offboard_loss_falls_back_to_position_mode(free_port, caplog):
     assert "autopilot event: Failsafe activated, triggering fallback_posctrl" in caplog.text
 
 
+def test_a_land_right_after_the_command_timeout_hover_is_the_last_word(free_port):
+    """Issue 12: a stalled companion's driver hovered on its command timeout and, in the same millisecond, the
+    app's NAV_LAND went out; the hover's mode change then overrode the land and the vehicle held for ever.
+    The land now waits for that hover to be done, so the vehicle lands."""
+    async def body(sitl, driver, clock):
+        await driver.takeoff(2.5)
+        hover = sitl.params.hover_thrust_norm
+        await driver.start_moving(level(hover))
+        await fly_for(driver, clock, 1.0, level(hover))
+        deadline = clock.now_s() + 5.0
+        while driver.timeouts == 0:  # the land goes out the moment the timeout fires, as when the app stalled
+            assert clock.now_s() < deadline, "no command timeout"
+            await asyncio.sleep(0)
+        await land_and_wait(driver, clock)
+        assert sitl.truth.landed and sitl.autopilot.mode is not FlightMode.POSITION
+
+    asyncio.run(with_vehicle("sitl-quad", free_port, body))
+
+
 def test_px4_keeps_offboard_after_landing_and_the_driver_makes_it_armable(free_port):
     async def body(sitl, driver, clock):
         await driver.takeoff(2.0)

@@ -19,6 +19,7 @@ from companion.flight import free_port
 from companion.logs import last_phase
 from companion.mission.formats import write_wpl
 from companion.mission.mission_file import load_mission
+from companion.params import PARAMS
 
 pytestmark = pytest.mark.slow
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -320,7 +321,7 @@ def test_mavproxy_float_items_and_params_with_the_spec_scaling(companion, tmp_pa
                                (f"wp load {tmp_path / 'hexagon.waypoints'}", "Got MISSION_ACK"),
                                ("wp list", "Saved 7 waypoints"),
                                (f"wp save {tmp_path / 'back.waypoints'}", "Saved 7 waypoints"),
-                               ("param fetch", "Received 19 parameters"), ("param set V_STALL_TURN 0.3", None),
+                               ("param fetch", f"Received {len(PARAMS)} parameters"), ("param set V_STALL_TURN 0.3", None),
                                ("param set V_STALL_TURN 50", "V_STALL_TURN 50 rejected")], tmp_path)
     assert "Got MISSION_ACK: TYPE_MISSION: ACCEPTED" in out, out
     assert np.allclose(load_mission(tmp_path / "back.waypoints").waypoints_ned_m, hexagon.waypoints_ned_m, atol=1e-5)
