@@ -195,6 +195,8 @@ class Companion:
         self._move_errors = 0
         self.bad_samples = 0
         self.control_errors = 0
+        self.late_cycles = 0
+        self.last_cycle_s: float | None = None
 
     # ---- the process --------------------------------------------------------------------------
     async def run(self) -> FlightOutcome:
@@ -381,6 +383,12 @@ class Companion:
             now = self.clock.now_s()
             started = time.perf_counter()
             lateness_s = now - (due if trigger == "timer" else self.last_measurement.fused_s)
+            if lateness_s > self.profile.control.max_lateness_s and self.phase in AIRBORNE:
+                self.late_cycles += 1
+                if self.late_cycles == 1:  # the process was stopped or starved: nothing it holds is current
+                    log.error(self._starved(lateness_s))
+                self.request_stop("control loop starved")
+            self.last_cycle_s = now
             try:
                 self.cycle(min(now - last, 5 * period) if now > last else period, trigger, lateness_s, started)
             except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
@@ -643,7 +651,20 @@ class Companion:
         """What the flight needs and the EKF is not getting (companion.monitor); empty when all is there."""
         return missing_sources(self.fusion, self.odometry, self.clock.now_s(), self.driver.why_missing)
 
+    def _starved(self, late_s: float) -> str:
+        return (f"control cycle {1e3 * late_s:.0f} ms late (control.max_lateness_s "
+                f"{1e3 * self.profile.control.max_lateness_s:.0f} ms): the loop was stopped or starved of CPU")
+
+    def _loop_behind_s(self) -> float:
+        """How far the control loop is behind its timer floor (0 while it keeps up)."""
+        if self.last_cycle_s is None:
+            return 0.0
+        return max(self.clock.now_s() - self.last_cycle_s - 1.0 / self.profile.control.rate_hz, 0.0)
+
     def _check_flying(self) -> None:
+        behind = self._loop_behind_s()
+        if behind > self.profile.control.max_lateness_s:  # our own stall, before blaming the inputs it left stale
+            raise DriverError(self._starved(behind))
         missing = self.missing_sources()
         silent = self.attitude is None or self.clock.now_s() - self.attitude.stamp_s > TELEMETRY_TIMEOUT_S / 2
         if not self.telemetry_ok() or (missing and silent):  # everything stopped at once: the link, not a sensor

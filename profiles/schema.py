@@ -134,6 +134,10 @@ class ControlSettings:
     """Mid-level cascade controller (original: Controller_MidLevelCnt + SpeedLoop)."""
 
     rate_hz: float = spec(30.0, unit="Hz", minimum=5.0, maximum=500.0, doc="control loop rate")
+    max_lateness_s: float = spec(0.25, unit="s", minimum=0.02, maximum=10.0,
+                                 doc="a control cycle that starts later than this (the process was stopped or "
+                                     "starved of CPU) ends the flight: the vehicle flew that long on a stale "
+                                     "command and the estimate on stale inputs")
     max_tilt_rad: float = spec(unit="deg", minimum=1.0, maximum=45.0, doc="largest roll or pitch command")
     yaw_rate_max_rad_s: float = spec(unit="deg/s", minimum=1.0, maximum=720.0, doc="largest yaw-rate command")
     position_xy: PidGains = spec(doc="position loop, world frame: m/s per m")

@@ -190,6 +190,28 @@ def test_sigint_mid_flight_lands_the_vehicle(tmp_path, free_port):
         stop(sitl)
 
 
+def test_a_stopped_companion_lands_the_vehicle_when_it_runs_again(tmp_path, free_port):
+    """Issue 12: SIGSTOP for 1 s of wall time mid-route (3 s of this paced clock). PX4 falls back to Position mode
+    on its own meanwhile; when the companion runs again, its next control cycle is seconds late
+    (control.max_lateness_s 0.25 s), so it says why and lands the vehicle (once it hovered for ever)."""
+    sitl = start_sitl(tmp_path, free_port)
+    log_dir = tmp_path / "flight"
+    try:
+        run = start_run_in_trajectory(log_dir, free_port)
+        run.send_signal(signal.SIGSTOP)
+        time.sleep(1.0)
+        run.send_signal(signal.SIGCONT)
+        out, _ = run.communicate(timeout=60)
+        assert "the loop was stopped or starved of CPU" in out and "telemetry lost" not in out, out
+        outcome = json.loads((log_dir / "outcome.json").read_text())
+        assert not outcome["completed"] and outcome["phase"] == "aborted" and "starved of CPU" in outcome["message"], out
+        assert "phase landing -> landed" in out
+        end = last_truth_row(tmp_path / "truth.csv")
+        assert end["landed"] == "1" and end["armed"] == "0"
+    finally:
+        stop(sitl)
+
+
 def test_companion_crash_meets_px4s_own_failsafe_position_mode_by_default(tmp_path, free_port):
     # PX4's default COM_OBL_RC_ACT 0: 1.118 s after the last setpoint it falls back to Position mode (recorded)
     # and holds there; it does not land by itself.
