@@ -75,6 +75,7 @@ class Phase(enum.Enum):
 AIRBORNE = (Phase.TO_START, Phase.TRAJECTORY, Phase.PAUSED, Phase.HOLDING, Phase.POSITION, Phase.SPEED,
             Phase.RETURNING)
 ON_ROUTE = (Phase.TO_START, Phase.TRAJECTORY)
+LANDING_TIMEOUT_S = 120.0   # from the land command to touchdown and disarm
 
 
 class Action(enum.Enum):
@@ -904,7 +905,11 @@ class Companion:
         self._set_phase(Phase.LANDING)
         self.planner_state = None
         await self.driver.land()
-        await self._until(lambda: self.driver.mode is DroneMode.IDLE, 120.0, "touchdown")
+        # A stop request changes nothing now: landing is the safe end. (It once cut this wait short, and the
+        # flight was marked landed and the autopilot put back in its ground mode in the air.)
+        await self._until_landed()
+        if self.driver.mode is not DroneMode.IDLE:
+            raise DriverError(f"timed out after {LANDING_TIMEOUT_S:g} s waiting for touchdown")
         self._set_phase(Phase.LANDED)
         await self.driver.rest()
         if self.mission_finished:
@@ -944,8 +949,14 @@ class Companion:
                 log.warning("after landing: %s", exc)
 
     async def _until_landed(self) -> None:
-        deadline = self.clock.now_s() + 120.0
+        """Wait for touchdown (at most LANDING_TIMEOUT_S), whatever else is asked meanwhile."""
+        deadline = self.clock.now_s() + LANDING_TIMEOUT_S
+        told = False
         while self.driver.mode is not DroneMode.IDLE and self.clock.now_s() < deadline:
+            if self.stop_requested.is_set() and not told:
+                log.warning("already landing: waiting for touchdown (the autopilot lands on its own if this "
+                            "process is killed)")
+                told = True
             await self.clock.sleep_until(self.clock.now_s() + 0.1)
 
     async def _report_progress(self) -> None:

@@ -190,6 +190,36 @@ def test_sigint_mid_flight_lands_the_vehicle(tmp_path, free_port):
         stop(sitl)
 
 
+def test_ctrl_c_during_a_commanded_landing_waits_for_touchdown(tmp_path, free_port):
+    """A ground station's land, then Ctrl-C while landing: the companion keeps waiting for touchdown and only
+    then rests the autopilot. (The Ctrl-C once cut the wait short: the flight was marked landed and the
+    autopilot put back in its ground mode in the air.)"""
+    from companion.flight import free_port as another_port
+    sitl = start_sitl(tmp_path, free_port)
+    log_dir, gcs_port = tmp_path / "flight", another_port()
+    try:
+        run = cli("run", "--profile", "sitl-quad", "--connect", f"mavlink:udpin:127.0.0.1:{free_port}", "--mission",
+                  "square", "--speedup", SPEEDUP, "--log-dir", str(log_dir), "--gcs", f"udpin:127.0.0.1:{gcs_port}",
+                  "--state-dir", str(tmp_path / "state"))
+        wait_for(lambda: flight_phase(log_dir) == "trajectory", 60, "trajectory mode")
+        land = cli("command", "land", "--connect", f"udpout:127.0.0.1:{gcs_port}")
+        assert land.wait(30) == 0, land.communicate()[0]
+        wait_for(lambda: flight_phase(log_dir) == "landing", 20, "the landing")
+        run.send_signal(signal.SIGINT)
+        out, _ = run.communicate(timeout=60)
+        assert "already landing: waiting for touchdown" in out, out
+        outcome = json.loads((log_dir / "outcome.json").read_text())
+        assert outcome["phase"] == "landed" and not outcome["completed"], out
+        with open(tmp_path / "truth.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        airborne = [r["mode"] for r in rows if r["landed"] == "0" and r["armed"] == "1"]
+        after_land = airborne[next(i for i, m in enumerate(airborne) if m == "land"):]
+        assert set(after_land) == {"land"}, set(after_land)   # never out of LAND before touchdown
+        assert rows[-1]["landed"] == "1" and rows[-1]["armed"] == "0"
+    finally:
+        stop(sitl)
+
+
 def test_a_stopped_companion_lands_the_vehicle_when_it_runs_again(tmp_path, free_port):
     """Issue 12: SIGSTOP for 1 s of wall time mid-route (3 s of this paced clock). PX4 falls back to Position mode
     on its own meanwhile; when the companion runs again, its next control cycle is seconds late
