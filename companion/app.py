@@ -179,9 +179,8 @@ class Companion:
         self.planner_settings = pl.PlannerStageConfig.from_profile(profile)
         self.controller_config = ControllerConfig.from_profile(profile)
         self.plan = plan_trajectory([], False, PlannerConfig.from_profile(profile))
-        self.route_version = 0                     # counts routes set: a re-plan of an older one is dropped
-        self._replan_task: asyncio.Task | None = None
-        self._replanned: tuple[int, object] | None = None   # (route_version, plan) waiting for the next cycle
+        self._replan_task: asyncio.Task | None = None   # cancelled whenever the route changes or is re-planned again
+        self._replanned = None                           # its plan, waiting for the next cycle
         if mission is not None:
             self._set_route(*self._route_from_mission(0))
         self.fusion = SampleFusion(profile, odometry)
@@ -450,7 +449,6 @@ class Companion:
             plan = plan_trajectory(list(points), periodic, self._planner_config())
         self.route_points, self.route_seqs, self.route_periodic = list(points), list(seqs), periodic
         self.plan = plan
-        self.route_version += 1
         self._replanned = None
         if self._replan_task is not None:
             self._replan_task.cancel()
@@ -466,18 +464,14 @@ class Companion:
         """Re-plan the route being flown with the settings now in force, off the control loop; the cycle after
         it is ready swaps it in (:meth:`_swap_in_replan`). A newer request replaces one still running."""
         if self._replan_task is not None:
-            self._replan_task.cancel()
-        version, points, periodic, config = self.route_version, list(self.route_points), self.route_periodic, \
-            self._planner_config()
+            self._replan_task.cancel()   # a cancelled re-plan never sets _replanned: no stale plan can swap in
+        points, periodic, config = list(self.route_points), self.route_periodic, self._planner_config()
 
         async def replan() -> None:
             try:
-                plan = await self.clock.run_steps(plan_trajectory_steps(points, periodic, config))
+                self._replanned = await self.clock.run_steps(plan_trajectory_steps(points, periodic, config))
             except (ValueError, ArithmeticError) as exc:  # not expected: the route was planned before
                 log.error("re-planning failed (%s): flying on the route as planned before", exc)
-                return
-            if version == self.route_version:
-                self._replanned = (version, plan)
 
         self._replanned = None
         self._replan_task = asyncio.get_running_loop().create_task(replan())
@@ -485,10 +479,7 @@ class Companion:
     def _swap_in_replan(self) -> None:
         """At a cycle boundary: the re-planned route replaces the plan, the planner keeping its progress on it
         (``planner.replanned``)."""
-        version, plan = self._replanned
-        self._replanned = self._replan_task = None
-        if version != self.route_version:
-            return
+        plan, self._replanned, self._replan_task = self._replanned, None, None
         if self.planner_state is not None:
             self.planner_state = pl.replanned(self.planner_state, plan)
         self.plan = plan

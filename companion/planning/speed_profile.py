@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.planning.trajectory import TrajectoryPlan, TurnKind, segment_speed_limit_m_s
+from companion.planning.trajectory import TrajectoryPlan, TurnKind, segment_speed_limits_m_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,7 +30,7 @@ def _plan_arrays(plan: TrajectoryPlan):
     radius = np.nan_to_num(c["turn_radius_m"], nan=0.0)
     return (c["position_ned_m"], c["direction_in"], c["turn_normal"], c["segment_length_m"], c["straight_end_m"],
             c["turn_start_m"], c["turn_speed_m_s"], radius, math.pi - c["inner_angle_rad"],
-            c["kind"] == list(TurnKind).index(TurnKind.ARC))
+            plan.waypoints.kind_is(TurnKind.ARC))
 
 
 def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays) -> np.ndarray:
@@ -42,7 +42,7 @@ def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays)
     _, direction_in, _, length, _, turn_start, turn_speed, _, _, _ = arrays
     a, t_rv = cfg.a_xy_max_m_s2, cfg.t_rv_max_s
     idx = (k % n) if plan.periodic else np.clip(k, 0, n - 1)
-    limit_at = np.array([segment_speed_limit_m_s(d, cfg.v_at_max_m_s, cfg.v_at_z_max_m_s) for d in direction_in])
+    limit_at = segment_speed_limits_m_s(direction_in, cfg.v_at_max_m_s, cfg.v_at_z_max_m_s)
     v = limit_at[idx].copy()
     # Forward pass: braking towards turn k + j, with the response-time margin: v = -a t + sqrt((a t)^2 + vt^2 + 2 a m)
     # solves v = sqrt(vt^2 + 2 a (m - t v)); below m = t vt the turn speed itself.

@@ -152,6 +152,10 @@ class WaypointTable(Sequence[PlannedWaypoint]):
     def __len__(self) -> int:
         return len(self.columns["source_index"])
 
+    def kind_is(self, kind: TurnKind) -> np.ndarray:
+        """Per waypoint: whether it is passed as ``kind``."""
+        return self.columns["kind"] == _KINDS.index(kind)
+
     def __getitem__(self, i):
         if isinstance(i, slice):
             return [self[j] for j in range(*i.indices(len(self)))]
@@ -274,7 +278,7 @@ def _merge_close_waypoints(points: list, indices: list[int], periodic: bool,
     return finish(_merge_steps(points, indices, periodic, r_conf_m))
 
 
-def _speed_limits(directions: np.ndarray, v_xy_m_s: float, v_z_m_s: float) -> np.ndarray:
+def segment_speed_limits_m_s(directions: np.ndarray, v_xy_m_s: float, v_z_m_s: float) -> np.ndarray:
     """:func:`segment_speed_limit_m_s` of each row of ``directions``."""
     horizontal = np.hypot(directions[:, 0], directions[:, 1])
     vertical = np.abs(directions[:, 2])
@@ -299,8 +303,8 @@ def _plan_slice(points: np.ndarray, indices: np.ndarray, lo: int, hi: int, perio
     length_out = np.linalg.norm(delta_out, axis=1)
     r_in = np.where(has_in[:, None], delta_in / np.where(length_in > 0.0, length_in, 1.0)[:, None], 0.0)
     r_out = np.where(has_out[:, None], delta_out / np.where(length_out > 0.0, length_out, 1.0)[:, None], 0.0)
-    v_in = np.where(has_in, _speed_limits(r_in, config.v_at_max_m_s, config.v_at_z_max_m_s), np.inf)
-    v_out = np.where(has_out, _speed_limits(r_out, config.v_at_max_m_s, config.v_at_z_max_m_s), np.inf)
+    v_in = np.where(has_in, segment_speed_limits_m_s(r_in, config.v_at_max_m_s, config.v_at_z_max_m_s), np.inf)
+    v_out = np.where(has_out, segment_speed_limits_m_s(r_out, config.v_at_max_m_s, config.v_at_z_max_m_s), np.inf)
 
     interior = has_in & has_out
     cosine = np.clip(np.sum(r_in * r_out, axis=1), -1.0, 1.0)
