@@ -58,13 +58,13 @@ def replays() -> dict:
     return out
 
 
-def flights(laps: int, speedup: float) -> dict:
+def flights(laps: int, speedup: float | None) -> dict:
     out = {}
     for autopilot, scenario, odometry in FLIGHTS:
         key = f"{autopilot}/{scenario}" + (f"/{odometry}" if odometry else "")
         log_dir = OUT_DIR / "autopilots" / key.replace("/", "-")
         fresh_dir(log_dir)
-        print(f"flying the square ({laps} laps) on {key}, speedup {speedup:g} ...", flush=True)
+        print(f"flying the square ({laps} laps) on {key}, speedup {speedup or 'unbounded'} ...", flush=True)
         outcome, log_dir, wall_s = demo("sitl-quad", "square", scenario, speedup, log_dir, laps, autopilot, odometry)
         entry = {"completed": outcome.completed, "message": outcome.message, "wall_s": wall_s}
         if outcome.completed:
@@ -81,7 +81,7 @@ def flights(laps: int, speedup: float) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="one lap per flight instead of three")
-    parser.add_argument("--speedup", type=float, default=5.0)
+    parser.add_argument("--speedup", type=float, help="at most this real-time factor (default: lockstep as fast as it goes)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     laps = 1 if args.quick else 3

@@ -49,7 +49,7 @@ def _difference_m(a, b) -> float:
 def fly(odometry: str, laps: int, tag: str) -> dict:
     log_dir = fresh_dir(OUT_DIR / "lockstep" / f"{odometry}-{tag}")
     wall0 = time.monotonic()
-    outcome, log_dir, _ = demo("sitl-quad", "square", "calm", 5.0, log_dir, laps, odometry=odometry)
+    outcome, log_dir, _ = demo("sitl-quad", "square", "calm", None, log_dir, laps, odometry=odometry)
     wall_s = time.monotonic() - wall0
     stats = json.loads((log_dir / "sitl_stats.json").read_text())
     report, _ = analyse(log_dir)

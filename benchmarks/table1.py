@@ -31,7 +31,7 @@ from companion.report import PAPER_TABLE1, analyse, format_report, plot_report, 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--speedup", type=float, default=5.0)
+    parser.add_argument("--speedup", type=float, help="at most this real-time factor (default: lockstep as fast as it goes)")
     parser.add_argument("--laps", type=int, default=3)
     parser.add_argument("--profile", default="ardrone2")
     parser.add_argument("--scenario", default="wind-moderate")
@@ -45,7 +45,7 @@ def main() -> int:
         name = "table1" if args.odometry == "vehicle" else "table1-flow"
         log_dir = OUT_DIR / name / mission
         fresh_dir(log_dir)
-        print(f"flying {mission} ({args.laps} laps, {args.profile}, {args.scenario}, speedup {args.speedup:g}) ...",
+        print(f"flying {mission} ({args.laps} laps, {args.profile}, {args.scenario}, speedup {args.speedup or 'unbounded'}) ...",
               flush=True)
         outcome, log_dir, wall_s = demo(args.profile, mission, args.scenario, args.speedup, log_dir, args.laps,
                                         odometry=args.odometry)
@@ -54,7 +54,7 @@ def main() -> int:
         plot_report(report, arrays, log_dir)
         stats = json.loads((log_dir / "sitl_stats.json").read_text())
         print(format_report(report))
-        print(f"SITL real-time factor {stats['achieved_speedup']:.2f} (requested {args.speedup:g}), "
+        print(f"SITL real-time factor {stats['achieved_speedup']:.2f} (at most {args.speedup or 'unbounded'}), "
               f"wall {wall_s:.1f} s\n", flush=True)
         results[mission] = {"completed": outcome.completed, "report": asdict(report), "paper": PAPER_TABLE1[mission],
                             "sitl": stats, "wall_s": wall_s, "log_dir": str(log_dir)}

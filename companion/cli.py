@@ -391,7 +391,7 @@ def _positive(kind, allow_zero: bool = False):
     return parse
 
 
-def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, default_speedup: float = 1.0,
+def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, default_speedup: float | None = 1.0,
                           speedup_help: str | None = None) -> None:
     p.add_argument("--profile", default=default_profile, help=f"vehicle profile (default {default_profile})")
     p.add_argument("--odometry", choices=["vehicle", "vehicle-position", "flow"],
@@ -494,7 +494,9 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--connect", action="append", metavar="CONNECTION",
                       help="a MAVLink link (udpin:/udpout:/tcpin:/tcp:HOST:PORT or a serial device); repeatable; "
                            "default udpout:127.0.0.1:14540 and udpout:127.0.0.1:14550")
-    sitl.add_argument("--speedup", type=_positive(float), default=1.0, help="simulated seconds per wall second (default 1)")
+    sitl.add_argument("--speedup", type=_positive(float),
+                      help="simulated seconds per wall second (default 1); with --lockstep, the most it may go "
+                           "(default: as fast as both processes can go)")
     sitl.add_argument("--truth", metavar="CSV", help="write ground truth here (one row per 10 ms tick)")
     sitl.add_argument("--duration", type=_positive(float), help="stop after this many simulated seconds")
     sitl.add_argument("--camera", metavar="tcpin:HOST:PORT",
@@ -503,8 +505,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="override the profile's sim.autopilot: PX4 1.14.3 or ArduCopter 4.7 as recorded")
     sitl.add_argument("--lockstep", metavar="tcpin:HOST:PORT",
                       help="step in lockstep with one companion (companion run --lockstep tcp:HOST:PORT) instead of "
-                           "pacing at --speedup: simulated time waits for it, as fast as both can go "
-                           "(docs/sitl.md)")
+                           "pacing at --speedup: simulated time waits for it, as fast as both can go or at most "
+                           "--speedup (docs/sitl.md)")
     sitl.set_defaults(func=_cmd_sitl)
 
     run = sub.add_parser(
@@ -550,10 +552,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--no-lockstep", dest="lockstep", action="store_false",
                       help="pace both processes at --speedup on the wall clock instead of stepping them in lockstep "
                            "(the default: as fast as they can go, the same flight for the same seed)")
-    _add_flight_arguments(demo, "sitl-quad", default_speedup=5.0,
+    _add_flight_arguments(demo, "sitl-quad", default_speedup=None,
                           speedup_help="with --no-lockstep: simulated seconds per wall second for both processes "
-                                       "(default 5; 10 is sustained on 2 cores); in lockstep the pace is as fast as "
-                                       "they can go")
+                                       "(default 5; 10 is sustained on 2 cores); in lockstep: the most they may go "
+                                       "(default: as fast as they can go; e.g. 1 to watch a flight in real time)")
     _add_service_arguments(demo)
     demo.set_defaults(func=_cmd_demo)
 

@@ -155,10 +155,10 @@ def _profile_data(profile) -> dict:
     return to_mapping(profile)
 
 
-def run_sitl(profile, scenario, connections: list[str], speedup: float, truth_path: Path | None,
+def run_sitl(profile, scenario, connections: list[str], speedup: float | None, truth_path: Path | None,
              duration_s: float | None = None, camera: str | None = None, lockstep: str | None = None) -> float:
     """Run the simulator until SIGINT/SIGTERM (or ``duration_s`` of simulated time, or the lockstep companion
-    leaving); returns the achieved speedup."""
+    leaving); returns the achieved speedup. ``speedup``: paced, default 1; in lockstep the most it may go."""
     from sitl.server import Sitl
 
     sitl = Sitl(profile, scenario, connections, speedup, truth_path, camera_connection=camera,
@@ -186,12 +186,14 @@ def run_sitl(profile, scenario, connections: list[str], speedup: float, truth_pa
     return sitl.achieved_speedup
 
 
-def start_sitl_process(profile_name: str, scenario: str, connection: str, speedup: float, truth_path: Path,
+def start_sitl_process(profile_name: str, scenario: str, connection: str, speedup: float | None, truth_path: Path,
                        stderr_path: Path, autopilot: str | None = None, camera: str | None = None,
                        lockstep: str | None = None) -> subprocess.Popen:
     """The SITL as its own process (``python -m companion.cli sitl``), as a user would start it."""
     cmd = [sys.executable, "-m", "companion.cli", "sitl", "--profile", profile_name, "--scenario", scenario,
-           "--connect", connection, "--speedup", f"{speedup:g}", "--truth", str(truth_path)]
+           "--connect", connection, "--truth", str(truth_path)]
+    if speedup is not None:
+        cmd += ["--speedup", f"{speedup:g}"]
     if autopilot:
         cmd += ["--autopilot", autopilot]
     if camera:
@@ -219,17 +221,19 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0, exits_by_itsel
             proc.wait()
 
 
-def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, log_dir: Path | None,
+def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | None, log_dir: Path | None,
          laps: int | None, autopilot: str | None = None, odometry: str | None = None, *, gcs: list[str] | None = None,
          then: str = "land", wait_for_start: bool = False, state_dir: Path | None = None,
          local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0, arm_timeout_s: float = 90.0,
          lockstep: bool = True):
     """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report.
-    ``lockstep`` (the default): the two step together as fast as they can (``speedup`` is unused), the
-    same flight for the same seed whatever the machine's load; else both run paced at ``speedup``.
+    ``lockstep`` (the default): the two step together as fast as they can, or at most at ``speedup``, the
+    same flight for the same seed whatever the machine's load; else both run paced at ``speedup`` (default 5).
     The state directory (uploads, parameters) defaults to LOGDIR/state, so a demo never changes the
     user's stored mission."""
     profile, mission = load_flight_inputs(profile_name, mission_name, laps)
+    if not lockstep and speedup is None:
+        speedup = 5.0
     odometry = odometry or profile.estimation.odometry_source.value
     check_mission_limits(profile, mission, str(mission_name), odometry)
     log_dir = log_dir or default_log_dir(mission.name or Path(mission_name).stem)
@@ -243,7 +247,7 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float, lo
                               f"tcpin:127.0.0.1:{lockstep_port}" if lockstep_port else None)
     wall0 = time.monotonic()
     try:
-        outcome = run_companion(profile, mission, f"udpin:127.0.0.1:{port}", log_dir, speedup,
+        outcome = run_companion(profile, mission, f"udpin:127.0.0.1:{port}", log_dir, speedup or 1.0,
                                 meta_extra={"scenario": scenario, "simulated": True, "sitl_autopilot": autopilot},
                                 lockstep=f"tcp:127.0.0.1:{lockstep_port}" if lockstep_port else None,
                                 odometry=odometry, camera=f"tcp:127.0.0.1:{camera_port}" if camera_port else None,

@@ -7,9 +7,9 @@ and ``uniform`` (a textureless floor with sensor-level noise only). One texture 
 ``TEXTURE_RESOLUTION_M``; the renderer picks the mip level whose resolution matches the ground
 sampling distance, so distant floors do not alias.
 
-For every output pixel the (distorted) lens ray is precomputed; each frame rotates the rays by the
-true attitude, intersects them with the ground (z = 0) and samples the texture with ``cv2.remap``
-(wrapping at the tile edges), then applies exposure gain and sensor noise.
+For every output pixel the (distorted) lens ray is precomputed; each frame maps the rays onto the
+ground (z = 0) through the true pose, a homography of the rays (``cv2.perspectiveTransform``), samples
+the texture with ``cv2.remap`` (wrapping at the tile edges), then applies exposure gain and sensor noise.
 """
 
 from __future__ import annotations
@@ -103,22 +103,26 @@ class GroundCamera:
         normalized = cv2.undistortPoints(pixels, camera_matrix(camera), np.asarray(camera.distortion, dtype=np.float64))
         n = normalized.reshape(h, w, 2).astype(np.float32)
         self._x, self._y = n[..., 0].copy(), n[..., 1].copy()   # undistorted normalised ray of every pixel
+        self._xy = n.reshape(-1, 1, 2).copy()                   # the same, as cv2.perspectiveTransform takes them
+        self._xy_box = (float(n[..., 0].min()), float(n[..., 0].max()), float(n[..., 1].min()), float(n[..., 1].max()))
         self._camera_to_body = camera_to_body(camera.mount_yaw_rad)
         self._levels = _mip_levels(texture, seed)
         self.zones = tuple(zones)
 
+    def _noise(self, shape, std: float) -> np.ndarray:
+        """Gaussian sensor noise (float32): OpenCV's generator, 4x faster than numpy's, seeded from ``rng`` for
+        every frame, so the frames stay the same for the same seed whatever else uses OpenCV's generator."""
+        cv2.setRNGSeed(int(self.rng.integers(2 ** 31 - 1)))
+        noise = np.empty(shape, dtype=np.float32)
+        cv2.randn(noise, 0.0, float(std))
+        return noise
+
     def render(self, position_ned_m, roll_rad: float, pitch_rad: float, yaw_rad: float, gain: float = 1.0) -> np.ndarray:
         """The grey image (uint8, height x width) seen from this pose; above the horizon is white sky."""
         cam = self.camera
-        rot = (rotation_body_to_ned(roll_rad, pitch_rad, yaw_rad) @ self._camera_to_body).astype(np.float32)
+        h_px, w_px = cam.height_px, cam.width_px
+        rot = rotation_body_to_ned(roll_rad, pitch_rad, yaw_rad) @ self._camera_to_body
         height = -float(position_ned_m[2])
-        x, y = self._x, self._y
-        # ray r = rot @ (x, y, 1); it meets the ground at distance h / r_down: a homography of (x, y)
-        down = rot[2, 0] * x + rot[2, 1] * y + rot[2, 2]
-        ground = down > 0.05
-        scale = np.float32(height) / np.where(ground, down, np.float32(1.0))
-        north = np.float32(position_ned_m[0]) + scale * (rot[0, 0] * x + rot[0, 1] * y + rot[0, 2])
-        east = np.float32(position_ned_m[1]) + scale * (rot[1, 0] * x + rot[1, 1] * y + rot[1, 2])
         # mip level: texture resolution close to the ground sampling distance at the image centre
         gsd = max(height, 1e-3) / cam.fx_px
         level = int(np.clip(math.floor(math.log2(max(gsd / TEXTURE_RESOLUTION_M, 1.0))), 0, len(self._levels) - 1))
@@ -126,29 +130,48 @@ class GroundCamera:
         res = TEXTURE_RESOLUTION_M * (2 ** level)
         size = tex.shape[0]
         # Shift by whole tiles near the camera (cv2.remap wraps the rest; its fixed-point maps need small values).
-        off_x = np.float32(size * math.floor(position_ned_m[1] / res / size))
-        off_y = np.float32(size * math.floor(-position_ned_m[0] / res / size))
-        map_x = east * np.float32(1.0 / res) - off_x
-        map_y = north * np.float32(-1.0 / res) - off_y
-        image = cv2.remap(tex, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).astype(np.float32)
-        for zone in self.zones:
-            (cn, ce), (sn, se) = zone.center_ne_m, zone.size_ne_m
-            inside = (np.abs(north - cn) <= sn / 2) & (np.abs(east - ce) <= se / 2)
-            if not inside.any():
-                continue
-            kind = zone.kind.value
-            if kind == "uniform":
-                image[inside] = 128.0
-            elif kind == "reflective":  # glare: most of the light is a bright, structureless sheen
-                image[inside] = 200.0 + 0.1 * (image[inside] - 128.0)
-            else:
-                image[inside] *= np.float32(zone.light)
-        if gain != 1.0:
-            image *= np.float32(gain)
-        if self.noise_std > 0.0:
-            image += np.float32(self.noise_std) * self.rng.standard_normal(image.shape, dtype=np.float32)
-        image[~ground] = 255.0
-        return np.clip(image, 0, 255).astype(np.uint8)
+        off_x = size * math.floor(position_ned_m[1] / res / size)
+        off_y = size * math.floor(-position_ned_m[0] / res / size)
+        # The ray r = rot @ (x, y, 1) meets the ground at h / r_down along it: north = n0 + h r_north / r_down,
+        # east = e0 + h r_east / r_down. In texture pixels (x = east / res - off_x, y = -north / res - off_y) that
+        # is a homography of (x, y, 1), applied to every pixel's ray in one OpenCV call.
+        k = height / res
+        cx, cy = position_ned_m[1] / res - off_x, -position_ned_m[0] / res - off_y
+        homography = np.array([cx * rot[2] + k * rot[1], cy * rot[2] - k * rot[0], rot[2]])
+        maps = cv2.perspectiveTransform(self._xy, homography).reshape(h_px, w_px, 2)
+        image = cv2.remap(tex, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        # r_down is affine in (x, y): its least value over the rays' bounding box says whether any ray misses
+        x0, x1, y0, y1 = self._xy_box
+        sky = None
+        if rot[2, 2] + min(rot[2, 0] * x0, rot[2, 0] * x1) + min(rot[2, 1] * y0, rot[2, 1] * y1) <= 0.05:
+            sky = (rot[2, 0] * self._x + rot[2, 1] * self._y + rot[2, 2]) <= 0.05
+        if self.zones or gain != 1.0:
+            image = image.astype(np.float32)
+            if self.zones:
+                east = (maps[..., 0] + np.float32(off_x)) * np.float32(res)
+                north = (maps[..., 1] + np.float32(off_y)) * np.float32(-res)
+            for zone in self.zones:
+                (cn, ce), (sn, se) = zone.center_ne_m, zone.size_ne_m
+                inside = (np.abs(north - cn) <= sn / 2) & (np.abs(east - ce) <= se / 2)
+                if not inside.any():
+                    continue
+                kind = zone.kind.value
+                if kind == "uniform":
+                    image[inside] = 128.0
+                elif kind == "reflective":  # glare: most of the light is a bright, structureless sheen
+                    image[inside] = 200.0 + 0.1 * (image[inside] - 128.0)
+                else:
+                    image[inside] *= np.float32(zone.light)
+            if gain != 1.0:
+                image *= np.float32(gain)
+            if self.noise_std > 0.0:
+                image += self._noise(image.shape, self.noise_std)
+            image = np.clip(image, 0, 255).astype(np.uint8)
+        elif self.noise_std > 0.0:
+            image = cv2.add(image, self._noise(image.shape, self.noise_std), dtype=cv2.CV_8U)   # saturating
+        if sky is not None:
+            image[sky] = 255
+        return image
 
     def render_exposure(self, position_ned_m, velocity_ned_m_s, roll_rad: float, pitch_rad: float, yaw_rad: float,
                         euler_rates_rad_s, exposure_s: float, gain: float = 1.0, samples: int = 4) -> np.ndarray:
@@ -168,5 +191,5 @@ class GroundCamera:
             self.noise_std = noise
         image = acc / samples
         if noise > 0.0:
-            image += np.float32(noise) * self.rng.standard_normal(image.shape, dtype=np.float32)
+            image += self._noise(image.shape, noise)
         return np.clip(image, 0, 255).astype(np.uint8)

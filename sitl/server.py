@@ -78,9 +78,11 @@ def euler_rates_to_body(before: VehicleState, after: VehicleState, dt_s: float) 
 
 
 class Sitl:
-    def __init__(self, profile: Profile, scenario: Scenario, connections: list[str], speedup: float = 1.0,
+    def __init__(self, profile: Profile, scenario: Scenario, connections: list[str], speedup: float | None = None,
                  truth_path: Path | None = None, system_id: int = 1, camera_connection: str | None = None,
                  lockstep_connection: str | None = None):
+        """``speedup``: paced, simulated seconds per wall second (default 1); in lockstep, the most it may go
+        (default: as fast as the companion and this process can go)."""
         self.profile, self.scenario, self.sim = profile, scenario, profile.sim
         self.personality = personality(self.sim.autopilot)
         self.params = VehicleParams.from_sim(profile.sim, scenario.payload_kg)
@@ -97,7 +99,8 @@ class Sitl:
         self.kind = self.personality.mav_autopilot
         self.connections = connections
         self.system_id = system_id
-        self.clock = RealClock(speedup)
+        self.clock = RealClock(speedup or 1.0)
+        self.lockstep_max_speedup = speedup   # None: unbounded
         self.truth_path = truth_path
         self.rng = np.random.default_rng(scenario.seed)
         start = np.array(scenario.start_ned_m, dtype=float)
@@ -192,26 +195,27 @@ class Sitl:
             self._next_frame_s += 1.0 / self.profile.camera.rate_hz
             self._send_frame()
 
-    async def _run_paced(self, duration_s: float | None, writer) -> None:
-        """Real-time pacing at ``speedup``: for tools that do not speak the lockstep protocol."""
+    async def _run_paced(self, duration_s: float | None, writer, until=None) -> None:
+        """Real-time pacing at ``speedup``: for tools that do not speak the lockstep protocol. From the current
+        simulated time, until ``duration_s`` or ``until()``."""
         tick_s = 1.0 / TICK_HZ
-        wall0 = self.clock.now_s()
+        wall0, t0 = self.clock.now_s(), self.t_s
         behind_warned = False
-        while duration_s is None or self.t_s < duration_s:
-            await self.clock.sleep_until(wall0 + self.t_s + tick_s)   # yields to I/O even when late
-            lag = self.clock.now_s() - wall0 - self.t_s
+        while (duration_s is None or self.t_s < duration_s) and not (until is not None and until()):
+            await self.clock.sleep_until(wall0 + self.t_s - t0 + tick_s)   # yields to I/O even when late
+            lag = self.clock.now_s() - wall0 - (self.t_s - t0)
             if lag > 0.5 and not behind_warned:
                 log.warning("SITL running slower than speedup %g (%.2f s behind)", self.clock.speedup, lag)
                 behind_warned = True
             self._step(writer)
             elapsed = self.clock.now_s() - wall0
-            self.achieved_speedup = self.clock.speedup * self.t_s / elapsed if elapsed > 0 else 0.0
+            self.achieved_speedup = self.clock.speedup * (self.t_s - t0) / elapsed if elapsed > 0 else 0.0
 
     async def _companion_done(self, reader) -> bool:
         """The companion's DONE, and every MAVLink message it says it sent by then, handled; False when it left."""
         try:
             _, companion_sent = decode_done(await reader.readexactly(DONE.size))
-        except asyncio.IncompleteReadError:
+        except (asyncio.IncompleteReadError, ConnectionError):
             log.info("lockstep: the companion closed the channel at t=%.2f s", self.t_s)
             return False
         deadline = time.monotonic() + ARRIVAL_TIMEOUT_S
@@ -237,7 +241,7 @@ class Sitl:
             while not self._camera_clients:   # its frames count from the first tick
                 await asyncio.sleep(0.01)
         link = self.links[0]
-        wall0 = time.monotonic()
+        wall0 = pace0 = time.monotonic()
         waiting = None   # the step the companion is working on
         try:
             while duration_s is None or self.t_s < duration_s:
@@ -246,13 +250,32 @@ class Sitl:
                 # 10 ms transport delay, as over a real link).
                 self._step(writer)
                 if waiting is not None and not await self._companion_done(reader):
-                    return
+                    break
                 lockstep_writer.write(encode_step(self.t_s, link.sent, self.frames_written))
                 waiting = self.t_s
+                if self.lockstep_max_speedup is not None:   # never ahead of the cap; behind it, never catches up
+                    ahead_s = pace0 + self.t_s / self.lockstep_max_speedup - time.monotonic()
+                    if ahead_s > 0.0:
+                        await asyncio.sleep(ahead_s)
+                    else:
+                        pace0 -= ahead_s
                 self.achieved_speedup = self.t_s / max(time.monotonic() - wall0, 1e-9)
+            else:
+                return
         finally:
             lockstep_writer.close()
             server.close()
+        if self._at_rest():
+            return
+        # A real vehicle flies on when its companion computer dies: the autopilot's own failsafe decides (PX4's
+        # COM_OBL_RC_ACT, ArduPilot's GUID_TIMEOUT), paced on the wall clock, until it is down and disarmed.
+        log.warning("lockstep: the companion left at t=%.2f s with the vehicle in the air: running on at %gx real "
+                    "time until it is landed and disarmed (the autopilot's failsafe decides)", self.t_s,
+                    self.clock.speedup)
+        await self._run_paced(duration_s, writer, until=self._at_rest)
+
+    def _at_rest(self) -> bool:
+        return self.truth.landed and not self.autopilot.armed
 
     async def _receive(self, link: MavlinkLink) -> None:
         index = self.links.index(link)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -30,20 +31,30 @@ def cli_run(*args, timeout=60) -> subprocess.CompletedProcess:
                           timeout=timeout, env=ENV)
 
 
+# Ground-station flights step in lockstep with the SITL, at most this fast: a ground station works in wall time,
+# and at this pace its commands (a CLI process takes ~1 s to start) still come within a few simulated seconds;
+# in lockstep a loaded machine only slows the flight down (paced flights keep 3x: test_sitl_flights.SPEEDUP).
+LOCKSTEP_SPEEDUP = "8"
+
+
 class Companion:
     """A SITL and ``companion run ARGS`` against it, as processes, with a ground-station link (``self.gcs``).
-    ``speedup`` runs both faster than real time; ``ready`` is the phase to wait for at each start."""
+    ``speedup`` runs both faster than real time (paced on the wall clock, or with ``lockstep`` the most the
+    lockstep may go: one run of the companion, as the SITL ends when it leaves); ``ready`` is the phase to wait
+    for at each start."""
 
-    def __init__(self, root: Path, *run_args: str, speedup: str = "1", ready: str = "waiting"):
+    def __init__(self, root: Path, *run_args: str, speedup: str = "1", ready: str = "waiting", lockstep: bool = False):
         self.root, self.run_args, self.speedup, self.ready = root, run_args, speedup, ready
         self.state = root / "state"
         self.port, self.gcs_port = free_port(), free_port()
+        self.lockstep = f"127.0.0.1:{free_port(socket.SOCK_STREAM)}" if lockstep else None
         self.gcs = f"udpout:127.0.0.1:{self.gcs_port}"
         self.log_dir = root / "flight"
         self.log_dir.mkdir(exist_ok=True)
+        extra = ["--lockstep", f"tcpin:{self.lockstep}"] if self.lockstep else []
         self.sitl = subprocess.Popen([sys.executable, "-m", "companion.cli", "sitl", "--connect",
                                       f"udpout:127.0.0.1:{self.port}", "--speedup", speedup, "--truth",
-                                      str(self.log_dir / "truth.csv")], env=ENV, stdout=subprocess.DEVNULL,
+                                      str(self.log_dir / "truth.csv"), *extra], env=ENV, stdout=subprocess.DEVNULL,
                                      stderr=open(root / "sitl.log", "w"))
         self.proc = None
         self.start()
@@ -53,7 +64,8 @@ class Companion:
         self.proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect",
                                       f"mavlink:udpin:127.0.0.1:{self.port}", "--gcs", f"udpin:127.0.0.1:{self.gcs_port}",
                                       "--state-dir", str(self.state), "--speedup", self.speedup, "--log-dir",
-                                      str(self.log_dir), *self.run_args], env=ENV,
+                                      str(self.log_dir), *self.run_args,
+                                      *(["--lockstep", f"tcp:{self.lockstep}"] if self.lockstep else [])], env=ENV,
                                      stdout=open(self.root / "companion.out", "w"), stderr=subprocess.STDOUT)
         if self.ready:
             self.wait_phase(self.ready, 30)
@@ -342,11 +354,12 @@ def test_mavproxy_default_scaling_is_rejected_with_a_hint(companion, tmp_path):
 def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tmp_path):
     """The paper's "one setup for fast trajectory following, another for slow precise flight": fly the square
     once and hover; upload a new route and a lower V_AT_MAX; start it, pause and continue on the way, then
-    return to the take-off point and land. Everything over the ground-station link, at --speedup 3."""
+    return to the take-off point and land. Everything over the ground-station link, in lockstep."""
     from companion.report import analyse
 
-    from tests.integration.test_sitl_flights import SPEEDUP
-    flight = Companion(tmp_path, "--mission", "square", "--laps", "1", "--then", "hover", speedup=SPEEDUP, ready="")
+    flight = Companion(tmp_path, "--mission", "square", "--laps", "1", "--then", "hover", speedup=LOCKSTEP_SPEEDUP,
+                       ready="", lockstep=True)
+    speedup = float(LOCKSTEP_SPEEDUP)
     gcs, log_dir, wait_phase = flight.gcs, flight.log_dir, flight.wait_phase
     slow = tmp_path / "slow.yaml"
     slow.write_text("mission_version: 1\nname: slow\nwaypoints:\n  - [0, 0, -2]\n  - [8, 0, -2]\n  - [8, 6, -3]\n"
@@ -365,10 +378,10 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
             result = cli_run(*args, "--connect", gcs)
             assert result.returncode == 0, (args, result.stderr)
         wait_phase("trajectory", 30)
-        time.sleep(3.0)
+        time.sleep(9 / speedup)   # at most 9 s of the ~35 s route
         assert cli_run("command", "pause", "--connect", gcs).returncode == 0
         wait_phase("paused", 10)
-        time.sleep(2.0)
+        time.sleep(6 / speedup)
         assert cli_run("command", "continue", "--connect", gcs).returncode == 0
         wait_phase("trajectory", 10)
         wait_phase("holding", 90)
@@ -403,9 +416,12 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
 
     short = tmp_path / "short.yaml"
     short.write_text("mission_version: 1\nname: short\nwaypoints:\n  - [0, 0, -2]\n  - [5, 0, -2]\n  - [5, 5, -2]\n")
-    from tests.integration.test_sitl_flights import SPEEDUP
-    flight = Companion(tmp_path, "--mission", str(short), "--wait-for-start", "--then", "hover", speedup=SPEEDUP)
-    proc, log_dir, gcs_port, speedup = flight.proc, flight.log_dir, flight.gcs_port, float(SPEEDUP)
+    # in lockstep at most 5x: the velocity targets below come every 0.05 s of wall time, 0.25 s simulated, well
+    # inside the 1 s after which speed mode stops
+    speedup = 5.0
+    flight = Companion(tmp_path, "--mission", str(short), "--wait-for-start", "--then", "hover", speedup=f"{speedup:g}",
+                       lockstep=True)
+    proc, log_dir, gcs_port = flight.proc, flight.log_dir, flight.gcs_port
     conn = None
 
     def wait_for(condition, timeout_s, what):
@@ -471,7 +487,7 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
         t_end = time.monotonic() + 9 / speedup                # speed mode: 0.5 m/s east for 9 s of flight
         while time.monotonic() < t_end:
             velocity(0.0, 0.5)
-            time.sleep(0.1)
+            time.sleep(0.05)
         assert last_phase(log_dir) == "speed"
         wait_for(lambda: last_phase(log_dir) == "holding", 10, "hover after the velocity targets stopped")
         assert command(mavutil.mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 1) == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -512,11 +528,10 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
 def test_hovering_unattended_lands_after_the_ground_station_timeout(tmp_path):
     # --then hover with nobody on the ground-station link: after the route it hovers, and after
     # --gcs-timeout seconds of flight without a ground station it lands instead of draining the battery.
-    from tests.integration.test_sitl_flights import SPEEDUP
     short = tmp_path / "short.yaml"
     short.write_text("mission_version: 1\nname: short\nwaypoints:\n  - [0, 0, -2]\n  - [3, 0, -2]\n")
-    flight = Companion(tmp_path, "--mission", str(short), "--then", "hover", "--gcs-timeout", "6", speedup=SPEEDUP,
-                       ready="")
+    flight = Companion(tmp_path, "--mission", str(short), "--then", "hover", "--gcs-timeout", "6",
+                       speedup=LOCKSTEP_SPEEDUP, ready="", lockstep=True)
     try:
         out = flight.finish()
     finally:

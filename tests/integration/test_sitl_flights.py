@@ -13,6 +13,7 @@ import json
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -153,17 +154,37 @@ def test_textureless_patch_slows_recovers_and_stays_in_the_corridor(tmp_path):
     assert min(float(r["flow_quality_norm"]) for r in beyond) > 0.5                     # and recovered after
 
 
-def start_sitl(tmp_path: Path, port: int, *extra: str) -> subprocess.Popen:
-    return cli("sitl", "--connect", f"udpout:127.0.0.1:{port}", "--speedup", SPEEDUP,
-               "--truth", str(tmp_path / "truth.csv"), *extra)
+# Flights of `companion run` against `companion sitl` step in lockstep at most this fast, unless a test is about
+# the wall clock (a stopped process, a killed SITL): then they are paced at SPEEDUP. In lockstep a loaded machine
+# only slows them down; after a companion leaves mid-air the SITL runs on paced at this speedup.
+LOCKSTEP_SPEEDUP = "8"
 
 
-def start_run_in_trajectory(log_dir: Path, port: int) -> subprocess.Popen:
+def lockstep_args(port: int | None) -> tuple[list[str], list[str]]:
+    """The SITL's and the companion's arguments to step in lockstep on TCP ``port`` (none when None)."""
+    if port is None:
+        return [], []
+    return ["--lockstep", f"tcpin:127.0.0.1:{port}"], ["--lockstep", f"tcp:127.0.0.1:{port}"]
+
+
+def start_sitl(tmp_path: Path, port: int, *extra: str, lockstep: int | None = None) -> subprocess.Popen:
+    return cli("sitl", "--connect", f"udpout:127.0.0.1:{port}", "--speedup", LOCKSTEP_SPEEDUP if lockstep else SPEEDUP,
+               "--truth", str(tmp_path / "truth.csv"), *lockstep_args(lockstep)[0], *extra)
+
+
+def start_run_in_trajectory(log_dir: Path, port: int, *extra: str, lockstep: int | None = None) -> subprocess.Popen:
     """``companion run`` on the square, returned once it is flying the trajectory."""
     run = cli("run", "--profile", "sitl-quad", "--connect", f"mavlink:udpin:127.0.0.1:{port}",
-              "--mission", "square", "--speedup", SPEEDUP, "--log-dir", str(log_dir))
+              "--mission", "square", "--speedup", SPEEDUP, "--log-dir", str(log_dir), *lockstep_args(lockstep)[1],
+              *extra)
     wait_for(lambda: flight_phase(log_dir) == "trajectory", 60, "trajectory mode")
     return run
+
+
+@pytest.fixture
+def tcp_port() -> int:
+    from companion.flight import free_port
+    return free_port(socket.SOCK_STREAM)
 
 
 def stop(proc: subprocess.Popen) -> str:
@@ -173,12 +194,12 @@ def stop(proc: subprocess.Popen) -> str:
     return out
 
 
-def test_sigint_mid_flight_lands_the_vehicle(tmp_path, free_port):
-    sitl = start_sitl(tmp_path, free_port)
+def test_sigint_mid_flight_lands_the_vehicle(tmp_path, free_port, tcp_port):
+    sitl = start_sitl(tmp_path, free_port, lockstep=tcp_port)
     log_dir = tmp_path / "flight"
     try:
-        run = start_run_in_trajectory(log_dir, free_port)
-        time.sleep(1.0)
+        run = start_run_in_trajectory(log_dir, free_port, lockstep=tcp_port)
+        time.sleep(0.3)
         run.send_signal(signal.SIGINT)
         out, _ = run.communicate(timeout=60)
         outcome = json.loads((log_dir / "outcome.json").read_text())
@@ -190,18 +211,16 @@ def test_sigint_mid_flight_lands_the_vehicle(tmp_path, free_port):
         stop(sitl)
 
 
-def test_ctrl_c_during_a_commanded_landing_waits_for_touchdown(tmp_path, free_port):
+def test_ctrl_c_during_a_commanded_landing_waits_for_touchdown(tmp_path, free_port, tcp_port):
     """A ground station's land, then Ctrl-C while landing: the companion keeps waiting for touchdown and only
     then rests the autopilot. (The Ctrl-C once cut the wait short: the flight was marked landed and the
     autopilot put back in its ground mode in the air.)"""
     from companion.flight import free_port as another_port
-    sitl = start_sitl(tmp_path, free_port)
+    sitl = start_sitl(tmp_path, free_port, lockstep=tcp_port)
     log_dir, gcs_port = tmp_path / "flight", another_port()
     try:
-        run = cli("run", "--profile", "sitl-quad", "--connect", f"mavlink:udpin:127.0.0.1:{free_port}", "--mission",
-                  "square", "--speedup", SPEEDUP, "--log-dir", str(log_dir), "--gcs", f"udpin:127.0.0.1:{gcs_port}",
-                  "--state-dir", str(tmp_path / "state"))
-        wait_for(lambda: flight_phase(log_dir) == "trajectory", 60, "trajectory mode")
+        run = start_run_in_trajectory(log_dir, free_port, "--gcs", f"udpin:127.0.0.1:{gcs_port}", "--state-dir",
+                                      str(tmp_path / "state"), lockstep=tcp_port)
         land = cli("command", "land", "--connect", f"udpout:127.0.0.1:{gcs_port}")
         assert land.wait(30) == 0, land.communicate()[0]
         wait_for(lambda: flight_phase(log_dir) == "landing", 20, "the landing")
@@ -242,18 +261,18 @@ def test_a_stopped_companion_lands_the_vehicle_when_it_runs_again(tmp_path, free
         stop(sitl)
 
 
-def test_companion_crash_meets_px4s_own_failsafe_position_mode_by_default(tmp_path, free_port):
+def test_companion_crash_meets_px4s_own_failsafe_position_mode_by_default(tmp_path, free_port, tcp_port):
     # PX4's default COM_OBL_RC_ACT 0: 1.118 s after the last setpoint it falls back to Position mode (recorded)
-    # and holds there; it does not land by itself.
-    sitl = start_sitl(tmp_path, free_port)
+    # and holds there; it does not land by itself. In lockstep the SITL runs on, paced, once the companion is gone.
+    sitl = start_sitl(tmp_path, free_port, lockstep=tcp_port)
     log_dir = tmp_path / "flight"
     try:
-        run = start_run_in_trajectory(log_dir, free_port)
+        run = start_run_in_trajectory(log_dir, free_port, lockstep=tcp_port)
         run.kill()  # no clean-up at all: the setpoint stream just stops
         run.communicate(timeout=10)
         wait_for(lambda: last_truth_row(tmp_path / "truth.csv")["mode"] == "position", 10, "Position mode")
         held = last_truth_row(tmp_path / "truth.csv")
-        time.sleep(5.0 / float(SPEEDUP))
+        time.sleep(5.0 / float(LOCKSTEP_SPEEDUP))
         now = last_truth_row(tmp_path / "truth.csv")
         assert now["mode"] == "position" and now["armed"] == "1" and now["landed"] == "0"
         moved = math.dist([float(held["north_m"]), float(held["east_m"])], [float(now["north_m"]), float(now["east_m"])])
@@ -262,25 +281,28 @@ def test_companion_crash_meets_px4s_own_failsafe_position_mode_by_default(tmp_pa
         out = stop(sitl)
     assert "failsafe position (COM_OBL_RC_ACT 0)" in out
     assert "event Failsafe activated, triggering fallback_posctrl" in out
+    assert "the companion left" in out and "with the vehicle in the air: running on" in out
 
 
-def test_companion_crash_with_com_obl_rc_act_land_lands_the_vehicle(tmp_path, free_port):
+def test_companion_crash_with_com_obl_rc_act_land_lands_the_vehicle(tmp_path, free_port, tcp_port):
     # the setting docs/drivers.md recommends without GPS: COM_OBL_RC_ACT 4 (Land)
     profile = tmp_path / "quad-land.yaml"
     text = (REPO / "profiles" / "sitl-quad.yaml").read_text()
     profile.write_text(text.replace("sim:\n", "sim:\n  autopilot_params:\n    - {name: COM_OBL_RC_ACT, value: 4}\n"))
-    sitl = cli("sitl", "--profile", str(profile), "--connect", f"udpout:127.0.0.1:{free_port}", "--speedup", SPEEDUP,
-               "--truth", str(tmp_path / "truth.csv"))
+    sitl = start_sitl(tmp_path, free_port, "--profile", str(profile), lockstep=tcp_port)
     log_dir = tmp_path / "flight"
     try:
-        run = start_run_in_trajectory(log_dir, free_port)
+        run = start_run_in_trajectory(log_dir, free_port, lockstep=tcp_port)
         run.kill()
         run.communicate(timeout=10)
         wait_for(lambda: last_truth_row(tmp_path / "truth.csv")["mode"] == "land", 10, "the failsafe landing")
-        wait_for(lambda: last_truth_row(tmp_path / "truth.csv")["armed"] == "0", 60, "touchdown and disarm")
-        assert last_truth_row(tmp_path / "truth.csv")["landed"] == "1"
+        out, _ = sitl.communicate(timeout=60)   # landed and disarmed, the SITL ends by itself
     finally:
-        out = stop(sitl)
+        if sitl.poll() is None:
+            stop(sitl)
+    assert sitl.returncode == 0
+    end = last_truth_row(tmp_path / "truth.csv")
+    assert end["armed"] == "0" and end["landed"] == "1"
     assert "failsafe land (COM_OBL_RC_ACT 4)" in out
 
 

@@ -259,3 +259,53 @@ def test_a_bad_frame_is_rejected_and_the_flow_goes_on():
     node, samples = asyncio.run(scenario())
     assert node.frames_rejected == 3 and node.frames_processed == len(frames) - 3
     assert samples[:3] == [1, 2, 3] and samples[3:] == [8, 9, 10, 11]  # frame 7 restarts the tracks
+
+
+def test_the_texture_measure_is_opencvs_shi_tomasi_response_at_the_points():
+    # FeatureTracker.texture_at computes cv2.cornerMinEigenVal(gray, 7) at the points only; at every point,
+    # corners and edges (the reflected border) included, it is the same value to float32 rounding.
+    from companion.flow.tracker import TEXTURE_BLOCK_PX, FeatureTracker
+    camera = GroundCamera(PROFILE.camera, "gravel", seed=3, noise_std=2.0, rng=np.random.default_rng(3))
+    gray = camera.render(np.array([0.4, -0.2, -2.0]), 0.05, -0.03, 0.4)
+    h, w = gray.shape
+    rng = np.random.default_rng(0)
+    points = np.vstack([rng.uniform(0, [w - 1, h - 1], (60, 2)), [[0, 0], [w - 1, h - 1], [1.4, h - 2], [w - 2, 2.6]]])
+    whole = cv2.cornerMinEigenVal(gray, TEXTURE_BLOCK_PX)
+    for p in points:
+        x, y = np.clip(np.rint(p).astype(int), 0, [w - 1, h - 1])
+        assert FeatureTracker.texture_at(gray, p[None]) == pytest.approx(float(whole[y, x]), rel=1e-5, abs=1e-9)
+    xy = np.clip(np.rint(points).astype(int), 0, [w - 1, h - 1])
+    assert FeatureTracker.texture_at(gray, points) == pytest.approx(float(np.median(whole[xy[:, 1], xy[:, 0]])), rel=1e-5)
+    assert FeatureTracker.texture_at(gray, np.empty((0, 2))) == 0.0
+
+
+def test_each_pixel_shows_the_floor_where_its_lens_ray_meets_the_ground():
+    # The renderer's homography against the geometry done pixel by pixel: a distorted lens, a tilted and yawed
+    # pose; each pixel's ray (undistorted, camera -> body -> NED) meets z = 0 at a point whose texture value,
+    # sampled bilinearly, is the pixel's grey level (to the renderer's rounding: 1 grey level).
+    import dataclasses
+
+    from companion.flow.geometry import camera_to_body, normalized_points
+    from sitl.camera import TEXTURE_RESOLUTION_M, make_texture
+    from sitl.dynamics import rotation_body_to_ned
+    cam = dataclasses.replace(PROFILE.camera, distortion=(-0.25, 0.06, 0.001, -0.002, 0.0))
+    camera = GroundCamera(cam, "gravel", seed=5, noise_std=0.0)
+    position, roll, pitch, yaw = np.array([3.2, -1.7, -1.8]), 0.12, -0.08, 2.3   # 1.8 m: the full-resolution level
+    image = camera.render(position, roll, pitch, yaw)
+    texture = make_texture("gravel", 5).astype(float)
+    size = texture.shape[0]
+    rng = np.random.default_rng(1)
+    pixels = rng.uniform([0, 0], [cam.width_px - 1, cam.height_px - 1], (200, 2)).round()
+    rays = np.column_stack([normalized_points(pixels, cam), np.ones(len(pixels))])
+    ned = rays @ (rotation_body_to_ned(roll, pitch, yaw) @ camera_to_body(cam.mount_yaw_rad)).T
+    ground = position + ned * (-position[2] / ned[:, 2:3])
+    tx, ty = ground[:, 1] / TEXTURE_RESOLUTION_M, -ground[:, 0] / TEXTURE_RESOLUTION_M
+    x0, y0 = np.floor(tx).astype(int), np.floor(ty).astype(int)
+    fx, fy = tx - x0, ty - y0
+
+    def at(x, y):
+        return texture[y % size, x % size]
+    expected = ((1 - fx) * (1 - fy) * at(x0, y0) + fx * (1 - fy) * at(x0 + 1, y0) + (1 - fx) * fy * at(x0, y0 + 1)
+                + fx * fy * at(x0 + 1, y0 + 1))
+    seen = image[pixels[:, 1].astype(int), pixels[:, 0].astype(int)].astype(float)
+    assert np.max(np.abs(seen - expected)) <= 1.0 + 1e-9, np.max(np.abs(seen - expected))
