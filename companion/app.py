@@ -34,7 +34,9 @@ from companion.logs import FlightLog
 from companion.flow.geometry import pixel_speed_limit_m_s
 from companion.flow.node import AttitudeHistory, FlowNode
 from companion.messages import AttitudeSample, AttitudeTarget, BodyVelocitySample, DroneMode, FlowSample, Setpoint, StateEstimate
+from companion.integrity import OK, Level, Limits, Snapshot, Verdict, assess, nis_bound
 from companion.monitor import missing_sources
+from companion.policy import Policy, PolicySettings, Response
 from companion.mission.mission_file import Mission, YawMode
 from companion.planning import planner as pl
 from companion.planning.fsm import speed_mode
@@ -76,6 +78,8 @@ AIRBORNE = (Phase.TO_START, Phase.TRAJECTORY, Phase.PAUSED, Phase.HOLDING, Phase
             Phase.RETURNING)
 ON_ROUTE = (Phase.TO_START, Phase.TRAJECTORY)
 LANDING_TIMEOUT_S = 120.0   # from the land command to touchdown and disarm
+LAND_RETRY_S = 1.0          # an unanswered land is asked again after this (the driver retries 3 times within)
+LAND_RETRIES_FOR_S = 30.0   # ... for this long: a link cut for 10 s comes back within it; one gone for good does not
 
 
 class Action(enum.Enum):
@@ -184,6 +188,11 @@ class Companion:
         if mission is not None:
             self._set_route(*self._route_from_mission(0))
         self.fusion = SampleFusion(profile, odometry)
+        self.integrity_limits = Limits.from_profile(profile)
+        self.policy = Policy(PolicySettings.from_profile(profile))
+        self.verdict: Verdict = OK
+        self.nis_ratio: float | None = None        # the worst sensor's windowed mean NIS / its consistent bound
+        self.on_integrity = None                   # callback(response, text): the failsafe's changes, told to ground stations
         self.planner_state: pl.PlannerState | None = None
         self.controller_state = ControllerState()
         self.phase = Phase.CONNECTING
@@ -410,8 +419,10 @@ class Companion:
             self._apply_profile(est)
         if self._replanned is not None:
             self._swap_in_replan()
+        self._judge(est, lateness_s)
         if self.planner_state is not None:
-            limits = [v for v in (self.envelope_limit_m_s(), self.speed_cap_m_s) if v is not None]
+            limits = [v for v in (self.envelope_limit_m_s(), self.speed_cap_m_s, self.policy.speed_limit_m_s())
+                      if v is not None]
             self.speed_limit_m_s = min(limits) if limits else None
             before = self.planner_state.memory.true_next_k
             self.planner_state, setpoint, event = pl.plan_step(self.planner_settings, self.planner_state, est, dt_s,
@@ -439,7 +450,38 @@ class Companion:
                                  time.perf_counter() - started if started is not None else None, sent_s)
             self.flight_log.row(self.clock.now_s(), vehicle_t, self.phase.value, self.driver.mode.value, est,
                                 setpoint, command, self.speed_limit_m_s, flow.quality_norm if flow else None,
-                                self.run_index, timing)
+                                self.run_index, timing, self.verdict, self.nis_ratio)
+
+    # ---- integrity (companion.integrity) and the failsafe policy (companion.policy) ------------------
+    def _judge(self, est: StateEstimate, lateness_s: float) -> None:
+        """This cycle's verdict on the estimate and the loop; in flight, the policy's response to it (a speed
+        cap, or the end of the flight: :meth:`_check_flying`). Each change of level is logged and told."""
+        estimator = self.estimator
+        estimator.innovation_window_s = self.integrity_limits.window_s
+        innovations = estimator.innovation_stats(self.clock.now_s())
+        snapshot = Snapshot(lateness_s=lateness_s, state_finite=estimator.finite(),
+                            speed_m_s=math.hypot(est.velocity_ned_m_s[0], est.velocity_ned_m_s[1]),
+                            height_m=-est.position_ned_m[2], velocity_std_m_s=est.velocity_std_m_s,
+                            missing=tuple(self.missing_sources()), innovations=innovations,
+                            backlog=self.driver.telemetry.qsize(),
+                            height_disagreement=self.driver.height_disagreement_m(),
+                            telemetry_age_s=self.driver.telemetry_age_s(),
+                            distance_m=math.hypot(est.position_ned_m[0], est.position_ned_m[1]),
+                            position_std_m=est.position_std_m)
+        self.verdict = verdict = assess(self.integrity_limits, snapshot)
+        judged = [s for s in innovations if s.samples >= self.integrity_limits.min_samples]
+        self.nis_ratio = max((s.mean_nis * self.integrity_limits.nis_tolerance_x / nis_bound(self.integrity_limits, s)
+                              for s in judged), default=None)
+        if self.phase not in AIRBORNE:   # on the ground the verdict is logged; take-off checks the sources
+            return
+        before = self.policy.response
+        response = self.policy.update(verdict, self.clock.now_s())
+        if response is not before:
+            text = (f"integrity {verdict.level.label}: {before.value} -> {response.value}"
+                    + (f" ({self.policy.reason})" if self.policy.reason else ""))
+            {Response.LAND: log.error, Response.SLOW: log.warning, Response.FLY: log.info}[response](text)
+            if self.on_integrity is not None:
+                self.on_integrity(response, text)
 
     # ---- routes ------------------------------------------------------------------------------------
     def _set_route(self, points: list, seqs: list, periodic: bool, plan=None) -> None:
@@ -657,9 +699,14 @@ class Companion:
         behind = self._loop_behind_s()
         if behind > self.profile.control.max_lateness_s:  # our own stall, before blaming the inputs it left stale
             raise DriverError(self._starved(behind))
+        if self.policy.response is Response.LAND:
+            raise DriverError(f"estimate untrusted for {self.policy.settings.untrusted_land_after_s:g} s: "
+                              f"{self.policy.reason}")
         missing = self.missing_sources()
         silent = self.attitude is None or self.clock.now_s() - self.attitude.stamp_s > TELEMETRY_TIMEOUT_S / 2
         if not self.telemetry_ok() or (missing and silent):  # everything stopped at once: the link, not a sensor
+            if missing and self.driver.hearing():   # ... unless messages keep coming and their values are refused
+                raise DriverError("flying blind: " + "; ".join(missing))
             raise DriverError(f"telemetry lost for more than {TELEMETRY_TIMEOUT_S:g} s (link ok: {self.driver.link_ok})")
         if not self.flow_ok():
             raise DriverError(f"no good optical flow for {self.profile.flow.lost_land_after_s:g} s")
@@ -670,7 +717,7 @@ class Companion:
 
     def _flying_ok(self) -> bool:
         return (self.driver.mode is DroneMode.MOVING and self.telemetry_ok() and self.flow_ok()
-                and not self.missing_sources())
+                and not self.missing_sources() and self.policy.response is not Response.LAND)
 
     async def execute(self) -> FlightOutcome:
         try:
@@ -702,6 +749,8 @@ class Companion:
         missing = self.missing_sources()
         if missing:
             raise DriverError("refusing to take off: " + "; ".join(missing))
+        if self.verdict.level is Level.UNTRUSTED:
+            raise DriverError(f"refusing to take off: the estimate is untrusted: {self.verdict.reason}")
         self._set_phase(Phase.TAKING_OFF)
         await driver.takeoff(max(-first[2], 0.5))
         if self.stop_requested.is_set():
@@ -895,7 +944,7 @@ class Companion:
     async def _land(self) -> FlightOutcome:
         self._set_phase(Phase.LANDING)
         self.planner_state = None
-        await self.driver.land()
+        await self._command_landing()
         # A stop request changes nothing now: landing is the safe end. (It once cut this wait short, and the
         # flight was marked landed and the autopilot put back in its ground mode in the air.)
         await self._until_landed()
@@ -928,7 +977,7 @@ class Companion:
                     await driver.hover()
                 else:
                     self._set_phase(Phase.LANDING)
-                    await driver.land()
+                    await self._command_landing()
                     await self._until_landed()
         except DriverError as exc:
             log.error("could not hand the vehicle over safely: %s (its own failsafe takes over)", exc)
@@ -938,6 +987,27 @@ class Companion:
                 await driver.rest()
             except DriverError as exc:
                 log.warning("after landing: %s", exc)
+
+    async def _command_landing(self) -> None:
+        """The land command, asked again until the autopilot answers, for at most LAND_RETRIES_FOR_S: a land lost
+        on a cut link once left the vehicle in the autopilot's position hold for good. Beyond that the link is
+        gone and the autopilot's own failsafe has the vehicle (DriverError)."""
+        deadline = self.clock.now_s() + LAND_RETRIES_FOR_S
+        attempts = 0
+        while True:
+            try:
+                await self.driver.land()
+                if attempts:
+                    log.warning("land confirmed after %d unanswered attempts", attempts)
+                return
+            except DriverError as exc:
+                attempts += 1
+                if self.clock.now_s() >= deadline:
+                    raise DriverError(f"{exc}, for {LAND_RETRIES_FOR_S:g} s") from None
+                if attempts == 1 or attempts % 10 == 0:
+                    log.error("land not confirmed (%s): asking again until the autopilot answers (for %g s)", exc,
+                              LAND_RETRIES_FOR_S)
+                await self.clock.sleep_until(self.clock.now_s() + LAND_RETRY_S)
 
     async def _until_landed(self) -> None:
         """Wait for touchdown (at most LANDING_TIMEOUT_S), whatever else is asked meanwhile."""

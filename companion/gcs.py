@@ -53,6 +53,7 @@ class GroundStationLink:
         self.commands_handled = 0
         app.on_item_reached = self.item_reached
         app.on_phase = self.phase_changed
+        app.on_integrity = self.integrity_changed
 
     # ---- routing -------------------------------------------------------------------------------
     def is_ours(self, msg, link) -> bool:
@@ -140,6 +141,14 @@ class GroundStationLink:
 
     def phase_changed(self, phase) -> None:
         for msg in statustexts(mavlink.MAV_SEVERITY_INFO, f"companion: {phase.value}"):
+            self.broadcast(msg)
+
+    def integrity_changed(self, response, text: str) -> None:
+        """The failsafe policy's changes (companion.policy), as STATUSTEXT: slowing down a warning, a landing
+        critical."""
+        severity = {"fly": mavlink.MAV_SEVERITY_INFO, "slow": mavlink.MAV_SEVERITY_WARNING,
+                    "land": mavlink.MAV_SEVERITY_CRITICAL}[response.value]
+        for msg in statustexts(severity, f"companion: {text}"):
             self.broadcast(msg)
 
     def _commit_param(self, profile, name: str, value: float) -> None:

@@ -30,7 +30,7 @@ FLIGHT_COLUMNS = ["t_s", "vehicle_t_s", "phase", "drone_mode", "north_m", "east_
                   "planned_speed_m_s", "target_waypoint", "cmd_roll_rad", "cmd_pitch_rad", "cmd_yaw_rate_rad_s",
                   "cmd_vd_m_s", "cmd_thrust_norm", "speed_limit_m_s", "flow_quality_norm", "run",
                   "trigger", "meas_source", "meas_seq", "meas_capture_s", "meas_fused_s", "lateness_ms", "cycle_ms",
-                  "cmd_sent_s"]
+                  "cmd_sent_s", "integrity", "integrity_reason", "nis_ratio"]
 
 
 FLOW_COLUMNS = ["t_s", "vehicle_t_s", "forward_m_s", "right_m_s", "std_m_s", "quality_norm", "inliers", "features",
@@ -48,6 +48,7 @@ class FlightLog:
         self.directory.mkdir(parents=True, exist_ok=True)
         self.meta = dict(meta)
         self._write_meta()
+        (self.directory / "runs.jsonl").unlink(missing_ok=True)   # a new flight: no runs of an old one
         self._file = open(self.directory / "flight.csv", "w", newline="", buffering=256 * 1024)
         self._csv = csv.writer(self._file)
         self._csv.writerow(FLIGHT_COLUMNS)
@@ -78,7 +79,8 @@ class FlightLog:
 
     def row(self, t_s: float, vehicle_t_s: float | None, phase: str, drone_mode: str, est: StateEstimate,
             sp: Setpoint | None, cmd: AttitudeTarget | None, speed_limit_m_s: float | None = None,
-            flow_quality_norm: float | None = None, run: int | None = None, timing=None) -> None:
+            flow_quality_norm: float | None = None, run: int | None = None, timing=None, verdict=None,
+            nis_ratio: float | None = None) -> None:
         r = [_f(t_s, 3), _f(vehicle_t_s, 3), phase, drone_mode, *(_f(v) for v in est.position_ned_m),
              *(_f(v) for v in est.velocity_ned_m_s), _f(est.roll_rad, 5), _f(est.pitch_rad, 5), _f(est.yaw_rad, 5),
              _f(est.position_std_m)]
@@ -102,6 +104,7 @@ class FlightLog:
                   _f(timing.command_sent_s, 4)]
         else:
             r += [""] * 8
+        r += [verdict.level.label, verdict.reason, _f(nis_ratio, 3)] if verdict is not None else ["", "", ""]
         self._csv.writerow(r)
         self.rows += 1
         if t_s - self._flushed_s >= 1.0:  # at most a second behind on disk: tail -f, and little lost in a crash

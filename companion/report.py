@@ -55,6 +55,7 @@ class FlightReport:
     run: int | None = None     # which mission run (runs.jsonl), when the flight flew several
     runs: int = 1
     timing: dict | None = None  # control-loop timing in trajectory mode (timing_stats); None for an older log
+    integrity: dict | None = None  # the integrity monitor over the whole flight (integrity_summary); None: older log
 
 
 def _percentiles(values: np.ndarray) -> dict | None:
@@ -82,6 +83,41 @@ def timing_stats(series: dict | None) -> dict | None:
     if series is None:
         return None
     return {name: _percentiles(values) for name, values in series.items()}
+
+
+IN_FLIGHT = ("to_start", "trajectory", "paused", "holding", "position", "speed", "returning", "landing")
+LEVELS = ("ok", "degraded", "untrusted")
+
+
+def integrity_series(flight: dict) -> dict | None:
+    """The monitor's verdict per control cycle over the whole flight: time (companion clock), level (0 ok,
+    1 degraded, 2 untrusted; -1 where none was logged), the worst NIS ratio, and the phase. None for an older log."""
+    if "integrity" not in flight:
+        return None
+    level = np.array([LEVELS.index(v) if v in LEVELS else -1 for v in flight["integrity"]])
+    return {"t": _floats(flight["t_s"]), "level": level, "nis_ratio": _floats(flight["nis_ratio"]),
+            "reason": flight["integrity_reason"], "airborne": np.array([p in IN_FLIGHT for p in flight["phase"]])}
+
+
+def integrity_summary(series: dict | None) -> dict | None:
+    """Share of airborne cycles at each level, the worst NIS ratio (p99, max) and the first time each level
+    other than ok was reached, with its reason."""
+    if series is None:
+        return None
+    air = series["airborne"] & (series["level"] >= 0)
+    n = int(air.sum())
+    out = {"cycles": n, **{f"{name}_pct": (100.0 * float(np.sum(series["level"][air] == k)) / n if n else 0.0)
+                           for k, name in enumerate(LEVELS)}, "first": {}}
+    ratio = series["nis_ratio"][air]
+    ratio = ratio[np.isfinite(ratio)]
+    out["nis_ratio_p99"] = float(np.percentile(ratio, 99)) if ratio.size else None
+    out["nis_ratio_max"] = float(ratio.max()) if ratio.size else None
+    for k, name in enumerate(LEVELS[1:], start=1):
+        hits = np.flatnonzero(air & (series["level"] == k))
+        if hits.size:
+            i = int(hits[0])
+            out["first"][name] = {"t_s": float(series["t"][i]), "reason": series["reason"][i]}
+    return out
 
 
 def _floats(column: list[str]) -> np.ndarray:
@@ -183,7 +219,7 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
     arrays = {"t": t - t[0], "pos": pos, "vel": vel, "est_d": est_d, "est_along": est_along, "path": prof.position_ned_m,
               "planned_speed": _floats(flight["planned_speed_m_s"])[in_traj],
               "yaw": _floats(flight["yaw_rad"])[in_traj], "yaw_ref": _floats(flight["yaw_ref_rad"])[in_traj],
-              "waypoints": route, "timing": timing_series(flight, in_traj)}
+              "waypoints": route, "timing": timing_series(flight, in_traj), "integrity": integrity_series(flight)}
     truth_metrics = drift = drift_pct = None
     distance = float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
     if truth is not None:
@@ -208,7 +244,10 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
                           estimate=est_metrics, truth=truth_metrics, drift_m=drift, drift_pct=drift_pct,
                           distance_flown_m=distance, planned_duration_s=prof.duration_s, min_time_s=min_time,
                           min_time_ratio=duration / min_time if min_time > 0 else math.nan, completed=completed,
-                          run=run, runs=max(len(runs), 1), timing=timing_stats(arrays["timing"]))
+                          run=run, runs=max(len(runs), 1), timing=timing_stats(arrays["timing"]),
+                          integrity=integrity_summary(arrays["integrity"]))
+    if report.integrity is not None:
+        report.integrity["nis_tolerance_x"] = profile.integrity.nis_tolerance_x
     return report, arrays
 
 
@@ -240,6 +279,14 @@ def format_report(report: FlightReport) -> str:
         if stats:
             lines.append(f"{label:24} p50 {stats['p50']:6.2f} ms, p99 {stats['p99']:6.2f} ms, max {stats['max']:6.2f} ms "
                          f"({stats['n']} cycles)")
+    i = report.integrity
+    if i and i["cycles"]:
+        ratio = f"; worst NIS / its bound: p99 {i['nis_ratio_p99']:.2f}, max {i['nis_ratio_max']:.2f}" \
+            if i["nis_ratio_max"] is not None else ""
+        lines.append(f"{'integrity in flight':24} ok {i['ok_pct']:.1f} %, degraded {i['degraded_pct']:.1f} %, "
+                     f"untrusted {i['untrusted_pct']:.1f} % of {i['cycles']} cycles{ratio}")
+        for name, first in i["first"].items():
+            lines.append(f"{'':24} first {name} at t={first['t_s']:.2f} s: {first['reason']}")
     return "\n".join(lines)
 
 
@@ -323,6 +370,29 @@ def plot_report(report: FlightReport, arrays: dict, out_dir: Path) -> list[Path]
         fig.suptitle(f"{title}: control-loop timing (flight.csv; on a lockstep run, simulated time)")
         fig.tight_layout()
         written.append(out_dir / "timing.png")
+        fig.savefig(written[-1], dpi=110)
+        plt.close(fig)
+
+    integrity = arrays.get("integrity")
+    if integrity is not None:
+        fig, axes = plt.subplots(2, 1, figsize=(11, 5.5), sharex=True, gridspec_kw={"height_ratios": [1, 1.4]})
+        ti, level = integrity["t"], integrity["level"]
+        axes[0].step(ti, np.where(level >= 0, level, np.nan), "k", where="post", lw=1)
+        for k, colour in enumerate(("tab:green", "tab:orange", "tab:red")):
+            axes[0].fill_between(ti, -0.5, 2.5, where=level == k, step="post", color=colour, alpha=0.25, lw=0)
+        axes[0].fill_between(ti, -0.5, 2.5, where=~integrity["airborne"], step="post", color="0.8", alpha=0.6, lw=0,
+                             label="not in flight")
+        axes[0].set_yticks(range(3), LEVELS), axes[0].set_ylim(-0.5, 2.5), axes[0].legend(loc="upper right")
+        axes[1].plot(ti, integrity["nis_ratio"], "b", lw=1, label="worst sensor's windowed mean NIS / consistent bound")
+        tolerance = (report.integrity or {}).get("nis_tolerance_x")
+        axes[1].axhline(1.0, color="k", ls="--", lw=0.8)
+        if tolerance:
+            axes[1].axhline(tolerance, color="tab:orange", ls="--", lw=0.8, label="degraded above")
+        axes[1].set_yscale("log"), axes[1].set_ylabel("NIS ratio"), axes[1].set_xlabel("flight time [s]")
+        axes[1].legend(loc="upper right"), axes[1].grid(alpha=0.3)
+        fig.suptitle(f"{title}: integrity monitor verdicts (flight.csv integrity, integrity_reason, nis_ratio)")
+        fig.tight_layout()
+        written.append(out_dir / "integrity.png")
         fig.savefig(written[-1], dpi=110)
         plt.close(fig)
     return written

@@ -337,6 +337,46 @@ class GeofenceSettings:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class IntegritySettings:
+    """The integrity monitor (companion/integrity.py) and its failsafe policy (companion/policy.py)."""
+
+    window_s: float = spec(2.0, unit="s", minimum=0.2, maximum=60.0,
+                           doc="the window over which each sensor's innovations are judged")
+    min_samples: int = spec(10, minimum=1, maximum=10000, doc="fewer samples of a sensor in the window: no judgement")
+    max_gated_norm: float = spec(0.5, unit="0..1", minimum=0.01, maximum=1.0,
+                                     doc="a larger share of a sensor's samples rejected by the EKF gate: untrusted")
+    max_gated_run_s: float = spec(0.25, unit="s", minimum=0.01, maximum=60.0,
+                                  doc="a sensor rejected by the EKF gate this long without a break (going on, or "
+                                      "ended by fusing it again: the estimate jumped): untrusted")
+    nis_probability: float = spec(0.999, unit="0..1", minimum=0.5, maximum=0.999999,
+                                  doc="the windowed mean NIS is above its chi-square bound with 1 - this probability")
+    nis_tolerance_x: float = spec(5.0, unit="x", minimum=1.0, maximum=1000.0,
+                                doc="times the chi-square bound before a sensor's innovations degrade the verdict "
+                                    "(a filter tuned wider or narrower than its sensors is still flyable)")
+    max_velocity_std_m_s: float = spec(1.0, unit="m/s", minimum=0.05, maximum=100.0,
+                                       doc="a larger horizontal velocity uncertainty: untrusted")
+    max_below_ground_m: float = spec(0.5, unit="m", minimum=0.0, maximum=100.0,
+                                     doc="an estimated height this far below the take-off point: untrusted")
+    ceiling_margin_m: float = spec(2.0, unit="m", minimum=0.0, maximum=1000.0,
+                                   doc="an estimated height this far above geofence.max_altitude_m: untrusted")
+    max_backlog: int = spec(200, minimum=1, maximum=100000,
+                            doc="more telemetry samples waiting for the estimator: degraded")
+    max_height_disagreement_m: float = spec(0.5, unit="m", minimum=0.0, maximum=100.0,
+                                            doc="the rangefinder and the autopilot's other height (local z or "
+                                                "barometer) moved further apart than this: untrusted (0: off; "
+                                                "flat ground assumed)")
+    max_silence_s: float = spec(0.5, unit="s", minimum=0.05, maximum=60.0,
+                                doc="nothing at all from the autopilot this long (its streams run at 10-50 Hz): "
+                                    "untrusted, telemetry lost")
+    untrusted_land_after_s: float = spec(0.3, unit="s", minimum=0.0, maximum=60.0,
+                                         doc="untrusted this long in flight: the flight ends and the vehicle lands")
+    degraded_speed_m_s: float = spec(0.5, unit="m/s", minimum=0.0, maximum=50.0,
+                                     doc="the horizontal speed cap while the verdict is degraded or untrusted")
+    recover_after_s: float = spec(2.0, unit="s", minimum=0.0, maximum=600.0,
+                                  doc="after a degraded or untrusted verdict, ok this long before the speed cap lifts")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Profile:
     """Everything vehicle-specific. Load with ``profiles.load_profile``."""
 
@@ -352,6 +392,7 @@ class Profile:
     flow: FlowSettings = spec(FlowSettings(), doc="the optical-flow tracker")
     sim: SimSettings = spec(SimSettings(), doc="the vehicle as simulated by the built-in SITL")
     geofence: GeofenceSettings = spec(GeofenceSettings(), doc="where missions and position targets may go")
+    integrity: IntegritySettings = spec(IntegritySettings(), doc="the integrity monitor and the failsafe policy")
 
     def problems(self) -> list[tuple[str, str]]:
         out = []

@@ -121,6 +121,33 @@ class CameraSimSettings:
     zones: tuple[FloorZone, ...] = spec((), doc="floor zones that look different (textureless, reflective, dark)")
 
 
+class FaultKind(enum.Enum):
+    RANGEFINDER_DROPOUT = "rangefinder_dropout"   # no DISTANCE_SENSOR
+    RANGEFINDER_STUCK = "rangefinder_stuck"       # DISTANCE_SENSOR repeats the reading from the fault's start
+    ODOMETRY_DROPOUT = "odometry_dropout"         # no ODOMETRY nor LOCAL_POSITION_NED (the autopilot's estimate)
+    ODOMETRY_GLITCH = "odometry_glitch"           # the autopilot's velocity reads ``value`` m/s north too fast
+    CAMERA_DROPOUT = "camera_dropout"             # no camera frames
+    CAMERA_FROZEN = "camera_frozen"               # the frame from the fault's start, sent again and again
+    ATTITUDE_NAN = "attitude_nan"                 # ATTITUDE and ATTITUDE_QUATERNION carry NaN
+    WIND_GUST = "wind_gust"                       # ``value`` m/s more wind from the south (blowing north)
+    LINK_CUT = "link_cut"                         # nothing sent nor received on the MAVLink links
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Fault:
+    """A fault injected from ``start_s`` of simulated time for ``duration_s`` (the fault-injection matrix:
+    benchmarks/faults.yaml)."""
+
+    kind: FaultKind = spec(doc=", ".join(k.value for k in FaultKind))
+    start_s: float = spec(unit="s", minimum=0.0, maximum=1e6, doc="simulated time it starts")
+    duration_s: float = spec(1e6, unit="s", minimum=0.0, maximum=1e6, doc="how long it lasts (default: to the end)")
+    value: float = spec(0.0, unit="1", minimum=-100.0, maximum=100.0,
+                        doc="odometry_glitch: m/s; wind_gust: m/s; other kinds: unused")
+
+    def active(self, t_s: float) -> bool:
+        return self.start_s <= t_s < self.start_s + self.duration_s
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Scenario:
     scenario_version: int = spec(minimum=1, maximum=SCENARIO_VERSION, doc="format version")
@@ -139,6 +166,14 @@ class Scenario:
     payload_kg: float = spec(0.0, unit="kg", minimum=0.0, maximum=50.0,
                              doc="extra mass carried: the true hover thrust rises above the profile's")
     battery_initial_pct: float = spec(100.0, unit="%", minimum=1.0, maximum=100.0, doc="charge at start")
+    faults: tuple[Fault, ...] = spec((), doc="faults injected at given simulated times (docs/sitl.md#faults)")
+
+    def fault(self, kind: FaultKind, t_s: float) -> Fault | None:
+        """The fault of this kind active at ``t_s`` (None: none)."""
+        for f in self.faults:
+            if f.kind is kind and f.active(t_s):
+                return f
+        return None
 
 
 def shipped_scenarios() -> list[str]:

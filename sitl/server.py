@@ -41,7 +41,7 @@ from profiles.schema import Profile
 from sitl.autopilot import WARM_BOOT_S, Refused, SimAutopilot
 from sitl.personalities import DEFAULT_POSITION, personality, px4 as px4_data
 from sitl.personalities.base import PositionSource, Reporting
-from sitl.scenario import BootState, PositionSourceSetting
+from sitl.scenario import BootState, FaultKind, PositionSourceSetting
 from sitl.camera import GroundCamera
 from sitl.dynamics import VehicleParams, VehicleState, rotation_body_to_ned, step
 from sitl.scenario import Scenario
@@ -136,6 +136,12 @@ class Sitl:
         self._camera_server = None
         self._next_frame_s = 0.0
         self.frames_sent = self.frames_dropped = 0
+        self._frozen_image = None      # camera_frozen: the frame repeated
+        self._stuck_distance = None    # rangefinder_stuck: the reading repeated
+
+    def _fault(self, kind: FaultKind):
+        """The scenario's fault of this kind active now (None: none)."""
+        return self.scenario.fault(kind, self.t_s) if self.scenario.faults else None
 
     @property
     def boot_s(self) -> float:
@@ -186,11 +192,12 @@ class Sitl:
         self._tick(1.0 / TICK_HZ, max(1, round(self.scenario.physics_rate_hz / TICK_HZ)))
         if writer:
             self._write_truth(writer)
-        with contextlib.ExitStack() as batches:
-            for link in self.links:
-                batches.enter_context(link.batch())
-            self._say_what_happened()
-            self._publish()
+        if self._fault(FaultKind.LINK_CUT) is None:
+            with contextlib.ExitStack() as batches:
+                for link in self.links:
+                    batches.enter_context(link.batch())
+                self._say_what_happened()
+                self._publish()
         if self.camera is not None and self.t_s + 1e-9 >= self._next_frame_s:
             self._next_frame_s += 1.0 / self.profile.camera.rate_hz
             self._send_frame()
@@ -282,7 +289,8 @@ class Sitl:
         while True:
             msg = await link.recv()
             try:
-                self.handle(msg, link)
+                if self._fault(FaultKind.LINK_CUT) is None:
+                    self.handle(msg, link)
             except Exception:  # a bad message must never stop the vehicle
                 log.exception("error handling %s", msg.get_type())
             self.handled[index] += 1
@@ -311,13 +319,18 @@ class Sitl:
                  self.profile.camera.rate_hz, self.camera_connection, cam.floor.value)
 
     def _send_frame(self) -> None:
-        if not self._camera_clients:
+        if not self._camera_clients or self._fault(FaultKind.CAMERA_DROPOUT) is not None:
             return
         t = self.truth
         cam = self.scenario.camera
-        rates = (self._euler_rates if cam.exposure_s > 0 else (0.0, 0.0, 0.0))
-        image = self.camera.render_exposure(t.position_ned_m, t.velocity_ned_m_s, t.roll_rad, t.pitch_rad, t.yaw_rad,
-                                            rates, cam.exposure_s, cam.gain)
+        frozen = self._fault(FaultKind.CAMERA_FROZEN) is not None
+        if frozen and self._frozen_image is not None:
+            image = self._frozen_image
+        else:
+            rates = (self._euler_rates if cam.exposure_s > 0 else (0.0, 0.0, 0.0))
+            image = self.camera.render_exposure(t.position_ned_m, t.velocity_ned_m_s, t.roll_rad, t.pitch_rad,
+                                                t.yaw_rad, rates, cam.exposure_s, cam.gain)
+        self._frozen_image = image if frozen else None
         packet = encode_frame(self.frames_sent, self.boot_s, image)
         for writer in list(self._camera_clients):
             if writer.is_closing():
@@ -336,6 +349,8 @@ class Sitl:
         if w.gust_std_m_s > 0.0:
             self.gust = ou_step(self.gust, self.rng, tick_s, w.gust_std_m_s, w.gust_tau_s)
         self.wind = np.array(w.mean_ned_m_s, dtype=float) + np.array([self.gust[0], self.gust[1], 0.0])
+        if (gust := self._fault(FaultKind.WIND_GUST)) is not None:
+            self.wind = self.wind + np.array([gust.value, 0.0, 0.0])
         command = ap.command(self.truth, self.t_s)
         for _ in range(substeps):
             before = self.truth
@@ -418,7 +433,10 @@ class Sitl:
         rot = rotation_body_to_ned(t.roll_rad, t.pitch_rad, t.yaw_rad)
         body = rot.T @ t.velocity_ned_m_s
         body[:2] = body[:2] * (1.0 + od.scale_error_pct / 100.0) + np.array(od.bias_frd_m_s) + self.velocity_drift
-        return rot @ body
+        velocity = rot @ body
+        if (glitch := self._fault(FaultKind.ODOMETRY_GLITCH)) is not None:
+            velocity = velocity + np.array([glitch.value, 0.0, 0.0])
+        return velocity
 
     def estimated_position_ned(self, velocity_noise: np.ndarray) -> np.ndarray:
         ap, t = self.autopilot, self.truth
@@ -482,6 +500,8 @@ class Sitl:
                 link.send_frame(lambda seq: encode_current_sequence(sequence, seq, self.system_id))
         noise_att = sc.imu.attitude_noise_rad
         roll = t.roll_rad + noise_att * rng.standard_normal()
+        if self._fault(FaultKind.ATTITUDE_NAN) is not None:
+            roll = math.nan
         pitch = t.pitch_rad + noise_att * rng.standard_normal()
         yaw = math.remainder(t.yaw_rad + noise_att * rng.standard_normal(), 2 * math.pi)
         gyro = self.body_rates + sc.imu.gyro_noise_rad_s * rng.standard_normal(3)
@@ -496,18 +516,27 @@ class Sitl:
         if self._due(M.MAVLINK_MSG_ID_HIGHRES_IMU):
             self.broadcast(self._highres_imu(rot, gyro))
         rf = sc.rangefinder
-        if rf.enabled and self._due(M.MAVLINK_MSG_ID_DISTANCE_SENSOR):
+        if rf.enabled and self._due(M.MAVLINK_MSG_ID_DISTANCE_SENSOR) and \
+                self._fault(FaultKind.RANGEFINDER_DROPOUT) is None:
             tilt_cos = max(math.cos(t.roll_rad) * math.cos(t.pitch_rad), 0.3)
             distance = -t.position_ned_m[2] / tilt_cos + rf.noise_m * rng.standard_normal()
             if distance > rf.max_range_m:
                 distance = rf.max_range_m + 1.0  # out of range, as sensors report it
             distance = max(distance, rf.min_range_m)
+            if self._fault(FaultKind.RANGEFINDER_STUCK) is not None:
+                if self._stuck_distance is None:
+                    self._stuck_distance = distance
+                distance = self._stuck_distance
+            else:
+                self._stuck_distance = None
             self.broadcast(M.MAVLink_distance_sensor_message(boot_ms, int(rf.min_range_m * 100), int(rf.max_range_m * 100),
                                                              int(round(distance * 100)), M.MAV_DISTANCE_SENSOR_LASER, 0,
                                                              M.MAV_SENSOR_ROTATION_PITCH_270, int(rf.noise_m ** 2 * 1e4) or 1))
         position_valid = ap.position_valid(self.t_s)
         local_due = self._due(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED) and position_valid
         odometry_due = p.odometry_frames is not None and self._due(M.MAVLINK_MSG_ID_ODOMETRY)
+        if self._fault(FaultKind.ODOMETRY_DROPOUT) is not None:
+            local_due = odometry_due = False
         if local_due or odometry_due:
             noise = sc.odometry.noise_m_s * rng.standard_normal(3)
             velocity = self.estimated_velocity_ned() + noise

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.estimation import ekf
+from companion.integrity import InnovationStats
 from companion.estimation.models.base import Rejection
 from companion.estimation.models.mm_altitude import AltitudeModel
 from companion.estimation.models.mm_attitude import AttitudeModel
@@ -31,6 +32,52 @@ from companion.messages import StateEstimate
 
 PAST_STATES = 128     # states kept for delayed measurements: > 0.5 s of predictions and updates at 100+ Hz
 MAX_DELAY_S = 0.5     # older measurements are fused as they are (no past state that old is kept)
+
+
+class InnovationWindow:
+    """One sensor's NIS over a sliding window of time, with running sums: O(1) a sample and a query. Also its
+    gated runs: how long the gate rejected it without a break, the run going on now and the longest that
+    ended in the window (the sensor then fused again, and the estimate jumped to it)."""
+
+    def __init__(self, sensor: str, dof: int):
+        self.sensor, self.dof = sensor, dof
+        self._entries: deque = deque()
+        self._runs: deque = deque()     # (stamp it ended, its length)
+        self.samples = self.gated = 0
+        self._total = 0.0
+        self._run_start_s: float | None = None
+        self._last_s: float | None = None
+
+    def add(self, stamp_s: float, nis: float, gated: bool) -> None:
+        self._entries.append((stamp_s, nis, gated))
+        self.samples += 1
+        self.gated += gated
+        self._total += nis
+        if gated:
+            if self._run_start_s is None:
+                self._run_start_s = stamp_s
+        elif self._run_start_s is not None:
+            self._runs.append((stamp_s, stamp_s - self._run_start_s))
+            self._run_start_s = None
+        self._last_s = stamp_s
+
+    def drop_before(self, since_s: float) -> None:
+        entries = self._entries
+        while entries and entries[0][0] < since_s:
+            _, nis, gated = entries.popleft()
+            self.samples -= 1
+            self.gated -= gated
+            self._total -= nis
+        if not entries:
+            self._total = 0.0   # no rounding left behind
+        while self._runs and self._runs[0][0] < since_s:
+            self._runs.popleft()
+
+    def stats(self) -> InnovationStats:
+        ongoing = self._last_s - self._run_start_s if self._run_start_s is not None else 0.0
+        ended = max((length for _, length in self._runs), default=0.0)
+        return InnovationStats(self.sensor, self.dof, self.samples, self.gated, self._total / max(self.samples, 1),
+                               gated_run_s=ongoing, jump_after_s=ended)
 
 
 @dataclass
@@ -51,6 +98,10 @@ class Estimator:
     stamp_s: float
     gate_reset_s: float = 0.5
     rejections: Counter = field(default_factory=Counter)
+    # per measurement model, the samples the gate judged over the last innovation_window_s (the integrity
+    # monitor's innovation consistency: companion.integrity)
+    innovations: dict = field(default_factory=dict)
+    innovation_window_s: float = 2.0
     _gated_since_s: dict = field(default_factory=dict)
     _past: deque = field(default_factory=lambda: deque(maxlen=PAST_STATES))   # (stamp, x) after each change
 
@@ -109,6 +160,12 @@ class Estimator:
             self._gated_since_s.pop(model.name, None)
         if result.rejection is not None:
             self.rejections[(model.name, result.rejection)] += 1
+        if math.isfinite(result.mahalanobis_sq):   # range and finiteness rejections never reach the gate
+            window = self.innovations.get(model.name)
+            if window is None:
+                window = self.innovations[model.name] = InnovationWindow(model.name, len(z))
+            window.add(stamp_s, result.mahalanobis_sq, result.rejection is Rejection.GATED)
+            window.drop_before(stamp_s - self.innovation_window_s)
         self.x, self.P = result.x, result.P
         self._past.append((self.stamp_s, self.x))
         return result.rejection
@@ -136,6 +193,18 @@ class Estimator:
 
     def fuse_attitude(self, roll_rad: float, pitch_rad: float, stamp_s: float) -> Rejection | None:
         return self._fuse(self.attitude, (roll_rad, pitch_rad), stamp_s)
+
+    def innovation_stats(self, now_s: float) -> tuple[InnovationStats, ...]:
+        """Each sensor's innovations over the last ``innovation_window_s`` (a sensor gone silent drops out)."""
+        out = []
+        for window in self.innovations.values():
+            window.drop_before(now_s - self.innovation_window_s)
+            if window.samples:
+                out.append(window.stats())
+        return tuple(out)
+
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.x).all() and np.isfinite(self.P).all())
 
     def estimate(self) -> StateEstimate:
         x, P = self.x, self.P

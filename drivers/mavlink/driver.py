@@ -257,6 +257,19 @@ class MavlinkDriver(DroneDriver):
     def refused_streams(self) -> list[str]:
         return [request.describe() for request in self.streams.values() if request.refused]
 
+    def height_disagreement_m(self) -> tuple[float, str] | None:
+        decoder = self.telemetry_decoder
+        value = decoder.height_check.value(self.clock.now_s())
+        if value is None:
+            return None
+        other = "its local z" if decoder.meter.fresh("local_z", self.clock.now_s()) else "its barometer"
+        return value, f"the rangefinder and the autopilot's other height ({other})"
+
+    def telemetry_age_s(self) -> float | None:
+        seen = self.telemetry_decoder.meter.seen
+        last = max((stamps[-1] for stamps in seen.values() if stamps), default=None)
+        return None if last is None else self.clock.now_s() - last
+
     async def run(self) -> None:
         async with asyncio.TaskGroup() as tg:
             tg.create_task(self._read())

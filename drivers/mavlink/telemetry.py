@@ -65,6 +65,49 @@ CANDIDATES = {Quantity.ATTITUDE: ("ATTITUDE",),
               Quantity.POSITION: ("ODOMETRY", "LOCAL_POSITION_NED")}
 
 
+class HeightAgreement:
+    """The rangefinder's height against the other height the autopilot gives (its local z, else its barometer):
+    how far their difference has moved from its usual offset. The offset follows the difference slowly
+    (``OFFSET_TAU_S``: barometer drift, another ground reference) while the two agree within
+    ``FOLLOW_M``, and stands still while they do not: a stuck rangefinder over a sinking vehicle, or a
+    barometer gone wrong, grows the disagreement until the integrity monitor calls it (flat ground assumed:
+    a step in the floor under the rangefinder is a disagreement too)."""
+
+    OFFSET_TAU_S = 10.0
+    FOLLOW_M = 0.3
+    SMOOTH_TAU_S = 0.15   # the difference is low-passed first: a barometer's 0.1 m noise falls to ~0.03 m
+
+    def __init__(self) -> None:
+        self.other_m: float | None = None
+        self.other_s: float | None = None
+        self.range_s: float | None = None
+        self.offset_m: float | None = None
+        self.difference_m: float | None = None
+        self.disagreement_m = 0.0
+
+    def other(self, height_m: float, now_s: float) -> None:
+        self.other_m, self.other_s = height_m, now_s
+
+    def rangefinder(self, height_m: float, now_s: float) -> None:
+        if self.other_s is None or now_s - self.other_s > FRESH_S:
+            return
+        raw = height_m - self.other_m
+        if self.offset_m is None:
+            self.offset_m = self.difference_m = raw
+        dt = max(now_s - self.range_s, 0.0) if self.range_s is not None else 0.0
+        self.difference_m += (1.0 - math.exp(-dt / self.SMOOTH_TAU_S)) * (raw - self.difference_m)
+        off = self.difference_m - self.offset_m
+        if abs(off) <= self.FOLLOW_M:
+            self.offset_m += (1.0 - math.exp(-dt / self.OFFSET_TAU_S)) * off
+        self.range_s, self.disagreement_m = now_s, abs(self.difference_m - self.offset_m)
+
+    def value(self, now_s: float) -> float | None:
+        """The disagreement (m) while both heights are fresh; None otherwise."""
+        if self.range_s is None or self.other_s is None or max(now_s - self.range_s, now_s - self.other_s) > FRESH_S:
+            return None
+        return self.disagreement_m
+
+
 @dataclass
 class GroundReference:
     """A reading's value on the ground: follows the readings while landed, frozen in flight."""
@@ -168,6 +211,7 @@ class Telemetry:
         self.local_z = GroundReference()
         self.local_n = GroundReference(fixed_after_takeoff=True)
         self.local_e = GroundReference(fixed_after_takeoff=True)
+        self.height_check = HeightAgreement()
         self.estimator_flags: int | None = None
         self.odometry_reset: int | None = None
         self.unsupported_frames: collections.Counter = collections.Counter()
@@ -234,6 +278,8 @@ class Telemetry:
         self.range_m, self.range_valid_s = distance, now_s
         self.meter.saw("DISTANCE_SENSOR/valid", now_s)
         height = altitude_from_range(distance, self.attitude.roll_rad, self.attitude.pitch_rad)
+        if not self.on_ground:
+            self.height_check.rangefinder(height, now_s)
         return self._altitude(height, now_s, None, "rangefinder", "DISTANCE_SENSOR")
 
     def _on_highres_imu(self, msg, now_s: float) -> list:
@@ -241,6 +287,8 @@ class Telemetry:
             return []  # PX4 sets the bit in some samples only (fields_updated 7167, 6719, 511, 63)
         height = self.baro.update(float(msg.pressure_alt), now_s, self.on_ground)
         self.meter.saw("HIGHRES_IMU/pressure_alt", now_s)
+        if height is not None and not self.meter.fresh("local_z", now_s):
+            self.height_check.other(height, now_s)
         if height is None or self._range_fresh(now_s) or self.meter.fresh("local_z", now_s):
             return []
         return self._altitude(height, now_s, BARO_STD_M, "baro", "HIGHRES_IMU")
@@ -253,6 +301,7 @@ class Telemetry:
             height = self.local_z.update(-float(z), now_s, self.on_ground)
             if height is not None:
                 self.meter.saw("local_z", now_s)
+                self.height_check.other(height, now_s)
                 if not self._range_fresh(now_s):
                     out += self._altitude(height, now_s, LOCAL_Z_STD_M, "autopilot", message)
         if _finite(vx, vy) and self._estimator_says(VELOCITY_HORIZ):

@@ -13,7 +13,7 @@ from companion.config.schema import file_key
 from profiles.schema import Profile
 
 REPO = Path(__file__).resolve().parents[2]
-UNIT_SUFFIX = re.compile(r"_(m|m_s|m_s2|rad|rad_s|s|hz|px|norm|pct|per_s|per_m|per_rad|per_m_s|kg|w|wh|v)$")
+UNIT_SUFFIX = re.compile(r"_(m|m_s|m_s2|rad|rad_s|s|hz|px|norm|pct|per_s|per_m|per_rad|per_m_s|kg|w|wh|v|x)$")  # x: a ratio, "times"
 PURE_PACKAGES = ["companion/planning", "companion/control", "companion/estimation", "sitl/dynamics.py"]
 
 

@@ -1,0 +1,223 @@
+"""The integrity monitor: every control cycle, whether the estimate and the loop can be trusted, and why.
+
+Pure: :func:`assess` takes a :class:`Snapshot` of what the companion knows this cycle and the profile's
+``integrity`` limits, and returns a :class:`Verdict`: a level and one finding per check that is not
+OK, each with its reason. The app logs the verdict in every row of flight.csv (``integrity``,
+``integrity_reason``), says each change of level (events.log, STATUSTEXT), and the failsafe policy
+(companion.policy) alone decides what a verdict makes the vehicle do.
+
+Levels:
+
+- ``ok``: fly the mission as planned;
+- ``degraded``: the estimate still holds, but something is not as it should be (the innovations of a
+  sensor are larger than its noise explains, the telemetry queue is backing up): fly on, slower;
+- ``untrusted``: the estimate or the loop cannot be flown on (not finite, a required sensor missing,
+  a sensor the filter keeps rejecting, an uncertainty or a speed no flight has, the loop stalled).
+
+Checks and where their numbers come from:
+
+- **loop**: the cycle's lateness against ``control.max_lateness_s``;
+- **link**: nothing at all from the autopilot for ``max_silence_s`` (then no other finding: they all follow);
+- **sources**: the quantities the odometry needs, fused within ``companion.monitor.MAX_AGE_S``;
+- **finite**: every element of the EKF state and covariance;
+- **innovations**: per sensor, over the last ``integrity.window_s``: the share of samples the EKF's
+  Mahalanobis gate rejected (more than ``max_gated_norm``: untrusted; the filter and its sensor
+  disagree for longer than a glitch), a run of rejections of ``max_gated_run_s`` or longer, going on or
+  ended by the sensor fusing again (the covariance grew until the gate let it in, or the estimator's
+  ``gate_reset_s`` forced it: on odometry alone either the sensor glitched or the estimate had diverged; a
+  2 m/s velocity glitch of 3 s once left the estimate 6 m off), and the normalised innovation squared (NIS). A consistent filter's
+  NIS is chi-square with the measurement's degrees of freedom; the mean over n samples is above
+  ``chi2(n d, nis_probability) / n`` with probability 1 - ``nis_probability``. The bound is multiplied by
+  ``nis_tolerance_x``: a filter tuned with noise wider or narrower than its sensor's is still flyable
+  (docs/results.md has the NIS the shipped profiles see in flight);
+- **uncertainty**: the horizontal velocity's standard deviation against ``max_velocity_std_m_s``
+  (the position's grows without bound on odometry alone and is no verdict);
+- **plausibility**: the estimated horizontal speed against ``estimation.max_body_speed_m_s``, the
+  height against the ground (``-max_below_ground_m``) and the geofence ceiling plus ``ceiling_margin_m``;
+  The rangefinder against the autopilot's other height (its local z, else its barometer): how far their
+  difference moved from its usual offset (drivers.mavlink.telemetry.HeightAgreement), against
+  ``max_height_disagreement_m``: a stuck rangefinder once flew the vehicle into the ground from 5 m in 3 s
+  (the estimate held its height while the thrust loop wound down);
+- **fence**: the estimated horizontal distance from the origin plus one standard deviation of the position
+  against ``geofence.radius_m`` (missions and targets are checked against it before they fly; this is the
+  vehicle itself: wind, a bad estimate);
+- **backlog**: telemetry samples waiting for the estimator, against ``max_backlog``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from statistics import NormalDist
+
+
+class Level(enum.IntEnum):
+    OK = 0
+    DEGRADED = 1
+    UNTRUSTED = 2
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+
+@dataclass(frozen=True, slots=True)
+class Finding:
+    level: Level
+    check: str       # loop, sources, finite, innovations, uncertainty, plausibility, backlog
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    level: Level
+    findings: tuple[Finding, ...] = ()
+
+    @property
+    def reason(self) -> str:
+        """The findings at the verdict's level, joined ('' when OK)."""
+        return "; ".join(f.reason for f in self.findings if f.level == self.level)
+
+
+OK = Verdict(Level.OK)
+
+
+@dataclass(frozen=True, slots=True)
+class InnovationStats:
+    """One sensor's innovations over the window: its NIS (the fused and the gated samples) and the gated share."""
+
+    sensor: str
+    dof: int
+    samples: int
+    gated: int
+    mean_nis: float
+    gated_run_s: float = 0.0    # how long the gate has been rejecting it without a break, now
+    jump_after_s: float = 0.0   # the longest such run that ended in the window (then it fused: the estimate jumped)
+
+
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    lateness_s: float
+    state_finite: bool
+    speed_m_s: float               # estimated horizontal speed
+    height_m: float                # estimated height above the origin (-down)
+    velocity_std_m_s: float
+    missing: tuple[str, ...]       # companion.monitor.missing_sources
+    innovations: tuple[InnovationStats, ...]
+    backlog: int                   # telemetry samples not yet fused
+    height_disagreement: tuple[float, str] | None = None   # (m, what disagrees): the driver's two heights
+    telemetry_age_s: float | None = None   # since the autopilot's last message of any kind (None: unknown)
+    distance_m: float = 0.0                # estimated horizontal distance from the origin (the take-off point)
+    position_std_m: float = 0.0            # its uncertainty (horizontal, one standard deviation)
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    max_lateness_s: float
+    window_s: float
+    min_samples: int
+    max_gated_norm: float
+    max_gated_run_s: float
+    nis_probability: float
+    nis_tolerance_x: float
+    max_velocity_std_m_s: float
+    max_speed_m_s: float
+    max_below_ground_m: float
+    ceiling_m: float
+    max_backlog: int
+    max_height_disagreement_m: float
+    max_silence_s: float
+    fence_radius_m: float
+
+    @classmethod
+    def from_profile(cls, profile) -> "Limits":
+        i = profile.integrity
+        return cls(max_lateness_s=profile.control.max_lateness_s, window_s=i.window_s, min_samples=i.min_samples,
+                   max_gated_norm=i.max_gated_norm, max_gated_run_s=i.max_gated_run_s, nis_probability=i.nis_probability,
+                   nis_tolerance_x=i.nis_tolerance_x, max_velocity_std_m_s=i.max_velocity_std_m_s,
+                   max_speed_m_s=profile.estimation.max_body_speed_m_s, max_below_ground_m=i.max_below_ground_m,
+                   ceiling_m=profile.geofence.max_altitude_m + i.ceiling_margin_m, max_backlog=i.max_backlog,
+                   max_height_disagreement_m=i.max_height_disagreement_m, max_silence_s=i.max_silence_s,
+                   fence_radius_m=profile.geofence.radius_m)
+
+
+def chi2_quantile(probability: float, dof: int) -> float:
+    """The chi-square quantile (Wilson-Hilferty; no SciPy needed): at 0.999 within 2 % at 3 degrees of freedom,
+    0.6 % at 10, 0.3 % at 20 (a window holds 10 or more samples of 1-2 degrees each)."""
+    z = NormalDist().inv_cdf(probability)
+    k = float(dof)
+    return k * (1.0 - 2.0 / (9.0 * k) + z * math.sqrt(2.0 / (9.0 * k))) ** 3
+
+
+def nis_bound(limits: Limits, stats: InnovationStats) -> float:
+    """The largest windowed mean NIS that is still consistent (times the tolerance)."""
+    n = stats.samples * stats.dof
+    return limits.nis_tolerance_x * chi2_quantile(limits.nis_probability, n) / stats.samples
+
+
+def assess(limits: Limits, s: Snapshot) -> Verdict:
+    findings: list[Finding] = []
+
+    def add(level: Level, check: str, reason: str) -> None:
+        findings.append(Finding(level, check, reason))
+
+    if s.lateness_s > limits.max_lateness_s:
+        add(Level.UNTRUSTED, "loop", f"control cycle {1e3 * s.lateness_s:.0f} ms late (control.max_lateness_s "
+                                     f"{1e3 * limits.max_lateness_s:.0f} ms)")
+    if s.telemetry_age_s is not None and s.telemetry_age_s > limits.max_silence_s:
+        # everything stopped at once: the link, not a sensor (what follows from it is no separate finding)
+        add(Level.UNTRUSTED, "link", f"telemetry lost: nothing from the autopilot for {s.telemetry_age_s:.2f} s "
+                                     f"(integrity.max_silence_s {limits.max_silence_s:g})")
+        return Verdict(Level.UNTRUSTED, tuple(findings))
+    for line in s.missing:
+        add(Level.UNTRUSTED, "sources", line)
+    if not s.state_finite:
+        add(Level.UNTRUSTED, "finite", "the estimate is not finite (NaN or infinity in the EKF state or covariance)")
+    else:
+        if s.velocity_std_m_s > limits.max_velocity_std_m_s:
+            add(Level.UNTRUSTED, "uncertainty", f"velocity uncertainty {s.velocity_std_m_s:.2f} m/s (integrity."
+                                                f"max_velocity_std_m_s {limits.max_velocity_std_m_s:g})")
+        if s.speed_m_s > limits.max_speed_m_s:
+            add(Level.UNTRUSTED, "plausibility", f"estimated speed {s.speed_m_s:.1f} m/s beyond the vehicle's "
+                                                 f"{limits.max_speed_m_s:g} m/s (estimation.max_body_speed_m_s)")
+        if s.height_m < -limits.max_below_ground_m:
+            add(Level.UNTRUSTED, "plausibility", f"estimated height {s.height_m:.2f} m: below the ground")
+        elif s.height_m > limits.ceiling_m:
+            add(Level.UNTRUSTED, "plausibility", f"estimated height {s.height_m:.1f} m above the geofence ceiling "
+                                                 f"and its margin ({limits.ceiling_m:g} m)")
+        if s.distance_m + s.position_std_m > limits.fence_radius_m:
+            add(Level.UNTRUSTED, "fence", f"at the geofence: {s.distance_m:.1f} m from the origin, "
+                                          f"+/- {s.position_std_m:.1f} m (geofence.radius_m {limits.fence_radius_m:g})")
+    if s.height_disagreement is not None and limits.max_height_disagreement_m > 0.0:
+        apart_m, what = s.height_disagreement
+        if apart_m > limits.max_height_disagreement_m:
+            add(Level.UNTRUSTED, "plausibility", f"{what} disagree by {apart_m:.2f} m (integrity."
+                                                 f"max_height_disagreement_m {limits.max_height_disagreement_m:g}): "
+                                                 "one of them is wrong")
+    for stats in s.innovations:
+        if stats.jump_after_s >= limits.max_gated_run_s:
+            add(Level.UNTRUSTED, "innovations", f"{stats.sensor}: rejected by the EKF gate for {stats.jump_after_s:.2f} s, "
+                                                "then fused: the estimate jumped to it (a sensor glitch, or the "
+                                                "estimate had diverged)")
+            continue
+        if stats.gated_run_s >= limits.max_gated_run_s:
+            add(Level.UNTRUSTED, "innovations", f"{stats.sensor}: rejected by the EKF gate for the last "
+                                                f"{stats.gated_run_s:.2f} s (the estimate and the sensor disagree)")
+            continue
+        if stats.samples < limits.min_samples:
+            continue
+        share = stats.gated / stats.samples
+        if share > limits.max_gated_norm:
+            add(Level.UNTRUSTED, "innovations", f"{stats.sensor}: {stats.gated} of {stats.samples} samples in "
+                                                f"{limits.window_s:g} s rejected by the EKF gate (the estimate and "
+                                                "the sensor disagree)")
+        elif stats.mean_nis > (bound := nis_bound(limits, stats)):
+            add(Level.DEGRADED, "innovations", f"{stats.sensor}: mean NIS {stats.mean_nis:.1f} over {stats.samples} "
+                                               f"samples (consistent up to {bound:.1f})")
+    if s.backlog > limits.max_backlog:
+        add(Level.DEGRADED, "backlog", f"{s.backlog} telemetry samples waiting (integrity.max_backlog "
+                                       f"{limits.max_backlog}): the estimator is behind its inputs")
+    if not findings:
+        return OK
+    return Verdict(max(f.level for f in findings), tuple(findings))

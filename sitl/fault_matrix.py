@@ -1,0 +1,140 @@
+"""The fault-injection matrix (``sitl/faults.yaml``): each row's fault flown by ``companion demo`` in lockstep,
+judged against the SITL's ground truth.
+
+``load_rows()`` reads and validates the matrix; ``fly(row, log_dir)`` flies one row and returns its
+:class:`RowResult`: what the companion did (its outcome, when it decided to land) and what the vehicle
+did (ended landed and disarmed, farthest from the origin, highest, fastest descent), with pass or fail
+and why. benchmarks/faults.py flies every row; tests/integration/test_faults.py the rows marked ``test``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+MATRIX = Path(__file__).resolve().parent / "faults.yaml"
+MAX_DESCENT_M_S = 1.5     # twice PX4's MPC_LAND_SPEED (0.7 m/s): a hard landing, not a fall
+EXPECTS = ("completed", "land")
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    odometry: str
+    faults: tuple[dict, ...]
+    expect: str
+    within_s: float | None = None
+    says: str | None = None
+    test: bool = False
+    mission: str = "square"
+    profile: str = "sitl-quad"
+
+    @property
+    def start_s(self) -> float:
+        return min(float(f["start_s"]) for f in self.faults)
+
+
+@dataclass
+class RowResult:
+    row: str
+    passed: bool
+    problems: list[str] = field(default_factory=list)
+    outcome: str = ""
+    completed: bool = False
+    action_after_s: float | None = None    # fault start -> the companion's landing (None: it never landed early)
+    landed_disarmed: bool = False
+    max_distance_m: float = 0.0
+    max_height_m: float = 0.0
+    max_descent_m_s: float = 0.0
+    log_dir: str = ""
+
+
+def load_rows(path: Path = MATRIX) -> list[Row]:
+    """The matrix's rows; ValueError naming the row and the key for anything malformed."""
+    data = yaml.safe_load(Path(path).read_text())
+    rows = []
+    for i, raw in enumerate(data.get("rows", []) if isinstance(data, dict) else []):
+        where = f"{path}: rows[{i}]"
+        if not isinstance(raw, dict) or not raw.get("name") or not raw.get("faults"):
+            raise ValueError(f"{where}: a row needs a name and faults")
+        if raw.get("expect") not in EXPECTS:
+            raise ValueError(f"{where} ({raw['name']}): expect must be one of {', '.join(EXPECTS)}")
+        if raw["expect"] == "land" and not (raw.get("within_s") and raw.get("says")):
+            raise ValueError(f"{where} ({raw['name']}): expect land needs within_s and says")
+        rows.append(Row(name=raw["name"], odometry=raw.get("odometry", "vehicle"), faults=tuple(raw["faults"]),
+                        expect=raw["expect"], within_s=raw.get("within_s"), says=raw.get("says"),
+                        test=bool(raw.get("test", False)), mission=raw.get("mission", "square"),
+                        profile=raw.get("profile", "sitl-quad")))
+    if not rows:
+        raise ValueError(f"{path}: no rows")
+    return rows
+
+
+def scenario_file(row: Row, directory: Path) -> Path:
+    """The calm scenario with the row's faults, as a scenario file (the SITL is a separate process)."""
+    from sitl.scenario import SCENARIO_DIR, load_scenario
+    base = yaml.safe_load((SCENARIO_DIR / "calm.yaml").read_text())
+    path = Path(directory) / "scenario.yaml"
+    path.write_text(yaml.safe_dump({**base, "name": f"calm with {row.name}", "faults": list(row.faults)}))
+    load_scenario(path)   # a malformed fault is named here, before anything flies
+    return path
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def judge(row: Row, log_dir: Path) -> RowResult:
+    log_dir = Path(log_dir)
+    outcome = json.loads((log_dir / "outcome.json").read_text())
+    result = RowResult(row=row.name, passed=False, outcome=outcome.get("message", ""),
+                       completed=bool(outcome.get("completed")), log_dir=str(log_dir))
+    landing = [float(r["t_s"]) for r in _rows(log_dir / "flight.csv")
+               if r["phase"] in ("landing", "landed", "aborted") and float(r["t_s"]) >= row.start_s]
+    if landing and not result.completed:
+        result.action_after_s = landing[0] - row.start_s
+    truth = _rows(log_dir / "truth.csv")
+    end = truth[-1]
+    result.landed_disarmed = end["landed"] == "1" and end["armed"] == "0"
+    result.max_distance_m = max(math.hypot(float(r["north_m"]), float(r["east_m"])) for r in truth)
+    result.max_height_m = max(-float(r["down_m"]) for r in truth)
+    result.max_descent_m_s = max(float(r["vd_m_s"]) for r in truth if r["landed"] == "0") if truth else 0.0
+    from profiles import load_profile
+    fence = load_profile(row.profile).geofence
+    problems = result.problems
+    if row.expect == "completed" and not result.completed:
+        problems.append(f"expected the mission completed; the outcome was: {result.outcome}")
+    if row.expect == "land":
+        if result.completed:
+            problems.append("expected a landing before the end; the mission was completed")
+        elif result.action_after_s is None or result.action_after_s > row.within_s:
+            when = "never" if result.action_after_s is None else f"after {result.action_after_s:.2f} s"
+            problems.append(f"expected the landing within {row.within_s:g} s of the fault; it came {when}")
+        if row.says not in result.outcome:
+            problems.append(f"expected the outcome to say {row.says!r}; it said {result.outcome!r}")
+    if not result.landed_disarmed:
+        problems.append("the vehicle did not end landed and disarmed")
+    if result.max_distance_m > fence.radius_m:
+        problems.append(f"left the geofence: {result.max_distance_m:.1f} m from the origin")
+    if result.max_height_m > fence.max_altitude_m:
+        problems.append(f"above the geofence: {result.max_height_m:.1f} m")
+    if result.max_descent_m_s > MAX_DESCENT_M_S:
+        problems.append(f"descended at {result.max_descent_m_s:.2f} m/s (more than {MAX_DESCENT_M_S:g} m/s)")
+    result.passed = not problems
+    return result
+
+
+def fly(row: Row, log_dir: Path) -> RowResult:
+    """Fly the row (``companion demo`` in lockstep, one lap) and judge it."""
+    from companion.flight import demo
+    log_dir = Path(log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    scenario = scenario_file(row, log_dir)
+    demo(row.profile, row.mission, str(scenario), None, log_dir, 1, odometry=row.odometry)
+    return judge(row, log_dir)

@@ -1,0 +1,87 @@
+# The fault-injection matrix (issue 12): one row per scenario, flown in the SITL against ground truth by
+# benchmarks/faults.py (every row) and tests/integration/test_faults.py (the rows marked test: true).
+#
+# Each row: the fault (sitl/scenario.py Fault: kind, start_s, duration_s, value) on the calm scenario, the
+# odometry and mission it is flown with, and what must happen:
+#   expect: completed  - the mission is completed and the vehicle lands
+#   expect: land       - the companion ends the flight and lands within within_s of the fault's start, saying
+#                        `says` (a part of the outcome message)
+# Every row also passes only if, against ground truth: the vehicle ends landed and disarmed, never leaves the
+# geofence (50 m, 10 m up for sitl-quad) and never descends faster than max_descent_m_s (1.5 m/s: twice
+# PX4's 0.7 m/s MPC_LAND_SPEED, a hard landing but not a fall). The route starts at about 10 s of simulated
+# time; the faults start at 20 s, on the first leg of the square at speed.
+rows:
+  - name: odometry glitch 2 m/s for 3 s
+    odometry: vehicle
+    faults: [{kind: odometry_glitch, start_s: 20, duration_s: 3, value: 2.0}]
+    expect: land
+    within_s: 1.0
+    says: "then fused: the estimate jumped"
+    test: true
+  - name: odometry dropout 2 s
+    odometry: vehicle
+    faults: [{kind: odometry_dropout, start_s: 20, duration_s: 2}]
+    expect: land
+    within_s: 1.5
+    says: "flying blind: no horizontal velocity"
+  - name: odometry dropout 10 s
+    odometry: vehicle
+    faults: [{kind: odometry_dropout, start_s: 20, duration_s: 10}]
+    expect: land
+    within_s: 1.5
+    says: "flying blind: no horizontal velocity"
+  - name: rangefinder dropout 2 s
+    odometry: vehicle
+    faults: [{kind: rangefinder_dropout, start_s: 20, duration_s: 2}]
+    expect: completed            # the height comes from the autopilot's local z meanwhile
+  - name: rangefinder dropout 10 s
+    odometry: vehicle
+    faults: [{kind: rangefinder_dropout, start_s: 20, duration_s: 10}]
+    expect: completed
+  - name: rangefinder stuck
+    odometry: vehicle
+    faults: [{kind: rangefinder_stuck, start_s: 20}]
+    expect: land
+    within_s: 3.0
+    says: "disagree by"
+  - name: attitude NaN for 2 s
+    odometry: vehicle
+    faults: [{kind: attitude_nan, start_s: 20, duration_s: 2}]
+    expect: land
+    within_s: 1.5
+    says: "flying blind: no attitude"
+    test: true
+  - name: wind gust to 6 m/s for 5 s
+    odometry: vehicle
+    faults: [{kind: wind_gust, start_s: 20, duration_s: 5, value: 6.0}]
+    expect: completed
+  - name: autopilot link cut 1 s
+    odometry: vehicle
+    faults: [{kind: link_cut, start_s: 20, duration_s: 1}]
+    expect: land
+    within_s: 1.5
+    says: "telemetry lost"
+  - name: autopilot link cut 10 s
+    odometry: vehicle
+    faults: [{kind: link_cut, start_s: 20, duration_s: 10}]
+    expect: land            # the land is lost on the cut link: asked again until the autopilot answers
+    within_s: 1.5
+    says: "telemetry lost"
+    test: true
+  - name: camera dropout 2 s
+    odometry: flow
+    faults: [{kind: camera_dropout, start_s: 20, duration_s: 2}]
+    expect: completed            # the envelope holds the vehicle (no flow: speed 0) until frames come back
+  - name: camera dropout 20 s
+    odometry: flow
+    faults: [{kind: camera_dropout, start_s: 20, duration_s: 20}]
+    expect: land
+    within_s: 16.0               # flow.lost_land_after_s 15 s
+    says: "no good optical flow"
+  - name: camera frozen 5 s
+    odometry: flow
+    faults: [{kind: camera_frozen, start_s: 20, duration_s: 5}]
+    expect: land
+    within_s: 1.5
+    says: "rejected by the EKF gate"
+    test: true
