@@ -19,6 +19,8 @@ from _common import write_result  # noqa: E402
 
 from companion.control.cascade import ControllerConfig, ControllerState, control  # noqa: E402
 from companion.estimation.estimator import Estimator  # noqa: E402
+from companion.integrity import Limits, Snapshot, assess  # noqa: E402
+from companion.policy import Policy, PolicySettings  # noqa: E402
 from companion.messages import StateEstimate  # noqa: E402
 from companion.mission.mission_file import load_mission  # noqa: E402
 from companion.planning import planner as pl  # noqa: E402
@@ -72,8 +74,24 @@ def main() -> int:
         est.fuse_altitude(2.0, t)
         est.fuse_body_velocity(1.0, 0.1, t)
     ekf_cost = timed(ekf_cycle, 3000)
+    # the integrity monitor's part of a cycle (companion.app Companion._judge without the driver's queries): the
+    # innovation windows of the four sensors just fused (2 s, 60 samples each), the verdict, the policy
+    limits, policy = Limits.from_profile(profile), Policy(PolicySettings.from_profile(profile))
+
+    def integrity_cycle(i):
+        t = (3000 + i) / 30
+        ekf_cycle(3000 + i)
+        innovations = est.innovation_stats(t)
+        e = est.estimate()
+        verdict = assess(limits, Snapshot(lateness_s=0.0, state_finite=est.finite(), speed_m_s=1.0, height_m=2.0,
+                                          velocity_std_m_s=e.velocity_std_m_s, missing=(), innovations=innovations,
+                                          backlog=0, telemetry_age_s=0.01, distance_m=3.0,
+                                          position_std_m=e.position_std_m))
+        policy.update(verdict, t)
+    integrity_cost = timed(integrity_cycle, 3000)
+    integrity_cost = {k: (round(v - ekf_cost[k], 1) if k.endswith("_us") else v) for k, v in integrity_cost.items()}
     result = {"plan_octagon_3_laps": plan_cost, "planner_cycle": planner_cost, "controller_cycle": controller_cost,
-              "ekf_cycle_4_updates_at_30_hz": ekf_cost}
+              "ekf_cycle_4_updates_at_30_hz": ekf_cost, "integrity_cycle_less_the_ekf": integrity_cost}
     out = write_result("compute", result)
     for name, numbers in result.items():
         print(f"{name:32} p50 {numbers['p50_us']:8.1f} us   p99 {numbers['p99_us']:8.1f} us")
