@@ -49,7 +49,6 @@ progress_log = logging.getLogger("companion.progress")
 HOLD_BEFORE_LANDING_S = 2.0
 TO_START_TIMEOUT_S = 60.0  # position mode onto the first waypoint must settle within this
 SETTLED_SPEED_M_S = 0.3
-TELEMETRY_TIMEOUT_S = 1.0
 FLOW_LOST_S = 0.5           # no flow sample for this long: the envelope drops to zero (hold)
 ENVELOPE_MARGIN = 0.8       # fly at most this fraction of the fastest speed the flow can measure
 MIN_QUALITY_FACTOR = 0.3    # low flow quality lowers the envelope down to this fraction   # no attitude for this long: the estimate is dead reckoning; stop the mission
@@ -352,22 +351,19 @@ class Companion:
             return min(limit, flow.low_quality_speed_m_s)
         return max(limit * quality, min(limit, flow.low_quality_speed_m_s))
 
-    def flow_ok(self) -> bool:
-        """False once no good flow sample came for ``flow.lost_land_after_s`` (the mission then ends)."""
+    def flow_lost_s(self) -> float | None:
+        """How long no good flow sample came (from the route's start if none ever did; None: not flying on the
+        camera): the integrity monitor's flow check (``flow.lost_land_after_s``)."""
         if self.flow_node is None:
-            return True
+            return None
         if self.flow_node.last_good_s is None:
-            return self.trajectory_started_s is None or \
-                self.clock.now_s() - self.trajectory_started_s < self.profile.flow.lost_land_after_s
-        return self.clock.now_s() - self.flow_node.last_good_s < self.profile.flow.lost_land_after_s
+            return 0.0 if self.trajectory_started_s is None else self.clock.now_s() - self.trajectory_started_s
+        return self.clock.now_s() - self.flow_node.last_good_s
 
     def _settled_at(self, point, clearance_m: float) -> bool:
         est = self.estimate()
         error = math.dist(est.position_ned_m, point)
         return error <= clearance_m and math.hypot(*est.velocity_ned_m_s) <= SETTLED_SPEED_M_S   # climbing too
-
-    def telemetry_ok(self) -> bool:
-        return self.attitude is not None and self.clock.now_s() - self.attitude.stamp_s <= TELEMETRY_TIMEOUT_S
 
     def estimate(self) -> StateEstimate | None:
         if self.estimator is None:
@@ -393,10 +389,7 @@ class Companion:
             started = time.perf_counter()
             lateness_s = now - (due if trigger == "timer" else self.last_measurement.fused_s)
             if lateness_s > self.profile.control.max_lateness_s and self.phase in AIRBORNE:
-                self.late_cycles += 1
-                if self.late_cycles == 1:  # the process was stopped or starved: nothing it holds is current
-                    log.error(self._starved(lateness_s))
-                self.request_stop("control loop starved")
+                self.late_cycles += 1   # the integrity monitor's loop check: the policy ends the flight
             self.last_cycle_s = now
             try:
                 self.cycle(min(now - last, 5 * period) if now > last else period, trigger, lateness_s, started)
@@ -465,7 +458,7 @@ class Companion:
                             missing=tuple(self.missing_sources()), innovations=innovations,
                             backlog=self.driver.telemetry.qsize(),
                             height_disagreement=self.driver.height_disagreement_m(),
-                            telemetry_age_s=self.driver.telemetry_age_s(),
+                            telemetry_age_s=self.driver.telemetry_age_s(), flow_lost_s=self.flow_lost_s(),
                             distance_m=math.hypot(est.position_ned_m[0], est.position_ned_m[1]),
                             position_std_m=est.position_std_m)
         self.verdict = verdict = assess(self.integrity_limits, snapshot)
@@ -696,28 +689,20 @@ class Companion:
         return max(self.clock.now_s() - self.last_cycle_s - 1.0 / self.profile.control.rate_hz, 0.0)
 
     def _check_flying(self) -> None:
+        """End the flight (DriverError with the policy's reason) once the failsafe policy says land; the policy
+        decides (companion.policy), this only carries it out. A loop stalled so long that no cycle has run since
+        is found here too, before blaming the inputs its stall left stale."""
         behind = self._loop_behind_s()
-        if behind > self.profile.control.max_lateness_s:  # our own stall, before blaming the inputs it left stale
-            raise DriverError(self._starved(behind))
-        if self.policy.response is Response.LAND:
-            raise DriverError(f"estimate untrusted for {self.policy.settings.untrusted_land_after_s:g} s: "
-                              f"{self.policy.reason}")
-        missing = self.missing_sources()
-        silent = self.attitude is None or self.clock.now_s() - self.attitude.stamp_s > TELEMETRY_TIMEOUT_S / 2
-        if not self.telemetry_ok() or (missing and silent):  # everything stopped at once: the link, not a sensor
-            if missing and self.driver.hearing():   # ... unless messages keep coming and their values are refused
-                raise DriverError("flying blind: " + "; ".join(missing))
-            raise DriverError(f"telemetry lost for more than {TELEMETRY_TIMEOUT_S:g} s (link ok: {self.driver.link_ok})")
-        if not self.flow_ok():
-            raise DriverError(f"no good optical flow for {self.profile.flow.lost_land_after_s:g} s")
+        if behind > self.profile.control.max_lateness_s and self.policy.response is not Response.LAND:
+            self.policy.event(self._starved(behind))
         if self.driver.mode is not DroneMode.MOVING:
-            raise DriverError(f"the vehicle left offboard control (now {self.driver.mode.value})")
-        if missing:
-            raise DriverError("flying blind: " + "; ".join(missing))
+            self.policy.event(f"the vehicle left offboard control (now {self.driver.mode.value})")
+        if self.policy.response is Response.LAND:
+            raise DriverError(self.policy.reason)
 
     def _flying_ok(self) -> bool:
-        return (self.driver.mode is DroneMode.MOVING and self.telemetry_ok() and self.flow_ok()
-                and not self.missing_sources() and self.policy.response is not Response.LAND)
+        return (self.driver.mode is DroneMode.MOVING and self.policy.response is not Response.LAND
+                and self._loop_behind_s() <= self.profile.control.max_lateness_s)
 
     async def execute(self) -> FlightOutcome:
         try:

@@ -19,6 +19,7 @@ Checks and where their numbers come from:
 - **loop**: the cycle's lateness against ``control.max_lateness_s``;
 - **link**: nothing at all from the autopilot for ``max_silence_s`` (then no other finding: they all follow);
 - **sources**: the quantities the odometry needs, fused within ``companion.monitor.MAX_AGE_S``;
+- **flow**: on the camera's flow, no good flow sample for ``flow.lost_land_after_s``;
 - **finite**: every element of the EKF state and covariance;
 - **innovations**: per sensor, over the last ``integrity.window_s``: the share of samples the EKF's
   Mahalanobis gate rejected (more than ``max_gated_norm``: untrusted; the filter and its sensor
@@ -108,6 +109,7 @@ class Snapshot:
     backlog: int                   # telemetry samples not yet fused
     height_disagreement: tuple[float, str] | None = None   # (m, what disagrees): the driver's two heights
     telemetry_age_s: float | None = None   # since the autopilot's last message of any kind (None: unknown)
+    flow_lost_s: float | None = None       # on the camera's flow: how long no good flow sample came (None: not)
     distance_m: float = 0.0                # estimated horizontal distance from the origin (the take-off point)
     position_std_m: float = 0.0            # its uncertainty (horizontal, one standard deviation)
 
@@ -129,6 +131,7 @@ class Limits:
     max_height_disagreement_m: float
     max_silence_s: float
     fence_radius_m: float
+    flow_lost_land_after_s: float
 
     @classmethod
     def from_profile(cls, profile) -> "Limits":
@@ -139,7 +142,7 @@ class Limits:
                    max_speed_m_s=profile.estimation.max_body_speed_m_s, max_below_ground_m=i.max_below_ground_m,
                    ceiling_m=profile.geofence.max_altitude_m + i.ceiling_margin_m, max_backlog=i.max_backlog,
                    max_height_disagreement_m=i.max_height_disagreement_m, max_silence_s=i.max_silence_s,
-                   fence_radius_m=profile.geofence.radius_m)
+                   fence_radius_m=profile.geofence.radius_m, flow_lost_land_after_s=profile.flow.lost_land_after_s)
 
 
 def chi2_quantile(probability: float, dof: int) -> float:
@@ -163,8 +166,10 @@ def assess(limits: Limits, s: Snapshot) -> Verdict:
         findings.append(Finding(level, check, reason))
 
     if s.lateness_s > limits.max_lateness_s:
+        # the process was stopped or starved: everything it holds is stale, so nothing else is a finding
         add(Level.UNTRUSTED, "loop", f"control cycle {1e3 * s.lateness_s:.0f} ms late (control.max_lateness_s "
-                                     f"{1e3 * limits.max_lateness_s:.0f} ms)")
+                                     f"{1e3 * limits.max_lateness_s:.0f} ms): the loop was stopped or starved of CPU")
+        return Verdict(Level.UNTRUSTED, tuple(findings))
     if s.telemetry_age_s is not None and s.telemetry_age_s > limits.max_silence_s:
         # everything stopped at once: the link, not a sensor (what follows from it is no separate finding)
         add(Level.UNTRUSTED, "link", f"telemetry lost: nothing from the autopilot for {s.telemetry_age_s:.2f} s "
@@ -172,6 +177,9 @@ def assess(limits: Limits, s: Snapshot) -> Verdict:
         return Verdict(Level.UNTRUSTED, tuple(findings))
     for line in s.missing:
         add(Level.UNTRUSTED, "sources", line)
+    if s.flow_lost_s is not None and s.flow_lost_s >= limits.flow_lost_land_after_s:
+        add(Level.UNTRUSTED, "flow", f"no good optical flow for {limits.flow_lost_land_after_s:g} s "
+                                     "(flow.lost_land_after_s)")
     if not s.state_finite:
         add(Level.UNTRUSTED, "finite", "the estimate is not finite (NaN or infinity in the EKF state or covariance)")
     else:

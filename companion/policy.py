@@ -8,18 +8,19 @@ of the flight and the landing) and logs each change.
 |---|---|
 | ok | ``fly``: the mission as planned (after ``slow``: once ok for ``integrity.recover_after_s``, so a verdict at its bound does not flap the speed) |
 | degraded | ``slow``: fly on, at most ``integrity.degraded_speed_m_s`` (the odometry stays trustworthy at low speed; the plan brakes to it) |
-| untrusted, for less than ``integrity.untrusted_land_after_s`` | ``slow`` (one bad cycle is not a failure; the speed is already capped) |
-| untrusted, for ``integrity.untrusted_land_after_s`` or longer | ``land``: the flight ends and the autopilot lands on its own estimate (the companion's cannot hold a position) |
+| untrusted by a check that carries its own time (``IMMEDIATE``: the loop stalled, the link silent, a source missing for 1 s, the flow lost for ``flow.lost_land_after_s``) | ``land`` at once |
+| untrusted otherwise, for less than ``integrity.untrusted_land_after_s`` | ``slow`` (one bad cycle is not a failure; the speed is already capped) |
+| untrusted otherwise, for ``integrity.untrusted_land_after_s`` or longer | ``land``: the flight ends and the autopilot lands on its own estimate (the companion's cannot hold a position) |
+| the event "the vehicle left offboard control" (its own failsafe, a pilot) | ``land`` (the executor asks the autopilot to land; it may already be landing or holding on its own) |
 
-``land`` is latched: nothing after it returns the vehicle to the companion's commands. A stalled loop
-(a cycle later than ``control.max_lateness_s``) ends the flight at once, without the hold: the process
-was stopped and nothing it holds is current (companion.app).
+``land`` is latched: nothing after it returns the vehicle to the companion's commands; its reason is
+the flight's outcome ("flying blind: no altitude: ...", "telemetry lost: ...", "control cycle 2998 ms
+late ...: the loop was stopped or starved of CPU", "estimate untrusted for 0.3 s: ...").
 
-The external events keep their own handling for now, each in one place: the autopilot link lost or
-offboard control left (the executor ends the flight), a silent ground station (``--gcs-timeout``:
-land), the geofence (targets and missions refused; speed mode stops at its edge), SIGINT/SIGTERM
-(land, or hover with ``--on-stop hover``), the driver's command timeout (hover, which a land always
-overrides: drivers.base).
+The other external events keep their own handling, each in one place: a silent ground station
+(``--gcs-timeout``: land), the geofence for targets and missions (refused; speed mode stops at its
+edge), SIGINT/SIGTERM (land, or hover with ``--on-stop hover``), the driver's command timeout (hover,
+which a land always overrides: drivers.base).
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from companion.integrity import Level, Verdict
+from companion.integrity import Finding, Level, Verdict
+
+IMMEDIATE = ("loop", "link", "sources", "flow")   # checks that already waited their own time before failing
 
 
 class Response(enum.Enum):
@@ -61,11 +64,16 @@ class Policy:
         """The response to this cycle's verdict (``land`` once decided, for good)."""
         if self.response is Response.LAND:
             return self.response
+        immediate = [f for f in verdict.findings if f.check in IMMEDIATE and f.level is Level.UNTRUSTED]
+        if immediate:
+            self.response, self.reason = Response.LAND, _land_reason(immediate)
+            return self.response
         if verdict.level is Level.UNTRUSTED:
             if self._untrusted_since_s is None:
                 self._untrusted_since_s = now_s
             if now_s - self._untrusted_since_s >= self.settings.untrusted_land_after_s:
-                self.response, self.reason = Response.LAND, verdict.reason
+                self.response = Response.LAND
+                self.reason = f"estimate untrusted for {self.settings.untrusted_land_after_s:g} s: {verdict.reason}"
                 return self.response
         else:
             self._untrusted_since_s = None
@@ -80,6 +88,19 @@ class Policy:
             self.response, self.reason = Response.SLOW, verdict.reason
         return self.response
 
+    def event(self, reason: str) -> Response:
+        """An external event that ends the flight (the vehicle left offboard control): ``land``, for good."""
+        if self.response is not Response.LAND:
+            self.response, self.reason = Response.LAND, reason
+        return self.response
+
     def speed_limit_m_s(self) -> float | None:
         """The cap this response puts on the horizontal speed (None: none)."""
         return None if self.response is Response.FLY else self.settings.degraded_speed_m_s
+
+
+def _land_reason(findings: list[Finding]) -> str:
+    """The outcome's words for an immediate landing: the missing sources as "flying blind", the rest as found."""
+    sources = [f.reason for f in findings if f.check == "sources"]
+    others = [f.reason for f in findings if f.check != "sources"]
+    return "; ".join(others + (["flying blind: " + "; ".join(sources)] if sources else []))

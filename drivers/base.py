@@ -27,8 +27,6 @@ from companion.messages import AttitudeTarget, DroneMode, VehicleStatus
 
 log = logging.getLogger("companion.driver")
 
-HEARD_S = 0.5   # telemetry counts as arriving while some message came within this
-
 _ALLOWED = {
     "takeoff": {DroneMode.IDLE},
     "hover": {DroneMode.TAKING_OFF, DroneMode.HOVERING, DroneMode.MOVING},
@@ -104,11 +102,6 @@ class DroneDriver(abc.ABC):
         """Seconds since the vehicle's last telemetry message of any kind, whatever its content (None: unknown):
         a flight that loses its attitude knows whether the link or the values failed."""
         return None
-
-    def hearing(self) -> bool | None:
-        """True while the vehicle's telemetry keeps arriving (within HEARD_S)."""
-        age = self.telemetry_age_s()
-        return None if age is None else age <= HEARD_S
 
     def hover_thrust_norm(self) -> float | None:
         """The thrust that held the vehicle in its own hover before the companion took over (e.g. what the

@@ -314,7 +314,7 @@ def test_lost_link_ends_the_mission_with_a_clear_error(tmp_path, free_port):
     sitl.communicate(timeout=10)
     out, _ = run.communicate(timeout=60)
     assert run.returncode == 1, out
-    assert "flight aborted: estimate untrusted for 0.3 s: telemetry lost: nothing from the autopilot" in out, out
+    assert "flight aborted: telemetry lost: nothing from the autopilot" in out, out
     assert "land not confirmed" in out   # asked again (a link cut for 10 s comes back: sitl/faults.yaml) ...
     assert "its own failsafe takes over" in out  # ... but this one never does: the land could not be delivered
     outcome = json.loads((log_dir / "outcome.json").read_text())

@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.estimation.estimator import Estimator, InnovationWindow
-from companion.integrity import OK, InnovationStats, Level, Limits, Snapshot, Verdict, assess, chi2_quantile, nis_bound
+from companion.integrity import (OK, Finding, InnovationStats, Level, Limits, Snapshot, Verdict, assess, chi2_quantile,
+                                 nis_bound)
 from companion.policy import Policy, PolicySettings, Response
 from profiles import load_profile
 
@@ -32,6 +33,8 @@ def test_a_calm_cycle_is_ok():
 
 @pytest.mark.parametrize("changes, level, check, says", [
     ({"lateness_s": 0.3}, Level.UNTRUSTED, "loop", "control cycle 300 ms late"),
+    ({"lateness_s": 3.0, "telemetry_age_s": 3.0}, Level.UNTRUSTED, "loop", "the loop was stopped or starved of CPU"),
+    ({"flow_lost_s": 15.0}, Level.UNTRUSTED, "flow", "no good optical flow for 15 s"),
     ({"missing": ("no altitude: not measured for 1.2 s",)}, Level.UNTRUSTED, "sources", "no altitude"),
     ({"state_finite": False}, Level.UNTRUSTED, "finite", "not finite"),
     ({"velocity_std_m_s": 1.5}, Level.UNTRUSTED, "uncertainty", "velocity uncertainty 1.50 m/s"),
@@ -105,8 +108,11 @@ def test_the_estimator_keeps_each_sensors_innovations_over_its_window():
 
 # ---- the policy ------------------------------------------------------------------------------------------
 SETTINGS = PolicySettings.from_profile(PROFILE)
-UNTRUSTED = Verdict(Level.UNTRUSTED, ())
-DEGRADED = Verdict(Level.DEGRADED, ())
+UNTRUSTED = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "innovations", "body_velocity: gated"),))
+DEGRADED = Verdict(Level.DEGRADED, (Finding(Level.DEGRADED, "backlog", "300 waiting"),))
+LINK_LOST = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "link", "telemetry lost: nothing for 0.6 s"),))
+BLIND = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "sources", "no altitude: not measured for 1.0 s"),
+                                  Finding(Level.UNTRUSTED, "sources", "no attitude: never measured")))
 
 
 @pytest.mark.parametrize("verdicts, response", [
@@ -118,6 +124,8 @@ DEGRADED = Verdict(Level.DEGRADED, ())
     ([UNTRUSTED] * 20, Response.LAND),                  # 20 cycles of 50 ms = 0.95 s >= 0.3 s
     ([UNTRUSTED] * 20 + [OK] * 100, Response.LAND),     # latched
     ([UNTRUSTED, OK] * 20, Response.SLOW),              # never untrusted for 0.3 s in one piece; never ok for 2 s
+    ([OK, LINK_LOST], Response.LAND),                   # a check that waited its own time: at once
+    ([BLIND], Response.LAND),
 ])
 def test_each_verdict_sequence_to_its_response(verdicts, response):
     policy = Policy(SETTINGS)
@@ -127,7 +135,7 @@ def test_each_verdict_sequence_to_its_response(verdicts, response):
     assert policy.speed_limit_m_s() == (None if response is Response.FLY else SETTINGS.degraded_speed_m_s)
 
 
-levels = st.sampled_from([OK, DEGRADED, UNTRUSTED])
+levels = st.sampled_from([OK, DEGRADED, UNTRUSTED, LINK_LOST])
 
 
 @settings(max_examples=300, deadline=None)
@@ -141,6 +149,7 @@ def test_no_sequence_of_verdicts_keeps_an_untrusted_estimate_in_control(sequence
     for v, dt in sequence:
         t += dt
         response = policy.update(v, t)
+        must_land |= v is LINK_LOST
         if v.level is Level.UNTRUSTED:
             untrusted_since = t if untrusted_since is None else untrusted_since
             must_land |= t - untrusted_since >= SETTINGS.untrusted_land_after_s
@@ -201,3 +210,17 @@ def test_the_estimator_times_the_gated_runs_in_the_window():
     stats = {s.sensor: s for s in e.innovation_stats(2.0)}["velocity_ned"]
     assert stats.gated_run_s == 0.0 and stats.jump_after_s == pytest.approx(0.28) and stats.gated == 14
     assert {s.sensor: s for s in e.innovation_stats(3.4)}["velocity_ned"].jump_after_s == 0.0   # out of the window
+
+
+def test_the_landing_reason_is_the_flights_outcome():
+    policy = Policy(SETTINGS)
+    policy.update(BLIND, 0.0)
+    assert policy.reason == "flying blind: no altitude: not measured for 1.0 s; no attitude: never measured"
+    policy = Policy(SETTINGS)
+    for k in range(10):
+        policy.update(UNTRUSTED, 0.05 * k)
+    assert policy.reason == "estimate untrusted for 0.3 s: body_velocity: gated"
+    policy = Policy(SETTINGS)
+    assert policy.event("the vehicle left offboard control (now hovering)") is Response.LAND
+    policy.update(LINK_LOST, 1.0)
+    assert policy.reason == "the vehicle left offboard control (now hovering)"   # the first reason stays
