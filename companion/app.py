@@ -459,6 +459,7 @@ class Companion:
                             backlog=self.driver.telemetry.qsize(),
                             height_disagreement=self.driver.height_disagreement_m(),
                             telemetry_age_s=self.driver.telemetry_age_s(), flow_lost_s=self.flow_lost_s(),
+                            sensor_faults=self.driver.sensor_faults(),
                             distance_m=math.hypot(est.position_ned_m[0], est.position_ned_m[1]),
                             position_std_m=est.position_std_m)
         self.verdict = verdict = assess(self.integrity_limits, snapshot)

@@ -20,6 +20,9 @@ Checks and where their numbers come from:
 - **link**: nothing at all from the autopilot for ``max_silence_s`` (then no other finding: they all follow);
 - **sources**: the quantities the odometry needs, fused within ``companion.monitor.MAX_AGE_S``;
 - **flow**: on the camera's flow, no good flow sample for ``flow.lost_land_after_s``;
+- **sensor**: a fault the driver sees in a sensor: a rangefinder that has read the same value to the
+  centimetre for 0.5 s while the autopilot's other height moved 0.15 m (a live one has noise;
+  drivers.mavlink.telemetry.HeightAgreement);
 - **finite**: every element of the EKF state and covariance;
 - **innovations**: per sensor, over the last ``integrity.window_s``: the share of samples the EKF's
   Mahalanobis gate rejected (more than ``max_gated_norm``: untrusted; the filter and its sensor
@@ -110,6 +113,7 @@ class Snapshot:
     height_disagreement: tuple[float, str] | None = None   # (m, what disagrees): the driver's two heights
     telemetry_age_s: float | None = None   # since the autopilot's last message of any kind (None: unknown)
     flow_lost_s: float | None = None       # on the camera's flow: how long no good flow sample came (None: not)
+    sensor_faults: tuple[str, ...] = ()    # what the driver sees wrong in a sensor (a stuck rangefinder)
     distance_m: float = 0.0                # estimated horizontal distance from the origin (the take-off point)
     position_std_m: float = 0.0            # its uncertainty (horizontal, one standard deviation)
 
@@ -177,6 +181,8 @@ def assess(limits: Limits, s: Snapshot) -> Verdict:
         return Verdict(Level.UNTRUSTED, tuple(findings))
     for line in s.missing:
         add(Level.UNTRUSTED, "sources", line)
+    for reason in s.sensor_faults:
+        add(Level.UNTRUSTED, "sensor", reason)
     if s.flow_lost_s is not None and s.flow_lost_s >= limits.flow_lost_land_after_s:
         add(Level.UNTRUSTED, "flow", f"no good optical flow for {limits.flow_lost_land_after_s:g} s "
                                      "(flow.lost_land_after_s)")

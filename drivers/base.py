@@ -98,6 +98,10 @@ class DroneDriver(abc.ABC):
         are; None when the vehicle does not have both (the integrity monitor's plausibility check)."""
         return None
 
+    def sensor_faults(self) -> tuple[str, ...]:
+        """Faults the driver sees in the vehicle's sensors (a rangefinder stuck on one reading), each a reason."""
+        return ()
+
     def telemetry_age_s(self) -> float | None:
         """Seconds since the vehicle's last telemetry message of any kind, whatever its content (None: unknown):
         a flight that loses its attitude knows whether the link or the values failed."""

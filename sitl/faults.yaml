@@ -41,9 +41,10 @@ rows:
   - name: rangefinder stuck
     odometry: vehicle
     faults: [{kind: rangefinder_stuck, start_s: 20}]
-    expect: land
-    within_s: 3.0
-    says: "disagree by"
+    expect: land            # the same reading to the centimetre while PX4's local z moves: stuck
+    within_s: 1.0
+    says: "stuck"
+    test: true
   - name: attitude NaN for 2 s
     odometry: vehicle
     faults: [{kind: attitude_nan, start_s: 20, duration_s: 2}]

@@ -265,6 +265,10 @@ class MavlinkDriver(DroneDriver):
         other = "its local z" if decoder.meter.fresh("local_z", self.clock.now_s()) else "its barometer"
         return value, f"the rangefinder and the autopilot's other height ({other})"
 
+    def sensor_faults(self) -> tuple[str, ...]:
+        stuck = self.telemetry_decoder.height_check.stuck_now(self.clock.now_s())
+        return (stuck,) if stuck else ()
+
     def telemetry_age_s(self) -> float | None:
         seen = self.telemetry_decoder.meter.seen
         last = max((stamps[-1] for stamps in seen.values() if stamps), default=None)

@@ -76,6 +76,8 @@ class HeightAgreement:
     OFFSET_TAU_S = 10.0
     FOLLOW_M = 0.3
     SMOOTH_TAU_S = 0.15   # the difference is low-passed first: a barometer's 0.1 m noise falls to ~0.03 m
+    STUCK_S = 0.5         # the same reading, to the centimetre, this long ...
+    STUCK_MOVED_M = 0.15  # ... while the other height (low-passed) moved this much: the rangefinder is stuck
 
     def __init__(self) -> None:
         self.other_m: float | None = None
@@ -84,13 +86,24 @@ class HeightAgreement:
         self.offset_m: float | None = None
         self.difference_m: float | None = None
         self.disagreement_m = 0.0
+        self.other_smooth_m: float | None = None
+        self._reading: float | None = None            # the raw reading and since when it has not changed
+        self._same_since_s: float | None = None
+        self._other_then_m: float | None = None
+        self.stuck: str | None = None
 
     def other(self, height_m: float, now_s: float) -> None:
+        if self.other_smooth_m is None or self.other_s is None:
+            self.other_smooth_m = height_m
+        else:
+            a = 1.0 - math.exp(-max(now_s - self.other_s, 0.0) / self.SMOOTH_TAU_S)
+            self.other_smooth_m += a * (height_m - self.other_smooth_m)
         self.other_m, self.other_s = height_m, now_s
 
-    def rangefinder(self, height_m: float, now_s: float) -> None:
+    def rangefinder(self, height_m: float, now_s: float, reading_m: float | None = None) -> None:
         if self.other_s is None or now_s - self.other_s > FRESH_S:
             return
+        self._stuck_check(height_m if reading_m is None else reading_m, now_s)
         raw = height_m - self.other_m
         if self.offset_m is None:
             self.offset_m = self.difference_m = raw
@@ -100,6 +113,21 @@ class HeightAgreement:
         if abs(off) <= self.FOLLOW_M:
             self.offset_m += (1.0 - math.exp(-dt / self.OFFSET_TAU_S)) * off
         self.range_s, self.disagreement_m = now_s, abs(self.difference_m - self.offset_m)
+
+    def _stuck_check(self, reading_m: float, now_s: float) -> None:
+        """A reading that stays the same to the centimetre (a live one has noise) while the other height moves."""
+        if self._reading is None or abs(reading_m - self._reading) >= 0.005:
+            self._reading, self._same_since_s, self._other_then_m = reading_m, now_s, self.other_smooth_m
+            self.stuck = None
+            return
+        same_s, moved_m = now_s - self._same_since_s, abs(self.other_smooth_m - self._other_then_m)
+        if same_s >= self.STUCK_S and moved_m >= self.STUCK_MOVED_M:
+            self.stuck = (f"the rangefinder has read {reading_m:.2f} m for {same_s:.1f} s while the other height "
+                          f"moved {moved_m:.2f} m: stuck")
+
+    def stuck_now(self, now_s: float) -> str | None:
+        """Why the rangefinder looks stuck (None: it does not, or it is silent)."""
+        return self.stuck if self.range_s is not None and now_s - self.range_s <= FRESH_S else None
 
     def value(self, now_s: float) -> float | None:
         """The disagreement (m) while both heights are fresh; None otherwise."""
@@ -279,7 +307,7 @@ class Telemetry:
         self.meter.saw("DISTANCE_SENSOR/valid", now_s)
         height = altitude_from_range(distance, self.attitude.roll_rad, self.attitude.pitch_rad)
         if not self.on_ground:
-            self.height_check.rangefinder(height, now_s)
+            self.height_check.rangefinder(height, now_s, distance)
         return self._altitude(height, now_s, None, "rangefinder", "DISTANCE_SENSOR")
 
     def _on_highres_imu(self, msg, now_s: float) -> list:

@@ -224,3 +224,24 @@ def test_the_landing_reason_is_the_flights_outcome():
     assert policy.event("the vehicle left offboard control (now hovering)") is Response.LAND
     policy.update(LINK_LOST, 1.0)
     assert policy.reason == "the vehicle left offboard control (now hovering)"   # the first reason stays
+
+
+def test_a_rangefinder_stuck_on_one_reading_while_the_other_height_moves_is_a_sensor_fault():
+    from drivers.mavlink.telemetry import HeightAgreement
+    rng = np.random.default_rng(3)
+    check, t = HeightAgreement(), 0.0
+    for k in range(1500):   # 30 s of hover: a live rangefinder (2 cm noise, whole centimetres) beside a barometer
+        t = 0.02 * k
+        check.other(2.0 + 0.1 * rng.standard_normal(), t)
+        check.rangefinder(2.0, t, round(2.0 + 0.02 * rng.standard_normal(), 2))
+        assert check.stuck_now(t) is None
+    for k in range(1, 40):  # it sticks at 2.00 m while the vehicle sinks at 0.5 m/s
+        t += 0.02
+        check.other(2.0 - 0.5 * 0.02 * k, t)
+        check.rangefinder(2.0, t, 2.0)
+    assert "stuck" in (check.stuck_now(t) or "")
+    assert check.stuck_now(t + 1.0) is None   # silent: no verdict
+    v = verdict(sensor_faults=("the rangefinder has read 2.00 m for 0.6 s while the other height moved 0.20 m: stuck",))
+    assert v.level is Level.UNTRUSTED and v.findings[0].check == "sensor"
+    policy = Policy(SETTINGS)
+    assert policy.update(v, 0.0) is Response.LAND and "stuck" in policy.reason
