@@ -747,7 +747,7 @@ class Companion:
         self.planner_state = pl.hold(self.plan, est.position_ned_m, self.yaw_ref)
         self._take_over_hover_thrust()
         self.cycle(1.0 / self.profile.control.rate_hz)
-        await driver.start_moving(self.last_command)
+        await driver.start_moving(self.last_command, latest=lambda: self.last_command)
 
         while True:
             if request is None:

@@ -131,11 +131,14 @@ class DroneDriver(abc.ABC):
         await self._hover()
         self._set_mode(DroneMode.HOVERING)
 
-    async def start_moving(self, first: AttitudeTarget) -> None:
-        """Enter MOVING: the vehicle follows ``move`` commands from now on (``first`` until the next)."""
+    async def start_moving(self, first: AttitudeTarget, latest=None) -> None:
+        """Enter MOVING: the vehicle follows ``move`` commands from now on. Until then (a handover can take a
+        second: PX4 wants a setpoint stream before OFFBOARD) the vehicle gets ``latest()``, the newest command
+        of a control loop that keeps running meanwhile, or ``first`` without it: a first command held for the
+        whole handover once dropped every flight by 1.4-2.3 m/s right after take-off."""
         self._require("start_moving")
         await self._after_timeout_hover()
-        await self._start_moving(first)
+        await self._start_moving(first, latest or (lambda: first))
         self._last_command_s = self.clock.now_s()
         self._set_mode(DroneMode.MOVING)
 
@@ -212,7 +215,7 @@ class DroneDriver(abc.ABC):
     async def _hover(self) -> None: ...
 
     @abc.abstractmethod
-    async def _start_moving(self, first: AttitudeTarget) -> None: ...
+    async def _start_moving(self, first: AttitudeTarget, latest) -> None: ...
 
     @abc.abstractmethod
     def _move(self, target: AttitudeTarget) -> None: ...

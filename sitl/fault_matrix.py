@@ -1,5 +1,7 @@
 """The fault-injection matrix (``sitl/faults.yaml``): each row's fault flown by ``companion demo`` in lockstep,
-judged against the SITL's ground truth.
+judged against the SITL's ground truth. A row that stops the companion process (``stop``: SIGSTOP for a
+wall-clock time, then SIGCONT) flies paced on the wall clock instead, as its own process: in lockstep a
+stopped companion stops simulated time too, and nothing would happen.
 
 ``load_rows()`` reads and validates the matrix; ``fly(row, log_dir)`` flies one row and returns its
 :class:`RowResult`: what the companion did (its outcome, when it decided to land) and what the vehicle
@@ -19,6 +21,7 @@ import yaml
 
 MATRIX = Path(__file__).resolve().parent / "faults.yaml"
 MAX_DESCENT_M_S = 1.5     # twice PX4's MPC_LAND_SPEED (0.7 m/s): a hard landing, not a fall
+PACED_SPEEDUP = 3.0       # rows that stop the companion: paced at this (tests/integration/test_sitl_flights.SPEEDUP)
 EXPECTS = ("completed", "land")
 
 
@@ -33,10 +36,11 @@ class Row:
     test: bool = False
     mission: str = "square"
     profile: str = "sitl-quad"
+    stop: dict | None = None      # {at_s, wall_s}: SIGSTOP the companion at about at_s of simulated time
 
     @property
     def start_s(self) -> float:
-        return min(float(f["start_s"]) for f in self.faults)
+        return min([float(f["start_s"]) for f in self.faults] + ([float(self.stop["at_s"])] if self.stop else []))
 
 
 @dataclass
@@ -60,16 +64,19 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
     rows = []
     for i, raw in enumerate(data.get("rows", []) if isinstance(data, dict) else []):
         where = f"{path}: rows[{i}]"
-        if not isinstance(raw, dict) or not raw.get("name") or not raw.get("faults"):
-            raise ValueError(f"{where}: a row needs a name and faults")
+        if not isinstance(raw, dict) or not raw.get("name") or not (raw.get("faults") or raw.get("stop")):
+            raise ValueError(f"{where}: a row needs a name and faults or a stop")
+        stop = raw.get("stop")
+        if stop is not None and not (isinstance(stop, dict) and {"at_s", "wall_s"} <= set(stop)):
+            raise ValueError(f"{where} ({raw['name']}): stop needs at_s and wall_s")
         if raw.get("expect") not in EXPECTS:
             raise ValueError(f"{where} ({raw['name']}): expect must be one of {', '.join(EXPECTS)}")
         if raw["expect"] == "land" and not (raw.get("within_s") and raw.get("says")):
             raise ValueError(f"{where} ({raw['name']}): expect land needs within_s and says")
-        rows.append(Row(name=raw["name"], odometry=raw.get("odometry", "vehicle"), faults=tuple(raw["faults"]),
+        rows.append(Row(name=raw["name"], odometry=raw.get("odometry", "vehicle"), faults=tuple(raw.get("faults") or ()),
                         expect=raw["expect"], within_s=raw.get("within_s"), says=raw.get("says"),
                         test=bool(raw.get("test", False)), mission=raw.get("mission", "square"),
-                        profile=raw.get("profile", "sitl-quad")))
+                        profile=raw.get("profile", "sitl-quad"), stop=stop))
     if not rows:
         raise ValueError(f"{path}: no rows")
     return rows
@@ -131,10 +138,51 @@ def judge(row: Row, log_dir: Path) -> RowResult:
 
 
 def fly(row: Row, log_dir: Path) -> RowResult:
-    """Fly the row (``companion demo`` in lockstep, one lap) and judge it."""
+    """Fly the row (``companion demo`` in lockstep, one lap; paced as a process for a ``stop``) and judge it."""
     from companion.flight import demo
     log_dir = Path(log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     scenario = scenario_file(row, log_dir)
-    demo(row.profile, row.mission, str(scenario), None, log_dir, 1, odometry=row.odometry)
+    if row.stop is None:
+        demo(row.profile, row.mission, str(scenario), None, log_dir, 1, odometry=row.odometry)
+    else:
+        _fly_stopped(row, scenario, log_dir)
     return judge(row, log_dir)
+
+
+def _last_t_s(log_dir: Path) -> float:
+    """The companion's clock in the last row of flight.csv (flushed at least once a second)."""
+    try:
+        lines = (log_dir / "flight.csv").read_text().splitlines()
+        return float(lines[-1].split(",", 1)[0]) if len(lines) > 1 else 0.0
+    except (OSError, ValueError):
+        return 0.0
+
+
+def _fly_stopped(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0) -> None:
+    """``companion demo --no-lockstep`` as a process; SIGSTOP it at about ``stop.at_s`` of its clock for
+    ``stop.wall_s`` of wall time, SIGCONT, and wait for it to end."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    cmd = [sys.executable, "-m", "companion.cli", "demo", "--profile", row.profile, "--mission", row.mission,
+           "--scenario", str(scenario), "--odometry", row.odometry, "--laps", "1", "--no-lockstep",
+           "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir)]
+    with open(log_dir / "demo.out", "w") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        try:
+            deadline = time.monotonic() + timeout_s
+            while _last_t_s(log_dir) < float(row.stop["at_s"]):
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"{row.name}: the flight ended before the stop (see {log_dir}/demo.out)")
+                time.sleep(0.05)
+            proc.send_signal(signal.SIGSTOP)
+            time.sleep(float(row.stop["wall_s"]))
+            proc.send_signal(signal.SIGCONT)
+            proc.wait(timeout_s)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()

@@ -1,8 +1,10 @@
 # The fault-injection matrix (issue 12): one row per scenario, flown in the SITL against ground truth by
 # benchmarks/faults.py (every row) and tests/integration/test_faults.py (the rows marked test: true).
 #
-# Each row: the fault (sitl/scenario.py Fault: kind, start_s, duration_s, value) on the calm scenario, the
-# odometry and mission it is flown with, and what must happen:
+# Each row: the fault (sitl/scenario.py Fault: kind, start_s, duration_s, value) on the calm scenario, or a
+# stop of the companion process (SIGSTOP at about at_s of simulated time for wall_s of wall time: flown paced
+# at 3x, as in lockstep a stopped companion stops simulated time too), the odometry and mission it is flown
+# with, and what must happen:
 #   expect: completed  - the mission is completed and the vehicle lands
 #   expect: land       - the companion ends the flight and lands within within_s of the fault's start, saying
 #                        `says` (a part of the outcome message)
@@ -86,3 +88,15 @@ rows:
     within_s: 1.5
     says: "rejected by the EKF gate"
     test: true
+  - name: companion stopped 1 s (SIGSTOP)
+    odometry: vehicle
+    stop: {at_s: 20, wall_s: 1}   # paced at 3x: 3 s of flight without the companion; PX4 holds position after 1.1 s
+    expect: land
+    within_s: 4.0
+    says: "starved of CPU"
+  - name: companion stopped 5 s (SIGSTOP)
+    odometry: vehicle
+    stop: {at_s: 20, wall_s: 5}
+    expect: land
+    within_s: 16.0
+    says: "starved of CPU"

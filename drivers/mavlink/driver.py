@@ -473,10 +473,10 @@ class MavlinkDriver(DroneDriver):
     async def _hover(self) -> None:
         await self.set_flight_mode(FlightMode.HOLD)
 
-    async def _start_moving(self, first: AttitudeTarget) -> None:
+    async def _start_moving(self, first: AttitudeTarget, latest) -> None:
         if self.rules.offboard_first:
             await self.set_flight_mode(FlightMode.OFFBOARD)
-        stream = asyncio.get_running_loop().create_task(self._stream(first))
+        stream = asyncio.get_running_loop().create_task(self._stream(first, latest))
         try:
             await self.clock.sleep_until(self.clock.now_s() + self.prestream_s)  # PX4: proof of life first
             if not self.rules.offboard_first:
@@ -485,9 +485,9 @@ class MavlinkDriver(DroneDriver):
         finally:
             stream.cancel()
 
-    async def _stream(self, target: AttitudeTarget) -> None:
+    async def _stream(self, first: AttitudeTarget, latest) -> None:
         while True:
-            self._move(target)
+            self._move(latest() or first)
             await self.clock.sleep_until(self.clock.now_s() + 0.05)
 
     def _move(self, target: AttitudeTarget) -> None:
