@@ -21,8 +21,9 @@ Checks and where their numbers come from:
 - **sources**: the quantities the odometry needs, fused within ``companion.monitor.MAX_AGE_S``;
 - **flow**: on the camera's flow, no good flow sample for ``flow.lost_land_after_s``;
 - **sensor**: a fault the driver sees in a sensor: a rangefinder that has read the same value to the
-  centimetre for 0.5 s while the autopilot's other height moved 0.15 m (a live one has noise;
-  drivers.mavlink.telemetry.HeightAgreement);
+  centimetre for 0.5 s while the autopilot's other height moved 0.15 m within 1 s (a live one has
+  noise; drivers.mavlink.telemetry.HeightAgreement; a first version without the 1 s window ended a
+  hexagon flight at 6 m, where the readings at the range's edge repeat while the barometer drifts);
 - **finite**: every element of the EKF state and covariance;
 - **innovations**: per sensor, over the last ``integrity.window_s``: the share of samples the EKF's
   Mahalanobis gate rejected (more than ``max_gated_norm``: untrusted; the filter and its sensor

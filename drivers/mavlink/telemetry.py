@@ -77,7 +77,9 @@ class HeightAgreement:
     FOLLOW_M = 0.3
     SMOOTH_TAU_S = 0.15   # the difference is low-passed first: a barometer's 0.1 m noise falls to ~0.03 m
     STUCK_S = 0.5         # the same reading, to the centimetre, this long ...
-    STUCK_MOVED_M = 0.15  # ... while the other height (low-passed) moved this much: the rangefinder is stuck
+    STUCK_MOVED_M = 0.15  # ... while the other height (low-passed) moved this much within STUCK_WINDOW_S:
+    STUCK_WINDOW_S = 1.0  # a rate of 0.15 m/s or more, which a barometer's drift (cm/s) never reaches
+    RANGE_EDGE_M = 0.02   # readings this close to the sensor's minimum or maximum are saturated, not live
 
     def __init__(self) -> None:
         self.other_m: float | None = None
@@ -89,7 +91,7 @@ class HeightAgreement:
         self.other_smooth_m: float | None = None
         self._reading: float | None = None            # the raw reading and since when it has not changed
         self._same_since_s: float | None = None
-        self._other_then_m: float | None = None
+        self._others: collections.deque = collections.deque()   # (time, low-passed other height), STUCK_WINDOW_S
         self.stuck: str | None = None
 
     def other(self, height_m: float, now_s: float) -> None:
@@ -99,6 +101,13 @@ class HeightAgreement:
             a = 1.0 - math.exp(-max(now_s - self.other_s, 0.0) / self.SMOOTH_TAU_S)
             self.other_smooth_m += a * (height_m - self.other_smooth_m)
         self.other_m, self.other_s = height_m, now_s
+        self._others.append((now_s, self.other_smooth_m))
+        while self._others and self._others[0][0] < now_s - self.STUCK_WINDOW_S:
+            self._others.popleft()
+
+    def live(self) -> None:
+        """A reading that cannot be a stuck one arrived (out of range, or at the range's edge)."""
+        self._reading = self._same_since_s = self.stuck = None
 
     def rangefinder(self, height_m: float, now_s: float, reading_m: float | None = None) -> None:
         if self.other_s is None or now_s - self.other_s > FRESH_S:
@@ -115,12 +124,15 @@ class HeightAgreement:
         self.range_s, self.disagreement_m = now_s, abs(self.difference_m - self.offset_m)
 
     def _stuck_check(self, reading_m: float, now_s: float) -> None:
-        """A reading that stays the same to the centimetre (a live one has noise) while the other height moves."""
+        """A reading that stays the same to the centimetre (a live one has noise) while the other height moves
+        at 0.15 m/s or more."""
         if self._reading is None or abs(reading_m - self._reading) >= 0.005:
-            self._reading, self._same_since_s, self._other_then_m = reading_m, now_s, self.other_smooth_m
-            self.stuck = None
+            self._reading, self._same_since_s, self.stuck = reading_m, now_s, None
             return
-        same_s, moved_m = now_s - self._same_since_s, abs(self.other_smooth_m - self._other_then_m)
+        same_s = now_s - self._same_since_s
+        since = max(self._same_since_s, now_s - self.STUCK_WINDOW_S)
+        then = next((h for t, h in self._others if t >= since), self.other_smooth_m)
+        moved_m = abs(self.other_smooth_m - then)
         if same_s >= self.STUCK_S and moved_m >= self.STUCK_MOVED_M:
             self.stuck = (f"the rangefinder has read {reading_m:.2f} m for {same_s:.1f} s while the other height "
                           f"moved {moved_m:.2f} m: stuck")
@@ -300,7 +312,10 @@ class Telemetry:
         if msg.orientation != mavlink.MAV_SENSOR_ROTATION_PITCH_270:
             return []
         distance = msg.current_distance / 100.0
-        if not msg.min_distance / 100.0 <= distance <= msg.max_distance / 100.0 or self.attitude is None:
+        low, high = msg.min_distance / 100.0, msg.max_distance / 100.0
+        if not low + HeightAgreement.RANGE_EDGE_M < distance < high - HeightAgreement.RANGE_EDGE_M:
+            self.height_check.live()   # out of range or saturated: alive, and no reading to judge
+        if not low <= distance <= high or self.attitude is None:
             self.range_m = None
             return []
         self.range_m, self.range_valid_s = distance, now_s

@@ -241,6 +241,14 @@ def test_a_rangefinder_stuck_on_one_reading_while_the_other_height_moves_is_a_se
         check.rangefinder(2.0, t, 2.0)
     assert "stuck" in (check.stuck_now(t) or "")
     assert check.stuck_now(t + 1.0) is None   # silent: no verdict
+    check = HeightAgreement()
+    for k in range(1500):   # a noise-free rangefinder holding 2.00 m while the barometer drifts 0.5 m in 30 s
+        t = 0.02 * k
+        check.other(2.0 + 0.5 * t / 30, t)
+        check.rangefinder(2.0, t, 2.0)
+        assert check.stuck_now(t) is None, t   # a drift of 1.7 cm/s is no fall
+    check.live()                              # a reading out of range (or at its edge): alive
+    assert check.stuck_now(t) is None
     v = verdict(sensor_faults=("the rangefinder has read 2.00 m for 0.6 s while the other height moved 0.20 m: stuck",))
     assert v.level is Level.UNTRUSTED and v.findings[0].check == "sensor"
     policy = Policy(SETTINGS)
