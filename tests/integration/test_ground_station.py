@@ -43,7 +43,8 @@ class Companion:
     lockstep may go: one run of the companion, as the SITL ends when it leaves); ``ready`` is the phase to wait
     for at each start."""
 
-    def __init__(self, root: Path, *run_args: str, speedup: str = "1", ready: str = "waiting", lockstep: bool = False):
+    def __init__(self, root: Path, *run_args: str, speedup: str = "1", ready: str = "waiting", lockstep: bool = False,
+                 sitl_args: tuple[str, ...] = ()):
         self.root, self.run_args, self.speedup, self.ready = root, run_args, speedup, ready
         self.state = root / "state"
         self.port, self.gcs_port = free_port(), free_port()
@@ -54,7 +55,8 @@ class Companion:
         extra = ["--lockstep", f"tcpin:{self.lockstep}"] if self.lockstep else []
         self.sitl = subprocess.Popen([sys.executable, "-m", "companion.cli", "sitl", "--connect",
                                       f"udpout:127.0.0.1:{self.port}", "--speedup", speedup, "--truth",
-                                      str(self.log_dir / "truth.csv"), *extra], env=ENV, stdout=subprocess.DEVNULL,
+                                      str(self.log_dir / "truth.csv"), *extra, *sitl_args], env=ENV,
+                                     stdout=subprocess.DEVNULL,
                                      stderr=open(root / "sitl.log", "w"))
         self.proc = None
         self.start()
@@ -542,3 +544,40 @@ def test_hovering_unattended_lands_after_the_ground_station_timeout(tmp_path):
     held = [line for line in events.splitlines() if "phase trajectory -> holding" in line or
             "phase holding -> landing" in line]
     assert len(held) == 2, events
+
+
+def test_a_failsafe_landing_is_told_to_the_ground_station(tmp_path):
+    """The failsafe policy's decisions reach ground stations as STATUSTEXT (companion/policy.py): a 2 m/s glitch
+    of the vehicle's velocity (the first row of sitl/faults.yaml) ends the flight with a critical message that
+    says why, and the landing follows."""
+    import threading
+
+    scenario = tmp_path / "glitch.yaml"
+    scenario.write_text("scenario_version: 1\nname: glitch\nseed: 1\nfaults:\n"
+                        "  - {kind: odometry_glitch, start_s: 20, duration_s: 3, value: 2.0}\n")
+    flight = Companion(tmp_path, "--mission", "square", "--laps", "1", speedup=LOCKSTEP_SPEEDUP, ready="",
+                       lockstep=True, sitl_args=("--scenario", str(scenario)))
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{flight.gcs_port}", source_system=250, source_component=190)
+    done = threading.Event()
+
+    def heartbeats():   # a ground station that is there: the companion answers the peers it has heard
+        while not done.wait(0.2):
+            conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    sender = threading.Thread(target=heartbeats, daemon=True)
+    sender.start()
+    try:
+        out = flight.finish()
+    finally:
+        done.set()
+        sender.join()
+        conn.close()
+        flight.close()
+    assert flight.proc.returncode == 1 and "then fused: the estimate jumped" in out, out
+    tlog = mavutil.mavlink_connection(str(flight.log_dir / "gcs0.tlog"))
+    texts = []
+    while (m := tlog.recv_match(type="STATUSTEXT")) is not None:
+        texts.append((m.severity, m.text))
+    landing = [(sev, text) for sev, text in texts if "-> land" in text]
+    assert landing and landing[0][0] == mavutil.mavlink.MAV_SEVERITY_CRITICAL, texts
+    assert landing[0][1].startswith("companion: integrity untrusted:"), texts
+    assert (mavutil.mavlink.MAV_SEVERITY_INFO, "companion: landing") in texts, texts
