@@ -34,7 +34,7 @@ from companion.logs import FlightLog
 from companion.flow.geometry import pixel_speed_limit_m_s
 from companion.flow.node import AttitudeHistory, FlowNode
 from companion.messages import AttitudeSample, AttitudeTarget, BodyVelocitySample, DroneMode, FlowSample, Setpoint, StateEstimate
-from companion.integrity import OK, Level, Limits, Snapshot, Verdict, assess, nis_bound
+from companion.integrity import OK, Level, Limits, Snapshot, Verdict, assess, nis_ratio, stalled
 from companion.monitor import missing_sources
 from companion.policy import Policy, PolicySettings, Response
 from companion.mission.mission_file import Mission, YawMode
@@ -203,7 +203,6 @@ class Companion:
         self._move_errors = 0
         self.bad_samples = 0
         self.control_errors = 0
-        self.late_cycles = 0
         self.last_cycle_s: float | None = None
 
     # ---- the process --------------------------------------------------------------------------
@@ -388,8 +387,6 @@ class Companion:
             now = self.clock.now_s()
             started = time.perf_counter()
             lateness_s = now - (due if trigger == "timer" else self.last_measurement.fused_s)
-            if lateness_s > self.profile.control.max_lateness_s and self.phase in AIRBORNE:
-                self.late_cycles += 1   # the integrity monitor's loop check: the policy ends the flight
             self.last_cycle_s = now
             try:
                 self.cycle(min(now - last, 5 * period) if now > last else period, trigger, lateness_s, started)
@@ -450,7 +447,6 @@ class Companion:
         """This cycle's verdict on the estimate and the loop; in flight, the policy's response to it (a speed
         cap, or the end of the flight: :meth:`_check_flying`). Each change of level is logged and told."""
         estimator = self.estimator
-        estimator.innovation_window_s = self.integrity_limits.window_s
         innovations = estimator.innovation_stats(self.clock.now_s())
         snapshot = Snapshot(lateness_s=lateness_s, state_finite=estimator.finite(),
                             speed_m_s=math.hypot(est.velocity_ned_m_s[0], est.velocity_ned_m_s[1]),
@@ -463,9 +459,7 @@ class Companion:
                             distance_m=math.hypot(est.position_ned_m[0], est.position_ned_m[1]),
                             position_std_m=est.position_std_m)
         self.verdict = verdict = assess(self.integrity_limits, snapshot)
-        judged = [s for s in innovations if s.samples >= self.integrity_limits.min_samples]
-        self.nis_ratio = max((s.mean_nis * self.integrity_limits.nis_tolerance_x / nis_bound(self.integrity_limits, s)
-                              for s in judged), default=None)
+        self.nis_ratio = nis_ratio(self.integrity_limits, innovations)
         if self.phase not in AIRBORNE:   # on the ground the verdict is logged; take-off checks the sources
             return
         before = self.policy.response
@@ -679,10 +673,6 @@ class Companion:
         """What the flight needs and the EKF is not getting (companion.monitor); empty when all is there."""
         return missing_sources(self.fusion, self.odometry, self.clock.now_s(), self.driver.why_missing)
 
-    def _starved(self, late_s: float) -> str:
-        return (f"control cycle {1e3 * late_s:.0f} ms late (control.max_lateness_s "
-                f"{1e3 * self.profile.control.max_lateness_s:.0f} ms): the loop was stopped or starved of CPU")
-
     def _loop_behind_s(self) -> float:
         """How far the control loop is behind its timer floor (0 while it keeps up)."""
         if self.last_cycle_s is None:
@@ -694,8 +684,8 @@ class Companion:
         decides (companion.policy), this only carries it out. A loop stalled so long that no cycle has run since
         is found here too, before blaming the inputs its stall left stale."""
         behind = self._loop_behind_s()
-        if behind > self.profile.control.max_lateness_s and self.policy.response is not Response.LAND:
-            self.policy.event(self._starved(behind))
+        if behind > self.profile.control.max_lateness_s:
+            self.policy.event(stalled(behind, self.integrity_limits))
         if self.driver.mode is not DroneMode.MOVING:
             self.policy.event(f"the vehicle left offboard control (now {self.driver.mode.value})")
         if self.policy.response is Response.LAND:

@@ -158,10 +158,27 @@ def chi2_quantile(probability: float, dof: int) -> float:
     return k * (1.0 - 2.0 / (9.0 * k) + z * math.sqrt(2.0 / (9.0 * k))) ** 3
 
 
+def consistent_nis(limits: Limits, stats: InnovationStats) -> float:
+    """The largest windowed mean NIS a consistent filter reaches with probability ``nis_probability``."""
+    return chi2_quantile(limits.nis_probability, stats.samples * stats.dof) / stats.samples
+
+
 def nis_bound(limits: Limits, stats: InnovationStats) -> float:
-    """The largest windowed mean NIS that is still consistent (times the tolerance)."""
-    n = stats.samples * stats.dof
-    return limits.nis_tolerance_x * chi2_quantile(limits.nis_probability, n) / stats.samples
+    """The largest windowed mean NIS that is not a finding: the consistent one times the tolerance."""
+    return limits.nis_tolerance_x * consistent_nis(limits, stats)
+
+
+def nis_ratio(limits: Limits, innovations) -> float | None:
+    """The worst judged sensor's windowed mean NIS over its consistent bound (flight.csv ``nis_ratio``; None
+    while no sensor has ``min_samples`` in the window)."""
+    return max((s.mean_nis / consistent_nis(limits, s) for s in innovations if s.samples >= limits.min_samples),
+               default=None)
+
+
+def stalled(late_s: float, limits: Limits) -> str:
+    """The loop finding's reason: a cycle ``late_s`` late means the process was stopped or starved."""
+    return (f"control cycle {1e3 * late_s:.0f} ms late (control.max_lateness_s {1e3 * limits.max_lateness_s:.0f} "
+            "ms): the loop was stopped or starved of CPU")
 
 
 def assess(limits: Limits, s: Snapshot) -> Verdict:
@@ -172,8 +189,7 @@ def assess(limits: Limits, s: Snapshot) -> Verdict:
 
     if s.lateness_s > limits.max_lateness_s:
         # the process was stopped or starved: everything it holds is stale, so nothing else is a finding
-        add(Level.UNTRUSTED, "loop", f"control cycle {1e3 * s.lateness_s:.0f} ms late (control.max_lateness_s "
-                                     f"{1e3 * limits.max_lateness_s:.0f} ms): the loop was stopped or starved of CPU")
+        add(Level.UNTRUSTED, "loop", stalled(s.lateness_s, limits))
         return Verdict(Level.UNTRUSTED, tuple(findings))
     if s.telemetry_age_s is not None and s.telemetry_age_s > limits.max_silence_s:
         # everything stopped at once: the link, not a sensor (what follows from it is no separate finding)

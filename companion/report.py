@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.integrity import Level
 from companion.logs import read_csv
 
 PAPER_TABLE1 = {  # Pestana et al. 2013, Table 1 (AR.Drone 2.0, outdoors, against the odometry estimate)
@@ -85,8 +86,13 @@ def timing_stats(series: dict | None) -> dict | None:
     return {name: _percentiles(values) for name, values in series.items()}
 
 
-IN_FLIGHT = ("to_start", "trajectory", "paused", "holding", "position", "speed", "returning", "landing")
-LEVELS = ("ok", "degraded", "untrusted")
+def _in_flight() -> tuple[str, ...]:
+    """The phases (flight.csv ``phase``) the integrity summary counts: the app's airborne ones and the landing."""
+    from companion.app import AIRBORNE, Phase
+    return tuple(p.value for p in AIRBORNE) + (Phase.LANDING.value,)
+
+
+LEVELS = tuple(level.label for level in Level)
 
 
 def integrity_series(flight: dict) -> dict | None:
@@ -96,7 +102,7 @@ def integrity_series(flight: dict) -> dict | None:
         return None
     level = np.array([LEVELS.index(v) if v in LEVELS else -1 for v in flight["integrity"]])
     return {"t": _floats(flight["t_s"]), "level": level, "nis_ratio": _floats(flight["nis_ratio"]),
-            "reason": flight["integrity_reason"], "airborne": np.array([p in IN_FLIGHT for p in flight["phase"]])}
+            "reason": flight["integrity_reason"], "airborne": np.isin(flight["phase"], _in_flight())}
 
 
 def integrity_summary(series: dict | None) -> dict | None:

@@ -121,7 +121,8 @@ class Estimator:
                    noise_std={"body_velocity": e.body_velocity_std_m_s, "velocity_ned": e.body_velocity_std_m_s,
                               "position_ne": e.position_std_m, "altitude": e.altitude_std_m,
                               "yaw": e.yaw_std_rad, "attitude": e.attitude_std_rad},
-                   gate_probability=e.gate_probability, x=x, P=P, stamp_s=stamp_s)
+                   gate_probability=e.gate_probability, x=x, P=P, stamp_s=stamp_s,
+                   innovation_window_s=profile.integrity.window_s)
 
     def predict_to(self, stamp_s: float, yaw_rate_rad_s: float | None = None) -> None:
         if stamp_s > self.stamp_s:
