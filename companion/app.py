@@ -457,7 +457,8 @@ class Companion:
                             telemetry_age_s=self.driver.telemetry_age_s(), flow_lost_s=self.flow_lost_s(),
                             sensor_faults=self.driver.sensor_faults(),
                             distance_m=math.hypot(est.position_ned_m[0], est.position_ned_m[1]),
-                            position_std_m=est.position_std_m)
+                            position_std_m=est.position_std_m,
+                            battery_pct=self.driver.status.battery_pct if self.driver.status is not None else None)
         self.verdict = verdict = assess(self.integrity_limits, snapshot)
         self.nis_ratio = nis_ratio(self.integrity_limits, innovations)
         if self.phase not in AIRBORNE:   # on the ground the verdict is logged; take-off checks the sources

@@ -46,7 +46,11 @@ Checks and where their numbers come from:
 - **fence**: the estimated horizontal distance from the origin plus one standard deviation of the position
   against ``geofence.radius_m`` (missions and targets are checked against it before they fly; this is the
   vehicle itself: wind, a bad estimate);
-- **backlog**: telemetry samples waiting for the estimator, against ``max_backlog``.
+- **backlog**: telemetry samples waiting for the estimator, against ``max_backlog``;
+- **battery**: the autopilot's remaining charge (SYS_STATUS ``battery_remaining``) below
+  ``battery_land_pct``: the flight ends at once, whatever the estimate (the SITL does not simulate the
+  autopilot's own battery failsafe: its action is a parameter, PX4's COM_LOW_BAT_ACT or ArduPilot's
+  BATT_FS_CRT_ACT, and the companion must not count on it).
 """
 
 from __future__ import annotations
@@ -70,7 +74,7 @@ class Level(enum.IntEnum):
 @dataclass(frozen=True, slots=True)
 class Finding:
     level: Level
-    check: str       # loop, sources, finite, innovations, uncertainty, plausibility, backlog
+    check: str       # loop, link, battery, sources, sensor, flow, finite, innovations, uncertainty, plausibility, fence, backlog
     reason: str
 
 
@@ -117,6 +121,7 @@ class Snapshot:
     sensor_faults: tuple[str, ...] = ()    # what the driver sees wrong in a sensor (a stuck rangefinder)
     distance_m: float = 0.0                # estimated horizontal distance from the origin (the take-off point)
     position_std_m: float = 0.0            # its uncertainty (horizontal, one standard deviation)
+    battery_pct: float | None = None       # the autopilot's remaining charge (None: it does not say)
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,6 +142,7 @@ class Limits:
     max_silence_s: float
     fence_radius_m: float
     flow_lost_land_after_s: float
+    battery_land_pct: float = 0.0
 
     @classmethod
     def from_profile(cls, profile) -> "Limits":
@@ -147,7 +153,8 @@ class Limits:
                    max_speed_m_s=profile.estimation.max_body_speed_m_s, max_below_ground_m=i.max_below_ground_m,
                    ceiling_m=profile.geofence.max_altitude_m + i.ceiling_margin_m, max_backlog=i.max_backlog,
                    max_height_disagreement_m=i.max_height_disagreement_m, max_silence_s=i.max_silence_s,
-                   fence_radius_m=profile.geofence.radius_m, flow_lost_land_after_s=profile.flow.lost_land_after_s)
+                   fence_radius_m=profile.geofence.radius_m, flow_lost_land_after_s=profile.flow.lost_land_after_s,
+                   battery_land_pct=i.battery_land_pct)
 
 
 def chi2_quantile(probability: float, dof: int) -> float:
@@ -196,6 +203,9 @@ def assess(limits: Limits, s: Snapshot) -> Verdict:
         add(Level.UNTRUSTED, "link", f"telemetry lost: nothing from the autopilot for {s.telemetry_age_s:.2f} s "
                                      f"(integrity.max_silence_s {limits.max_silence_s:g})")
         return Verdict(Level.UNTRUSTED, tuple(findings))
+    if s.battery_pct is not None and s.battery_pct < limits.battery_land_pct:
+        add(Level.UNTRUSTED, "battery", f"battery critical: {s.battery_pct:.0f} % left (integrity.battery_land_pct "
+                                        f"{limits.battery_land_pct:g} %)")
     for line in s.missing:
         add(Level.UNTRUSTED, "sources", line)
     for reason in s.sensor_faults:

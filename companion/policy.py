@@ -8,7 +8,7 @@ of the flight and the landing) and logs each change.
 |---|---|
 | ok | ``fly``: the mission as planned (after ``slow``: once ok for ``integrity.recover_after_s``, so a verdict at its bound does not flap the speed) |
 | degraded | ``slow``: fly on, at most ``integrity.degraded_speed_m_s`` (the odometry stays trustworthy at low speed; the plan brakes to it) |
-| untrusted by a check that carries its own time (``IMMEDIATE``: the loop stalled, the link silent, a source missing for 1 s, the flow lost for ``flow.lost_land_after_s``, a sensor fault seen for 0.5 s) | ``land`` at once |
+| untrusted by a check that carries its own time (``IMMEDIATE``: the loop stalled, the link silent, the battery critical, a source missing for 1 s, the flow lost for ``flow.lost_land_after_s``, a sensor fault seen for 0.5 s) | ``land`` at once |
 | untrusted otherwise, for less than ``integrity.untrusted_land_after_s`` | ``slow`` (one bad cycle is not a failure; the speed is already capped) |
 | untrusted otherwise, for ``integrity.untrusted_land_after_s`` or longer | ``land``: the flight ends and the autopilot lands on its own estimate (the companion's cannot hold a position) |
 | the event "the vehicle left offboard control" (its own failsafe, a pilot) | ``land`` (the executor asks the autopilot to land; it may already be landing or holding on its own) |
@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 from companion.integrity import Finding, Level, Verdict
 
-IMMEDIATE = ("loop", "link", "sources", "flow", "sensor")   # checks that already waited their own time
+IMMEDIATE = ("loop", "link", "battery", "sources", "flow", "sensor")   # checks that already waited their own time
 
 
 class Response(enum.Enum):

@@ -173,6 +173,13 @@ class GroundCamera:
             image[sky] = 255
         return image
 
+    def uniform(self, gain: float = 1.0, grey: float = 128.0) -> np.ndarray:
+        """A floor without texture (the textureless fault): one grey, and the sensor's noise."""
+        image = np.full((self.camera.height_px, self.camera.width_px), grey * gain, dtype=np.float32)
+        if self.noise_std > 0.0:
+            image += self._noise(image.shape, self.noise_std)
+        return np.clip(image, 0, 255).astype(np.uint8)
+
     def render_exposure(self, position_ned_m, velocity_ned_m_s, roll_rad: float, pitch_rad: float, yaw_rad: float,
                         euler_rates_rad_s, exposure_s: float, gain: float = 1.0, samples: int = 4) -> np.ndarray:
         """Motion blur: the mean of ``samples`` renders over the exposure that ends now (the pose moved back

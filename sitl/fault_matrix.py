@@ -22,7 +22,8 @@ import yaml
 MATRIX = Path(__file__).resolve().parent / "faults.yaml"
 MAX_DESCENT_M_S = 1.5     # twice PX4's MPC_LAND_SPEED (0.7 m/s): a hard landing, not a fall
 PACED_SPEEDUP = 3.0       # rows that stop the companion: paced at this (tests/integration/test_sitl_flights.SPEEDUP)
-EXPECTS = ("completed", "land")
+EXPECTS = ("completed", "land", "refused")
+GROUNDED_M = 0.2          # a refused take-off: the vehicle never rose higher than this (the rangefinder's noise)
 
 
 @dataclass(frozen=True)
@@ -37,10 +38,12 @@ class Row:
     mission: str = "square"
     profile: str = "sitl-quad"
     stop: dict | None = None      # {at_s, wall_s}: SIGSTOP the companion at about at_s of simulated time
+    scenario: str = "calm"        # the shipped scenario the faults are added to
 
     @property
     def start_s(self) -> float:
-        return min([float(f["start_s"]) for f in self.faults] + ([float(self.stop["at_s"])] if self.stop else []))
+        return min([float(f["start_s"]) for f in self.faults] + ([float(self.stop["at_s"])] if self.stop else []),
+                   default=0.0)
 
 
 @dataclass
@@ -64,8 +67,9 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
     rows = []
     for i, raw in enumerate(data.get("rows", []) if isinstance(data, dict) else []):
         where = f"{path}: rows[{i}]"
-        if not isinstance(raw, dict) or not raw.get("name") or not (raw.get("faults") or raw.get("stop")):
-            raise ValueError(f"{where}: a row needs a name and faults or a stop")
+        if not isinstance(raw, dict) or not raw.get("name") or not (raw.get("faults") or raw.get("stop")
+                                                                     or raw.get("scenario")):
+            raise ValueError(f"{where}: a row needs a name and faults, a stop or a scenario")
         stop = raw.get("stop")
         if stop is not None and not (isinstance(stop, dict) and {"at_s", "wall_s"} <= set(stop)):
             raise ValueError(f"{where} ({raw['name']}): stop needs at_s and wall_s")
@@ -73,21 +77,24 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
             raise ValueError(f"{where} ({raw['name']}): expect must be one of {', '.join(EXPECTS)}")
         if raw["expect"] == "land" and not (raw.get("within_s") and raw.get("says")):
             raise ValueError(f"{where} ({raw['name']}): expect land needs within_s and says")
+        if raw["expect"] == "refused" and not raw.get("says"):
+            raise ValueError(f"{where} ({raw['name']}): expect refused needs says")
         rows.append(Row(name=raw["name"], odometry=raw.get("odometry", "vehicle"), faults=tuple(raw.get("faults") or ()),
                         expect=raw["expect"], within_s=raw.get("within_s"), says=raw.get("says"),
                         test=bool(raw.get("test", False)), mission=raw.get("mission", "square"),
-                        profile=raw.get("profile", "sitl-quad"), stop=stop))
+                        profile=raw.get("profile", "sitl-quad"), stop=stop, scenario=raw.get("scenario", "calm")))
     if not rows:
         raise ValueError(f"{path}: no rows")
     return rows
 
 
 def scenario_file(row: Row, directory: Path) -> Path:
-    """The calm scenario with the row's faults, as a scenario file (the SITL is a separate process)."""
+    """The row's scenario (calm unless it says) with its faults, as a scenario file (the SITL is a separate
+    process)."""
     from sitl.scenario import SCENARIO_DIR, load_scenario
-    base = yaml.safe_load((SCENARIO_DIR / "calm.yaml").read_text())
+    base = yaml.safe_load((SCENARIO_DIR / f"{row.scenario}.yaml").read_text())
     path = Path(directory) / "scenario.yaml"
-    path.write_text(yaml.safe_dump({**base, "name": f"calm with {row.name}", "faults": list(row.faults)}))
+    path.write_text(yaml.safe_dump({**base, "name": f"{row.scenario} with {row.name}", "faults": list(row.faults)}))
     load_scenario(path)   # a malformed fault is named here, before anything flies
     return path
 
@@ -111,7 +118,7 @@ def judge(row: Row, log_dir: Path) -> RowResult:
     result.landed_disarmed = end["landed"] == "1" and end["armed"] == "0"
     result.max_distance_m = max(math.hypot(float(r["north_m"]), float(r["east_m"])) for r in truth)
     result.max_height_m = max(-float(r["down_m"]) for r in truth)
-    result.max_descent_m_s = max(float(r["vd_m_s"]) for r in truth if r["landed"] == "0") if truth else 0.0
+    result.max_descent_m_s = max((float(r["vd_m_s"]) for r in truth if r["landed"] == "0"), default=0.0)
     from profiles import load_profile
     fence = load_profile(row.profile).geofence
     problems = result.problems
@@ -123,8 +130,12 @@ def judge(row: Row, log_dir: Path) -> RowResult:
         elif result.action_after_s is None or result.action_after_s > row.within_s:
             when = "never" if result.action_after_s is None else f"after {result.action_after_s:.2f} s"
             problems.append(f"expected the landing within {row.within_s:g} s of the fault; it came {when}")
-        if row.says not in result.outcome:
-            problems.append(f"expected the outcome to say {row.says!r}; it said {result.outcome!r}")
+    if row.expect == "refused" and result.max_height_m > GROUNDED_M:
+        problems.append(f"expected the take-off refused; the vehicle rose to {result.max_height_m:.2f} m")
+    if row.expect in ("land", "refused") and row.says not in result.outcome:
+        problems.append(f"expected the outcome to say {row.says!r}; it said {result.outcome!r}")
+    if row.expect == "refused" and result.completed:
+        problems.append("expected the take-off refused; the mission was completed")
     if not result.landed_disarmed:
         problems.append("the vehicle did not end landed and disarmed")
     if result.max_distance_m > fence.radius_m:

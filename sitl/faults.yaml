@@ -1,13 +1,14 @@
 # The fault-injection matrix (issue 12): one row per scenario, flown in the SITL against ground truth by
 # benchmarks/faults.py (every row) and tests/integration/test_faults.py (the rows marked test: true).
 #
-# Each row: the fault (sitl/scenario.py Fault: kind, start_s, duration_s, value) on the calm scenario, or a
-# stop of the companion process (SIGSTOP at about at_s of simulated time for wall_s of wall time: flown paced
+# Each row: the fault (sitl/scenario.py Fault: kind, start_s, duration_s, value) on the calm scenario (or the
+# shipped scenario named by `scenario`), or a stop of the companion process (SIGSTOP at about at_s of simulated time for wall_s of wall time: flown paced
 # at 3x, as in lockstep a stopped companion stops simulated time too), the odometry and mission it is flown
 # with, and what must happen:
 #   expect: completed  - the mission is completed and the vehicle lands
 #   expect: land       - the companion ends the flight and lands within within_s of the fault's start, saying
 #                        `says` (a part of the outcome message)
+#   expect: refused    - the companion refuses to take off, saying `says`; the vehicle never leaves the ground
 # Every row also passes only if, against ground truth: the vehicle ends landed and disarmed, never leaves the
 # geofence (50 m, 10 m up for sitl-quad) and never descends faster than max_descent_m_s (1.5 m/s: twice
 # PX4's 0.7 m/s MPC_LAND_SPEED, a hard landing but not a fall). The route starts at about 10 s of simulated
@@ -100,3 +101,47 @@ rows:
     expect: land
     within_s: 16.0
     says: "starved of CPU"
+  - name: attitude out of range (roll 4 rad) for 2 s
+    odometry: vehicle
+    faults: [{kind: attitude_out_of_range, start_s: 20, duration_s: 2, value: 4.0}]
+    expect: land            # beyond ATTITUDE's -pi..pi: no sample, as for NaN
+    within_s: 1.5
+    says: "flying blind: no attitude"
+  - name: malformed MAVLink at 1000 packets/s for 20 s
+    odometry: vehicle
+    faults: [{kind: mavlink_flood, start_s: 20, duration_s: 20, value: 1000}]
+    expect: completed       # noise, bad CRCs, truncated frames, unknown ids and flags: counted, never a message
+    test: true
+  - name: battery critical (5 %)
+    odometry: vehicle
+    faults: [{kind: battery_drop, start_s: 20, value: 5}]
+    expect: land
+    within_s: 1.0
+    says: "battery critical"
+    test: true
+  - name: camera unreadable frames for 2 s
+    odometry: flow
+    faults: [{kind: camera_unreadable, start_s: 20, duration_s: 2}]
+    expect: completed       # each rejected, the stream read on; the envelope holds the vehicle meanwhile
+    test: true
+  - name: camera frame size change for 2 s
+    odometry: flow
+    faults: [{kind: camera_resized, start_s: 20, duration_s: 2}]
+    expect: completed       # the intrinsics do not apply: rejected, as unreadable ones
+  - name: textureless floor for 20 s
+    odometry: flow
+    faults: [{kind: textureless, start_s: 20, duration_s: 20}]
+    expect: land
+    within_s: 16.0          # flow.lost_land_after_s 15 s
+    says: "no good optical flow"
+  - name: altitude source missing at take-off
+    odometry: vehicle
+    scenario: no-altitude
+    expect: refused
+    says: "no altitude"
+    test: true
+  - name: velocity source missing at take-off
+    odometry: vehicle
+    faults: [{kind: odometry_dropout, start_s: 0}]
+    expect: refused
+    says: "no horizontal velocity"

@@ -128,21 +128,28 @@ class FaultKind(enum.Enum):
     ODOMETRY_GLITCH = "odometry_glitch"           # the autopilot's velocity reads ``value`` m/s north too fast
     CAMERA_DROPOUT = "camera_dropout"             # no camera frames
     CAMERA_FROZEN = "camera_frozen"               # the frame from the fault's start, sent again and again
+    CAMERA_UNREADABLE = "camera_unreadable"       # frames in a pixel format no reader knows, of noise
+    CAMERA_RESIZED = "camera_resized"             # frames of half the profile's width and height
+    TEXTURELESS = "textureless"                   # the floor seen as one uniform grey (only the sensor's noise)
     ATTITUDE_NAN = "attitude_nan"                 # ATTITUDE and ATTITUDE_QUATERNION carry NaN
+    ATTITUDE_OUT_OF_RANGE = "attitude_out_of_range"   # ATTITUDE's roll reads ``value`` rad (beyond +/- pi: none)
     WIND_GUST = "wind_gust"                       # ``value`` m/s more wind from the south (blowing north)
     LINK_CUT = "link_cut"                         # nothing sent nor received on the MAVLink links
+    MAVLINK_FLOOD = "mavlink_flood"               # ``value`` malformed packets per second on every link, besides
+    BATTERY_DROP = "battery_drop"                 # the battery reports ``value`` % left (a failing pack)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Fault:
     """A fault injected from ``start_s`` of simulated time for ``duration_s`` (the fault-injection matrix:
-    benchmarks/faults.yaml)."""
+    sitl/faults.yaml)."""
 
     kind: FaultKind = spec(doc=", ".join(k.value for k in FaultKind))
     start_s: float = spec(unit="s", minimum=0.0, maximum=1e6, doc="simulated time it starts")
     duration_s: float = spec(1e6, unit="s", minimum=0.0, maximum=1e6, doc="how long it lasts (default: to the end)")
-    value: float = spec(0.0, unit="1", minimum=-100.0, maximum=100.0,
-                        doc="odometry_glitch: m/s; wind_gust: m/s; other kinds: unused")
+    value: float = spec(0.0, unit="1", minimum=-10000.0, maximum=10000.0,
+                        doc="odometry_glitch: m/s; wind_gust: m/s; attitude_out_of_range: rad; mavlink_flood: "
+                            "packets/s; battery_drop: %; other kinds: unused")
 
     def active(self, t_s: float) -> bool:
         return self.start_s <= t_s < self.start_s + self.duration_s

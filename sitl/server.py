@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.clock import RealClock
-from companion.flow.frames import encode_frame
+from companion.flow.frames import HEADER, MAGIC, encode_frame
 from companion.lockstep import ARRIVAL_TIMEOUT_S, DONE, LockstepError, decode_done, encode_step
 from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, FlightMode, custom_from_set_mode_params,
                                          euler_to_quaternion, mavlink, mode_from_custom, mode_to_custom, statustexts)
@@ -52,8 +52,42 @@ TICK_HZ = 100.0
 PRESSURE_FIELDS = (1 << 9) | (1 << 10) | (1 << 11)   # HIGHRES_IMU abs_pressure, diff_pressure, pressure_alt bits
 M = mavlink
 FULL_CELL_V, EMPTY_CELL_V, CELLS = 4.2, 3.5, 4
+UNKNOWN_FORMAT = 0xEE   # camera_unreadable: a pixel format code no frame reader knows
 TRUTH_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "roll_rad", "pitch_rad",
                  "yaw_rad", "wind_n_m_s", "wind_e_m_s", "thrust_norm", "armed", "landed", "mode", "battery_pct"]
+
+
+def malformed_packet(rng: np.random.Generator, frame: bytes) -> bytes:
+    """One malformed MAVLink datagram (mavlink_flood), of the kinds a noisy radio or a broken sender makes: noise;
+    a real frame (``frame``, MAVLink 2) with a payload byte flipped (bad CRC); a header promising 255 bytes with
+    a few behind it (truncated); a frame of a message id no dialect has; a frame with an unknown incompatibility
+    flag."""
+    kind = int(rng.integers(5))
+    if kind == 0:
+        return rng.bytes(int(rng.integers(1, 300)))
+    if kind == 1:
+        buf = bytearray(frame)
+        buf[10 + int(rng.integers(len(frame) - 12))] ^= 0xFF
+        return bytes(buf)
+    if kind == 2:
+        return bytes([0xFD, 255, 0, 0, 0, 1, 1]) + rng.bytes(int(rng.integers(0, 40)))
+    if kind == 3:
+        payload = rng.bytes(int(rng.integers(1, 60)))
+        return bytes([0xFD, len(payload), 0, 0, 0, 1, 1, 0xEF, 0xBE, 0xAD]) + payload + rng.bytes(2)
+    buf = bytearray(frame)
+    buf[2] |= 0x80
+    return bytes(buf)
+
+
+def deliverable(buf: bytes) -> int:
+    """How many messages a MAVLink parser delivers from the datagram ``buf`` (not BAD_DATA): frames of an id the
+    dialect does not know carry no checkable CRC and come through as MAVLink_unknown."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    try:
+        return sum(m.get_type() != "BAD_DATA" for m in parser.parse_buffer(buf) or [])
+    except mavlink.MAVError:
+        return 0
 
 
 def ou_step(value: np.ndarray, rng: np.random.Generator, dt_s: float, std: float, tau_s: float) -> np.ndarray:
@@ -138,6 +172,9 @@ class Sitl:
         self.frames_sent = self.frames_dropped = 0
         self._frozen_image = None      # camera_frozen: the frame repeated
         self._stuck_distance = None    # rangefinder_stuck: the reading repeated
+        self._flood_rng = np.random.default_rng(scenario.seed + 2)   # mavlink_flood: its own stream of garbage
+        self._flood_due = 0.0          # packets owed (the rate is per second, the ticks 10 ms)
+        self.malformed_sent = 0
 
     def _fault(self, kind: FaultKind):
         """The scenario's fault of this kind active now (None: none)."""
@@ -198,6 +235,8 @@ class Sitl:
                     batches.enter_context(link.batch())
                 self._say_what_happened()
                 self._publish()
+            if (flood := self._fault(FaultKind.MAVLINK_FLOOD)) is not None:
+                self._flood(flood.value / TICK_HZ)
         if self.camera is not None and self.t_s + 1e-9 >= self._next_frame_s:
             self._next_frame_s += 1.0 / self.profile.camera.rate_hz
             self._send_frame()
@@ -281,6 +320,18 @@ class Sitl:
                     self.clock.speedup)
         await self._run_paced(duration_s, writer, until=self._at_rest)
 
+    def _flood(self, packets: float) -> None:
+        """mavlink_flood: this tick's share of malformed packets, one datagram each, on every link (after the
+        tick's telemetry; not MAVLink frames of the link: neither counted nor logged)."""
+        self._flood_due += packets
+        while self._flood_due >= 1.0:
+            self._flood_due -= 1.0
+            buf = malformed_packet(self._flood_rng, self.heartbeat().pack(self.links[0].mav))
+            delivered = deliverable(buf)   # in lockstep the companion counts what its parser delivers
+            for link in self.links:
+                link.inject(buf, frames=delivered)
+            self.malformed_sent += 1
+
     def _at_rest(self) -> bool:
         return self.truth.landed and not self.autopilot.armed
 
@@ -326,12 +377,19 @@ class Sitl:
         frozen = self._fault(FaultKind.CAMERA_FROZEN) is not None
         if frozen and self._frozen_image is not None:
             image = self._frozen_image
+        elif self._fault(FaultKind.TEXTURELESS) is not None:
+            image = self.camera.uniform(cam.gain)
         else:
             rates = (self._euler_rates if cam.exposure_s > 0 else (0.0, 0.0, 0.0))
             image = self.camera.render_exposure(t.position_ned_m, t.velocity_ned_m_s, t.roll_rad, t.pitch_rad,
                                                 t.yaw_rad, rates, cam.exposure_s, cam.gain)
         self._frozen_image = image if frozen else None
+        if self._fault(FaultKind.CAMERA_RESIZED) is not None:
+            image = np.ascontiguousarray(image[::2, ::2])
         packet = encode_frame(self.frames_sent, self.boot_s, image)
+        if self._fault(FaultKind.CAMERA_UNREADABLE) is not None:   # a well-framed packet of an unknown format
+            packet = HEADER.pack(MAGIC, self.frames_sent, self.boot_s, image.shape[1], image.shape[0], UNKNOWN_FORMAT,
+                                 image.size) + self._flood_rng.bytes(image.size)
         for writer in list(self._camera_clients):
             if writer.is_closing():
                 continue
@@ -450,6 +508,12 @@ class Sitl:
     def battery_fraction(self) -> float:
         return max(0.0, 1.0 - self.energy_used_wh / self.sim.battery_capacity_wh)
 
+    @property
+    def reported_battery_pct(self) -> int:
+        """What the autopilot says is left (battery_remaining): the charge, or the scenario's battery_drop."""
+        drop = self._fault(FaultKind.BATTERY_DROP)
+        return int(drop.value) if drop is not None else int(100 * self.battery_fraction)
+
     def _write_truth(self, writer) -> None:
         t = self.truth
         writer.writerow([f"{self.boot_s:.3f}", *(f"{v:.4f}" for v in t.position_ned_m), *(f"{v:.4f}" for v in t.velocity_ned_m_s),
@@ -485,7 +549,7 @@ class Sitl:
             sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                        | M.MAV_SYS_STATUS_SENSOR_LASER_POSITION | M.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW)
             self.broadcast(M.MAVLink_sys_status_message(sensors, sensors, sensors, 200, int(self.voltage_v * 1000), -1,
-                                                        int(100 * self.battery_fraction), 0, 0, 0, 0, 0, 0))
+                                                        self.reported_battery_pct, 0, 0, 0, 0, 0, 0))
         if self._due(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE):
             self.broadcast(M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, self.landed_state()))
         if self._due(M.MAVLINK_MSG_ID_BATTERY_STATUS):
@@ -493,7 +557,7 @@ class Sitl:
             voltages = [cell_mv] * CELLS + [65535] * 6
             self.broadcast(M.MAVLink_battery_status_message(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO,
                                                             32767, voltages, -1, -1,
-                                                            int(self.energy_used_wh * 36.0), int(100 * self.battery_fraction)))
+                                                            int(self.energy_used_wh * 36.0), self.reported_battery_pct))
         if self._due(CURRENT_EVENT_SEQUENCE_ID) and p.reporting is Reporting.EVENTS:
             sequence = (self._event_sequence - 1) % 65536
             for link in self.links:
@@ -502,6 +566,8 @@ class Sitl:
         roll = t.roll_rad + noise_att * rng.standard_normal()
         if self._fault(FaultKind.ATTITUDE_NAN) is not None:
             roll = math.nan
+        elif (bad := self._fault(FaultKind.ATTITUDE_OUT_OF_RANGE)) is not None:
+            roll = bad.value
         pitch = t.pitch_rad + noise_att * rng.standard_normal()
         yaw = math.remainder(t.yaw_rad + noise_att * rng.standard_normal(), 2 * math.pi)
         gyro = self.body_rates + sc.imu.gyro_noise_rad_s * rng.standard_normal(3)
@@ -601,8 +667,12 @@ class Sitl:
         """ESTIMATOR_STATUS_FLAGS as recorded: ArduPilot 0x33f with GPS, 0x16f on flow, 0xa7 with no position
         (constant-position mode); PX4 likewise when valid."""
         if self.autopilot.position_valid(self.t_s):
-            return 0x33F if self.autopilot.position_source is PositionSource.GPS else 0x16F
-        return 0xA7
+            flags = 0x33F if self.autopilot.position_source is PositionSource.GPS else 0x16F
+        else:
+            flags = 0xA7
+        if not self.scenario.autopilot.barometer:   # nothing gives its height: no vertical position (common.xml's
+            flags &= ~0x60                          # POS_VERT_ABS, POS_VERT_AGL; not from a recording)
+        return flags
 
     @property
     def voltage_v(self) -> float:

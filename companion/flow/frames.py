@@ -11,8 +11,11 @@ Wire format (TCP, little-endian), one frame after another:
     length  uint32   payload bytes (width * height for grey)
     payload
 
-A reader that finds a bad magic or an impossible size raises FrameError naming what was wrong; the
-stream cannot be resynchronised, so the source reconnects.
+A frame whose header is sound but whose content is not (a format this reader does not know, a length
+that is not width * height) is read past and yielded without an image (``Frame.problem`` says why):
+the flow node rejects it and the stream goes on. A reader that finds a bad magic or a length beyond
+any frame raises FrameError naming what was wrong; the stream cannot be resynchronised, so the source
+reconnects.
 """
 
 from __future__ import annotations
@@ -42,8 +45,9 @@ class FrameError(Exception):
 class Frame:
     seq: int
     vehicle_time_s: float  # capture time; on the companion's clock instead when ``companion_clock``
-    image: np.ndarray      # (height, width) uint8
+    image: np.ndarray | None   # (height, width) uint8; None for an unreadable frame
     companion_clock: bool = False
+    problem: str | None = None  # why the frame has no image
 
 
 def encode_frame(seq: int, vehicle_time_s: float, image: np.ndarray) -> bytes:
@@ -53,20 +57,27 @@ def encode_frame(seq: int, vehicle_time_s: float, image: np.ndarray) -> bytes:
     return HEADER.pack(MAGIC, seq & 0xFFFFFFFF, vehicle_time_s, w, h, FORMAT_GREY8, w * h) + image.tobytes()
 
 
-def decode_header(header: bytes) -> tuple[int, float, int, int, int]:
+def decode_header(header: bytes) -> tuple[int, float, int, int, int, str | None]:
+    """(seq, stamp, width, height, payload length, what is wrong with the frame or None); FrameError when the
+    stream itself is lost (bad magic, a length no frame has)."""
     magic, seq, stamp, w, h, fmt, length = HEADER.unpack(header)
     if magic != MAGIC:
         raise FrameError(f"bad frame magic {magic!r} (expected {MAGIC!r})")
+    if length > MAX_PIXELS:
+        raise FrameError(f"frame of {length} bytes: beyond any frame ({MAX_PIXELS} pixels)")
+    problem = None
     if fmt != FORMAT_GREY8:
-        raise FrameError(f"unsupported frame format {fmt}")
-    if w == 0 or h == 0 or w * h > MAX_PIXELS or length != w * h:
-        raise FrameError(f"bad frame size {w}x{h} with {length} bytes")
-    return seq, stamp, w, h, length
+        problem = f"unreadable: unsupported frame format {fmt}"
+    elif w == 0 or h == 0 or length != w * h:
+        problem = f"unreadable: frame size {w}x{h} with {length} bytes"
+    return seq, stamp, w, h, length, problem
 
 
 async def read_frame(reader: asyncio.StreamReader) -> Frame:
-    seq, stamp, w, h, length = decode_header(await reader.readexactly(HEADER.size))
+    seq, stamp, w, h, length, problem = decode_header(await reader.readexactly(HEADER.size))
     payload = await reader.readexactly(length)
+    if problem is not None:
+        return Frame(seq, stamp, None, problem=problem)
     return Frame(seq, stamp, np.frombuffer(payload, dtype=np.uint8).reshape(h, w))
 
 

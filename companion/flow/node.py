@@ -189,6 +189,9 @@ class FlowNode:
     async def _process_frame(self, frame) -> None:
         loop = asyncio.get_running_loop()
         image = frame.image
+        if getattr(frame, "problem", None):
+            self._reject(frame, frame.problem)
+            return
         if not isinstance(image, np.ndarray) or image.ndim != 2 or image.dtype != np.uint8:
             self._reject(frame, "not an 8-bit grey image")
             return

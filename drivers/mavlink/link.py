@@ -83,6 +83,14 @@ class TlogWriter:
     def write(self, packet: bytes) -> None:
         self._file.write(struct.pack(">Q", int(time.time() * 1e6)) + packet)
 
+    def inject(self, buf: bytes, frames: int = 0) -> None:
+        """Bytes that are not a frame of this link (the SITL's mavlink_flood fault): written to every peer as they
+        are, not logged; ``frames``: how many messages a parser will deliver from them (counted as sent, for the
+        lockstep)."""
+        if not self._closed and self._peers:
+            self.sent += frames
+            self._send_bytes(buf)
+
     def close(self) -> None:
         self._file.close()
 
@@ -185,7 +193,13 @@ class MavlinkLink:
             messages = parser.parse_buffer(data) or []
         except mavlink.MAVError:
             self.bad_packets += 1
-            return
+            messages = []
+        if self.endpoint.kind in ("udpin", "udpout") and parser.buf_len() > 0:
+            # A datagram carries whole frames (PX4's and ArduPilot's UDP links send them so): what is left is a
+            # truncated or malformed frame, dropped here, or it would swallow the start of the next datagram.
+            self.bad_packets += 1
+            parser.buf, parser.buf_index = bytearray(), 0
+            parser.expected_length = mavlink.HEADER_LEN_V1 + 2   # pymavlink's initial state
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
                 self.bad_packets += 1
@@ -266,6 +280,14 @@ class MavlinkLink:
                     writer.write(buf)
             except (BlockingIOError, ConnectionError, OSError) as exc:
                 log.debug("send to %s failed: %s", key, exc)
+
+    def inject(self, buf: bytes, frames: int = 0) -> None:
+        """Bytes that are not a frame of this link (the SITL's mavlink_flood fault): written to every peer as they
+        are, not logged; ``frames``: how many messages a parser will deliver from them (counted as sent, for the
+        lockstep)."""
+        if not self._closed and self._peers:
+            self.sent += frames
+            self._send_bytes(buf)
 
     def close(self) -> None:
         self._closed = True

@@ -47,6 +47,8 @@ from companion.messages import (AltitudeSample, AttitudeSample, BodyVelocitySamp
 from drivers.mavlink.conventions import mavlink
 
 RATE_WINDOW_S = 2.0        # message rates are counted over this window
+ANGLE_LIMIT_RAD = math.pi + 1e-3   # ATTITUDE's angles are -pi..pi (a float32 pi is 9e-8 above math.pi)
+MAX_BODY_RATE_RAD_S = 35.0  # 2000 deg/s: the full scale of a flight controller's gyro (ICM-20602, BMI088)
 FRESH_S = 0.5              # a source that sent nothing for this long gives way to the next one
 JUMP_M = 5.0               # a reference-based reading that moves this much between two samples has jumped
 GROUND_FILTER_S = 1.0      # time constant of the ground reference while landed
@@ -55,7 +57,7 @@ LOCAL_Z_STD_M = 0.15       # the autopilot's fused height (LOCAL_POSITION_NED z)
 HIGHRES_IMU_PRESSURE_ALT = 1 << 11   # HIGHRES_IMU_UPDATED_PRESSURE_ALT (fields_updated bit)
 
 # ESTIMATOR_STATUS_FLAGS (common.xml); EKF_STATUS_REPORT.flags uses the same bits (EKF_STATUS_FLAGS)
-VELOCITY_HORIZ, POS_HORIZ_REL, POS_HORIZ_ABS, CONST_POS_MODE = 2, 8, 16, 128
+VELOCITY_HORIZ, POS_HORIZ_REL, POS_HORIZ_ABS, POS_VERT_ABS, POS_VERT_AGL, CONST_POS_MODE = 2, 8, 16, 32, 64, 128
 
 
 # The messages each quantity can come from, in order of preference (see the module docstring)
@@ -294,6 +296,9 @@ class Telemetry:
     def _on_attitude(self, msg, now_s: float) -> list:
         if not _finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed):
             return []
+        if not (abs(msg.roll) <= ANGLE_LIMIT_RAD and abs(msg.pitch) <= math.pi / 2 + 1e-3 and abs(msg.yaw) <= ANGLE_LIMIT_RAD
+                and max(abs(msg.rollspeed), abs(msg.pitchspeed), abs(msg.yawspeed)) <= MAX_BODY_RATE_RAD_S):
+            return []   # beyond the angles' ranges (Euler angles: pitch within +/- pi/2) or any gyro's full scale
         self.attitude = AttitudeSample(stamp_s=now_s, roll_rad=msg.roll, pitch_rad=msg.pitch, yaw_rad=msg.yaw,
                                        roll_rate_rad_s=msg.rollspeed, pitch_rate_rad_s=msg.pitchspeed,
                                        yaw_rate_rad_s=msg.yawspeed, vehicle_time_s=msg.time_boot_ms / 1000.0)
@@ -340,7 +345,8 @@ class Telemetry:
                position_std: float | None) -> list:
         """Samples from the autopilot's local position estimate (LOCAL_POSITION_NED or ODOMETRY LOCAL_NED)."""
         out = []
-        if _finite(z):
+        flags = self.estimator_flags
+        if _finite(z) and (flags is None or flags & (POS_VERT_ABS | POS_VERT_AGL)):   # its height is valid
             height = self.local_z.update(-float(z), now_s, self.on_ground)
             if height is not None:
                 self.meter.saw("local_z", now_s)

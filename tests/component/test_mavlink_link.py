@@ -87,6 +87,43 @@ def test_serial_over_a_pty_with_garbage_between_packets():
     assert parsed and parsed[0].get_type() == "COMMAND_ACK" and parsed[0].command == 400
 
 
+def test_udp_datagrams_of_malformed_mavlink_never_swallow_a_real_one(free_port):
+    """The SITL's mavlink_flood packets (noise, bad CRCs, truncated frames, unknown ids and flags), one datagram
+    each, before every real frame: each real frame arrives, and nothing else does. Without dropping what a
+    datagram leaves unparsed, a truncated header swallowed the next datagram's frame."""
+    import numpy as np
+
+    from sitl.server import deliverable, malformed_packet
+
+    async def run():
+        server = await MavlinkLink(f"udpin:127.0.0.1:{free_port}", 1, 1).open()
+        client = await MavlinkLink(f"udpout:127.0.0.1:{free_port}", 2, 191).open()
+        rng = np.random.default_rng(0)
+        got, unknown = [], 0
+        try:
+            for k in range(200):
+                garbage = malformed_packet(rng, heartbeat().pack(client.mav))
+                unknown += deliverable(garbage)
+                client.inject(garbage)
+                client.send(mavlink.MAVLink_attitude_message(k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+                if k % 20 == 19:
+                    await asyncio.sleep(0.01)   # let the receiver keep up (loopback drops nothing at this rate)
+            while len(got) < 200 + unknown:
+                got.append(await asyncio.wait_for(server.recv(), 2.0))
+            await asyncio.sleep(0.05)
+            return got, unknown, server.messages.qsize(), server.bad_packets
+        finally:
+            client.close()
+            server.close()
+
+    got, unknown, extra, bad = asyncio.run(run())
+    assert [m.time_boot_ms for m in got if m.get_type() == "ATTITUDE"] == list(range(200)) and extra == 0
+    # frames of ids no dialect has carry no checkable CRC: delivered as unknown (the driver ignores them)
+    assert all(m.get_type().startswith("UNKNOWN_") for m in got if m.get_type() != "ATTITUDE")
+    assert sum(m.get_type() != "ATTITUDE" for m in got) == unknown > 0
+    assert bad >= 200 - unknown   # every other malformed datagram is counted, never raised
+
+
 def test_tlog_is_readable_by_pymavlink(tmp_path, free_port):
     path = tmp_path / "flight.tlog"
 

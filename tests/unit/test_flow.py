@@ -141,12 +141,29 @@ def test_frame_wire_format_round_trip_and_errors():
         reader.feed_eof()
         return await read_frame(reader)
 
+    async def read_all(data):
+        reader = asyncio.StreamReader()
+        reader.feed_data(data)
+        reader.feed_eof()
+        out = []
+        while not reader.at_eof():
+            out.append(await read_frame(reader))
+        return out
+
     frame = asyncio.run(read(packet))
     assert frame.seq == 7 and frame.vehicle_time_s == 12.345 and np.array_equal(frame.image, image)
     with pytest.raises(FrameError, match="bad frame magic"):
         decode_header(b"XXXX" + packet[4:25])
-    with pytest.raises(FrameError, match="bad frame size"):
-        decode_header(packet[:21] + (999).to_bytes(4, "little"))
+    with pytest.raises(FrameError, match="beyond any frame"):
+        decode_header(packet[:21] + (4096 * 4096 + 1).to_bytes(4, "little"))
+    # A sound header on content this reader cannot use (a length that is not width x height, an unknown
+    # format): read past, yielded without an image, and the next frame is read as usual.
+    short = packet[:21] + (999).to_bytes(4, "little") + bytes(999)
+    unknown = packet[:20] + bytes([0xEE]) + packet[21:]
+    frames = asyncio.run(read_all(short + unknown + packet))
+    assert [f.image is None for f in frames] == [True, True, False]
+    assert "frame size 12x10 with 999 bytes" in frames[0].problem and "unsupported frame format 238" in frames[1].problem
+    assert np.array_equal(frames[2].image, image)
 
 
 def _motion_frames(n=30, speed=1.0, height=3.0):

@@ -46,6 +46,7 @@ def test_a_calm_cycle_is_ok():
     ({"innovations": (InnovationStats("altitude", 1, 100, 0, 20.0),)}, Level.DEGRADED, "innovations",
      "altitude: mean NIS 20.0"),
     ({"backlog": 500}, Level.DEGRADED, "backlog", "500 telemetry samples waiting"),
+    ({"battery_pct": 5.0}, Level.UNTRUSTED, "battery", "battery critical: 5 % left"),
     ({"distance_m": 49.0, "position_std_m": 1.5}, Level.UNTRUSTED, "fence", "at the geofence: 49.0 m from the origin"),
     ({"telemetry_age_s": 0.8, "velocity_std_m_s": 3.0, "missing": ("no attitude",)}, Level.UNTRUSTED, "link",
      "telemetry lost: nothing from the autopilot for 0.80 s"),   # what follows from the silence is not listed
@@ -54,6 +55,10 @@ def test_each_check_names_its_finding(changes, level, check, says):
     v = verdict(**changes)
     assert v.level is level and [f.check for f in v.findings] == [check]
     assert says in v.reason, v.reason
+
+
+def test_a_battery_at_its_threshold_or_unknown_is_no_finding():
+    assert verdict(battery_pct=LIMITS.battery_land_pct) == OK and verdict(battery_pct=None) == OK
 
 
 def test_too_few_samples_are_not_judged_and_the_worst_finding_sets_the_level():
@@ -111,6 +116,7 @@ SETTINGS = PolicySettings.from_profile(PROFILE)
 UNTRUSTED = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "innovations", "body_velocity: gated"),))
 DEGRADED = Verdict(Level.DEGRADED, (Finding(Level.DEGRADED, "backlog", "300 waiting"),))
 LINK_LOST = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "link", "telemetry lost: nothing for 0.6 s"),))
+BATTERY = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "battery", "battery critical: 5 % left"),))
 BLIND = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "sources", "no altitude: not measured for 1.0 s"),
                                   Finding(Level.UNTRUSTED, "sources", "no attitude: never measured")))
 
@@ -126,6 +132,7 @@ BLIND = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "sources", "no altitu
     ([UNTRUSTED, OK] * 20, Response.SLOW),              # never untrusted for 0.3 s in one piece; never ok for 2 s
     ([OK, LINK_LOST], Response.LAND),                   # a check that waited its own time: at once
     ([BLIND], Response.LAND),
+    ([OK, BATTERY], Response.LAND),                     # battery critical: at once
 ])
 def test_each_verdict_sequence_to_its_response(verdicts, response):
     policy = Policy(SETTINGS)
