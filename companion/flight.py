@@ -135,7 +135,6 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
             app.store = store
             app.gcs_timeout_s = gcs_timeout_s
             ground = GroundStationLink(app, 1, links, driver.link, int_scale=local_int_scale)
-            app.ground = ground
             driver.on_foreign_message = lambda msg: ground.feed(msg, driver.link)
             return await app.run()
         finally:

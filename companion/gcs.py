@@ -51,9 +51,7 @@ class GroundStationLink:
         self.missions = MissionServer(lambda: app.mission, app.set_mission, self._validate, int_scale=int_scale)
         self.params = ParamServer(lambda: app.pending_profile or app.profile, param_commit or self._commit_param)
         self.commands_handled = 0
-        app.on_item_reached = self.item_reached
-        app.on_phase = self.phase_changed
-        app.on_integrity = self.integrity_changed
+        app.serve_ground(self)
 
     # ---- routing -------------------------------------------------------------------------------
     def is_ours(self, msg, link) -> bool:

@@ -163,5 +163,5 @@ def last_phase(log_dir: Path) -> str:
     if not path.exists():
         return ""
     changes = [line.rsplit(" -> ", 1)[1].strip() for line in path.read_text().splitlines()
-               if "companion.app: phase " in line]
+               if "companion.executor: phase " in line]
     return changes[-1] if changes else ""

@@ -115,8 +115,17 @@ class DroneDriver(abc.ABC):
     async def rest(self) -> None:
         """Landed and disarmed: leave the vehicle ready to be armed again (e.g. in the mode it boots in)."""
 
+    def in_the_air(self) -> str | None:
+        """Why the vehicle is not standing on the ground (None: it is). A companion started, or restarted, while
+        the vehicle flies (its own failsafe holding or landing it after the companion died) never takes control
+        of it: take-off is refused."""
+        return None if self._on_ground() else "the vehicle reports it is in the air"
+
     async def takeoff(self, altitude_m: float) -> None:
         self._require("takeoff")
+        if (why := self.in_the_air()) is not None:
+            raise DriverError(f"refusing to take off: {why}; a companion never takes control of a flying vehicle "
+                              "(land it with the autopilot's own means first)")
         self._set_mode(DroneMode.TAKING_OFF)
         try:
             await self._takeoff(altitude_m)

@@ -123,7 +123,6 @@ rows:
     odometry: flow
     faults: [{kind: camera_unreadable, start_s: 20, duration_s: 2}]
     expect: completed       # each rejected, the stream read on; the envelope holds the vehicle meanwhile
-    test: true
   - name: camera frame size change for 2 s
     odometry: flow
     faults: [{kind: camera_resized, start_s: 20, duration_s: 2}]

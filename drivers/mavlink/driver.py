@@ -423,6 +423,14 @@ class MavlinkDriver(DroneDriver):
         return answer.describe()
 
     # ---- hooks -----------------------------------------------------------------------------------
+    def in_the_air(self) -> str | None:
+        if self.landed:
+            return None
+        state = {M.MAV_LANDED_STATE_IN_AIR: "in the air", M.MAV_LANDED_STATE_TAKEOFF: "taking off",
+                 M.MAV_LANDED_STATE_LANDING: "landing"}.get(self.landed_state, "not on the ground")
+        return (f"the autopilot says the vehicle is {state} (EXTENDED_SYS_STATE; {'armed' if self.armed else 'disarmed'}"
+                f", mode {self._mode_text()})")
+
     async def _takeoff(self, altitude_m: float) -> None:
         rules = self.rules
         deadline = self.clock.now_s() + self.arm_timeout_s

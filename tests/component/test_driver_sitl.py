@@ -35,11 +35,13 @@ def scenario(boot=BootState.WARM, position=PositionSourceSetting.DEFAULT, rangef
                                rangefinder=dataclasses.replace(RangefinderSettings(), enabled=rangefinder))
 
 
-async def with_vehicle(profile_name, port, body, autopilot=None, world=None, speedup=SPEEDUP, **driver_kw):
+async def with_vehicle(profile_name, port, body, autopilot=None, world=None, speedup=SPEEDUP, links=(), **driver_kw):
+    """``links``: more ports the SITL serves (its autopilot speaks on each, as on a telemetry radio and a
+    companion's serial port)."""
     profile = load_profile(profile_name)
     if autopilot is not None:
         profile = dataclasses.replace(profile, sim=dataclasses.replace(profile.sim, autopilot=autopilot))
-    sitl = Sitl(profile, world or scenario(), [f"udpout:127.0.0.1:{port}"], speedup)
+    sitl = Sitl(profile, world or scenario(), [f"udpout:127.0.0.1:{p}" for p in (port, *links)], speedup)
     clock = RealClock(speedup)
     driver = MavlinkDriver(f"udpin:127.0.0.1:{port}", clock, **driver_kw)
     sim_task = asyncio.create_task(sitl.run())
@@ -84,6 +86,35 @@ async def until(clock, condition, seconds, what):
 async def land_and_wait(driver, clock):
     await driver.land()
     await until(clock, lambda: driver.mode is DroneMode.IDLE, 60.0, "touchdown and disarm")
+
+
+@pytest.mark.parametrize("autopilot", [AutopilotKind.PX4, AutopilotKind.ARDUPILOT])
+def test_a_restarted_companion_never_takes_control_of_a_flying_vehicle(free_port, autopilot):
+    """A companion killed mid-flight leaves the vehicle to the autopilot; one started again on a second link (as a
+    restarted service would) finds it in the air and refuses to take off: no mode change, no arming, no command."""
+    async def body(sitl, driver, clock):
+        await driver.takeoff(2.0)
+        mode = sitl.autopilot.mode
+        second = MavlinkDriver(f"udpin:127.0.0.1:{second_port}", clock)
+        task = asyncio.create_task(second.run())
+        try:
+            await second.connect(timeout_s=30.0)
+            await second.configure(uses_thrust_stage=sitl.profile.control.thrust is not None)
+            await until(clock, lambda: not second.landed, 5.0, "the landed state")
+            with pytest.raises(DriverError, match="refusing to take off: the autopilot says the vehicle is in the air"):
+                await second.takeoff(2.0)
+            assert second.mode is DroneMode.IDLE and sitl.autopilot.mode is mode and not sitl.truth.landed
+        finally:
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+            second.close()
+        await land_and_wait(driver, clock)
+
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        second_port = s.getsockname()[1]
+    asyncio.run(with_vehicle("sitl-quad", free_port, body, autopilot=autopilot, links=[second_port]))
 
 
 # ---- PX4 -----------------------------------------------------------------------------------------

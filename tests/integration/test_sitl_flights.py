@@ -119,15 +119,26 @@ def test_flight_on_camera_optical_flow_only(tmp_path):
     assert "frames in" in (tmp_path / "events.log").read_text()
 
 
-def test_lockstep_flights_with_the_same_seed_are_identical(tmp_path):
+@pytest.fixture(scope="module")
+def corridor_flow_flights(tmp_path_factory):
+    """``companion demo`` on the camera's flow along the corridor over the textureless patch, twice with the same
+    seed: the flights of the two tests below."""
+    logs = []
+    for k in (1, 2):
+        log = tmp_path_factory.mktemp(f"corridor{k}")
+        proc = cli("demo", "--mission", "corridor", "--scenario", "textureless-patch", "--odometry", "flow",
+                   "--log-dir", str(log))
+        out, _ = proc.communicate(timeout=300)
+        logs.append((log, proc.returncode, out))
+    return logs
+
+
+def test_lockstep_flights_with_the_same_seed_are_identical(corridor_flow_flights):
     # The camera, the flow worker thread and OpenCV all take part: in lockstep none of their timing can change
     # the flight, so two runs give the same ground-truth trajectory sample for sample (issue 11: below 1 mm).
     truths = []
-    for k in (1, 2):
-        log = tmp_path / f"run{k}"
-        proc = cli("demo", "--odometry", "flow", "--mission", "corridor", "--log-dir", str(log))
-        out, _ = proc.communicate(timeout=300)
-        assert proc.returncode == 0, out
+    for log, returncode, out in corridor_flow_flights:
+        assert returncode == 0, out
         with open(log / "truth.csv", newline="") as f:
             truths.append([(float(r["t_s"]), float(r["north_m"]), float(r["east_m"]), float(r["down_m"]))
                            for r in csv.DictReader(f)])
@@ -137,11 +148,9 @@ def test_lockstep_flights_with_the_same_seed_are_identical(tmp_path):
     assert worst < 1e-3, f"runs differ by up to {worst:.4f} m"
 
 
-def test_textureless_patch_slows_recovers_and_stays_in_the_corridor(tmp_path):
-    proc = cli("demo", "--mission", "corridor", "--scenario", "textureless-patch", "--odometry", "flow",
-               "--log-dir", str(tmp_path))
-    out, _ = proc.communicate(timeout=300)
-    assert proc.returncode == 0, out  # completed and landed
+def test_textureless_patch_slows_recovers_and_stays_in_the_corridor(corridor_flow_flights):
+    tmp_path, returncode, out = corridor_flow_flights[0]
+    assert returncode == 0, out  # completed and landed
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["truth"]["d_max_m"] < 2.0, out  # issue 4: never leaves a 2 m corridor
     with open(tmp_path / "flight.csv") as f:
