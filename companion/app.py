@@ -126,8 +126,8 @@ class Companion:
     def set_profile(self, profile) -> None:
         self.control.pending_profile = profile
 
-    def set_speed_cap(self, speed_m_s: float | None) -> None:
-        self.control.set_speed_cap(speed_m_s)
+    def set_speed_cap(self, speed_m_s: float | None) -> bool:
+        return self.control.set_speed_cap(speed_m_s)
 
     @property
     def odometry(self) -> str:

@@ -181,11 +181,11 @@ class GroundStationLink:
             if speed == -1.0:
                 pass
             elif speed == -2.0:
-                app.set_speed_cap(None)
-                log.info("speed: back to the envelope")
+                if app.set_speed_cap(None):
+                    log.info("speed: back to the envelope")
             elif math.isfinite(speed) and speed > 0.0:
-                app.set_speed_cap(speed)
-                log.info("speed capped at %.2f m/s (the envelope still applies)", speed)
+                if app.set_speed_cap(speed):   # a repeated command changes nothing and says nothing
+                    log.info("speed capped at %.2f m/s (the envelope still applies)", speed)
             else:
                 result, why = mavlink.MAV_RESULT_DENIED, f"speed {speed:g} m/s must be > 0 (-1 no change, -2 default)"
         elif cmd == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:

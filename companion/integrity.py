@@ -16,7 +16,10 @@ Levels:
 
 Checks and where their numbers come from:
 
-- **loop**: the cycle's lateness against ``control.max_lateness_s``;
+- **loop**: the cycle's lateness against ``control.max_lateness_s``, and so the delay of the vehicle's
+  telemetry beyond its usual (companion.nodes.estimator.InputDelay): starved of CPU, the companion handles
+  every sample late and its cycles then run on time after the inputs that trigger them (a first version
+  without it let a companion on 1/16 of a core climb the vehicle to 20 m for 9 s on stale estimates);
 - **link**: nothing at all from the autopilot for ``max_silence_s`` (then no other finding: they all follow);
 - **sources**: the quantities the odometry needs, fused within ``companion.monitor.MAX_AGE_S``;
 - **flow**: on the camera's flow, no good flow sample for ``flow.lost_land_after_s``;
@@ -122,6 +125,7 @@ class Snapshot:
     distance_m: float = 0.0                # estimated horizontal distance from the origin (the take-off point)
     position_std_m: float = 0.0            # its uncertainty (horizontal, one standard deviation)
     battery_pct: float | None = None       # the autopilot's remaining charge (None: it does not say)
+    input_delay_s: float | None = None     # the vehicle's telemetry handled this much later than usual
 
 
 @dataclass(frozen=True, slots=True)
@@ -197,6 +201,12 @@ def assess(limits: Limits, s: Snapshot) -> Verdict:
     if s.lateness_s > limits.max_lateness_s:
         # the process was stopped or starved: everything it holds is stale, so nothing else is a finding
         add(Level.UNTRUSTED, "loop", stalled(s.lateness_s, limits))
+        return Verdict(Level.UNTRUSTED, tuple(findings))
+    if s.input_delay_s is not None and s.input_delay_s > limits.max_lateness_s:
+        # every input arrives late: what the loop computes is stale, as for a late cycle
+        add(Level.UNTRUSTED, "loop", f"telemetry handled {1e3 * s.input_delay_s:.0f} ms later than usual "
+                                     f"(control.max_lateness_s {1e3 * limits.max_lateness_s:.0f} ms): the companion "
+                                     "is starved of CPU or its link is backed up")
         return Verdict(Level.UNTRUSTED, tuple(findings))
     if s.telemetry_age_s is not None and s.telemetry_age_s > limits.max_silence_s:
         # everything stopped at once: the link, not a sensor (what follows from it is no separate finding)

@@ -38,11 +38,20 @@ class Row:
     mission: str = "square"
     profile: str = "sitl-quad"
     stop: dict | None = None      # {at_s, wall_s}: SIGSTOP the companion at about at_s of simulated time
+    ground: dict | None = None    # {at_s, duration_s, rate_hz, speed_m_s}: a ground station repeats DO_CHANGE_SPEED
+    starve: dict | None = None    # {at_s, wall_s, hogs}: the companion pinned to one core with busy processes
     scenario: str = "calm"        # the shipped scenario the faults are added to
+    max_d_max_m: float | None = None        # completed rows: the largest distance from the path (ground truth)
+    max_vertical_m_s: float | None = None   # ... and the fastest vertical speed in trajectory mode (ground truth)
+
+    @property
+    def paced(self) -> dict | None:
+        """What happens to the companion from outside during the flight (a stop, a ground station): flown paced."""
+        return self.stop or self.ground or self.starve
 
     @property
     def start_s(self) -> float:
-        return min([float(f["start_s"]) for f in self.faults] + ([float(self.stop["at_s"])] if self.stop else []),
+        return min([float(f["start_s"]) for f in self.faults] + ([float(self.paced["at_s"])] if self.paced else []),
                    default=0.0)
 
 
@@ -58,6 +67,8 @@ class RowResult:
     max_distance_m: float = 0.0
     max_height_m: float = 0.0
     max_descent_m_s: float = 0.0
+    d_max_m: float | None = None            # with the row's tracking criteria: ground truth
+    max_vertical_m_s: float | None = None
     log_dir: str = ""
 
 
@@ -68,11 +79,19 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
     for i, raw in enumerate(data.get("rows", []) if isinstance(data, dict) else []):
         where = f"{path}: rows[{i}]"
         if not isinstance(raw, dict) or not raw.get("name") or not (raw.get("faults") or raw.get("stop")
+                                                                     or raw.get("ground") or raw.get("starve")
                                                                      or raw.get("scenario")):
-            raise ValueError(f"{where}: a row needs a name and faults, a stop or a scenario")
-        stop = raw.get("stop")
+            raise ValueError(f"{where}: a row needs a name and faults, a stop, a ground station or a scenario")
+        stop, ground, starve = raw.get("stop"), raw.get("ground"), raw.get("starve")
         if stop is not None and not (isinstance(stop, dict) and {"at_s", "wall_s"} <= set(stop)):
             raise ValueError(f"{where} ({raw['name']}): stop needs at_s and wall_s")
+        if ground is not None and not (isinstance(ground, dict)
+                                       and {"at_s", "duration_s", "rate_hz", "speed_m_s"} <= set(ground)):
+            raise ValueError(f"{where} ({raw['name']}): ground needs at_s, duration_s, rate_hz and speed_m_s")
+        if starve is not None and not (isinstance(starve, dict) and {"at_s", "wall_s", "hogs"} <= set(starve)):
+            raise ValueError(f"{where} ({raw['name']}): starve needs at_s, wall_s and hogs")
+        if sum(x is not None for x in (stop, ground, starve)) > 1:
+            raise ValueError(f"{where} ({raw['name']}): a row has one of stop, ground and starve")
         if raw.get("expect") not in EXPECTS:
             raise ValueError(f"{where} ({raw['name']}): expect must be one of {', '.join(EXPECTS)}")
         if raw["expect"] == "land" and not (raw.get("within_s") and raw.get("says")):
@@ -82,7 +101,9 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
         rows.append(Row(name=raw["name"], odometry=raw.get("odometry", "vehicle"), faults=tuple(raw.get("faults") or ()),
                         expect=raw["expect"], within_s=raw.get("within_s"), says=raw.get("says"),
                         test=bool(raw.get("test", False)), mission=raw.get("mission", "square"),
-                        profile=raw.get("profile", "sitl-quad"), stop=stop, scenario=raw.get("scenario", "calm")))
+                        profile=raw.get("profile", "sitl-quad"), stop=stop, ground=ground, starve=starve,
+                        scenario=raw.get("scenario", "calm"), max_d_max_m=raw.get("max_d_max_m"),
+                        max_vertical_m_s=raw.get("max_vertical_m_s")))
     if not rows:
         raise ValueError(f"{path}: no rows")
     return rows
@@ -134,6 +155,8 @@ def judge(row: Row, log_dir: Path) -> RowResult:
         problems.append(f"expected the take-off refused; the vehicle rose to {result.max_height_m:.2f} m")
     if row.expect in ("land", "refused") and row.says not in result.outcome:
         problems.append(f"expected the outcome to say {row.says!r}; it said {result.outcome!r}")
+    if row.max_d_max_m is not None or row.max_vertical_m_s is not None:
+        _judge_tracking(row, log_dir, truth, result)
     if row.expect == "refused" and result.completed:
         problems.append("expected the take-off refused; the mission was completed")
     if not result.landed_disarmed:
@@ -148,16 +171,35 @@ def judge(row: Row, log_dir: Path) -> RowResult:
     return result
 
 
+def _judge_tracking(row: Row, log_dir: Path, truth: list[dict], result: RowResult) -> None:
+    """How the route was flown despite the fault: its largest distance from the path and its fastest vertical
+    speed in trajectory mode (the truth's samples between the first and last trajectory cycles, on the
+    vehicle's clock)."""
+    from companion.report import analyse
+    report, _ = analyse(log_dir)
+    result.d_max_m = report.truth.d_max_m if report.truth is not None else None
+    times = [float(r["vehicle_t_s"]) for r in _rows(log_dir / "flight.csv")
+             if r["phase"] == "trajectory" and r["vehicle_t_s"]]
+    if times:
+        result.max_vertical_m_s = max((abs(float(r["vd_m_s"])) for r in truth if times[0] <= float(r["t_s"]) <= times[-1]),
+                                      default=0.0)
+    if row.max_d_max_m is not None and (result.d_max_m is None or result.d_max_m > row.max_d_max_m):
+        result.problems.append(f"flew {result.d_max_m} m from the path (at most {row.max_d_max_m:g} m)")
+    if row.max_vertical_m_s is not None and (result.max_vertical_m_s or 0.0) > row.max_vertical_m_s:
+        result.problems.append(f"vertical speed {result.max_vertical_m_s:.2f} m/s in trajectory mode (at most "
+                               f"{row.max_vertical_m_s:g} m/s)")
+
+
 def fly(row: Row, log_dir: Path) -> RowResult:
     """Fly the row (``companion demo`` in lockstep, one lap; paced as a process for a ``stop``) and judge it."""
     from companion.flight import demo
     log_dir = Path(log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     scenario = scenario_file(row, log_dir)
-    if row.stop is None:
+    if row.paced is None:
         demo(row.profile, row.mission, str(scenario), None, log_dir, 1, odometry=row.odometry)
     else:
-        _fly_stopped(row, scenario, log_dir)
+        _fly_paced(row, scenario, log_dir)
     return judge(row, log_dir)
 
 
@@ -170,30 +212,100 @@ def _last_t_s(log_dir: Path) -> float:
         return 0.0
 
 
-def _fly_stopped(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0) -> None:
-    """``companion demo --no-lockstep`` as a process; SIGSTOP it at about ``stop.at_s`` of its clock for
-    ``stop.wall_s`` of wall time, SIGCONT, and wait for it to end."""
+def _fly_paced(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0) -> None:
+    """``companion demo --no-lockstep`` as a process; at about ``at_s`` of its clock, SIGSTOP it for ``stop.wall_s``
+    of wall time then SIGCONT (a ``stop``), starve it of CPU for ``starve.wall_s`` (a ``starve``), or repeat MAV_CMD_DO_CHANGE_SPEED to it at ``rate_hz`` for
+    ``duration_s`` of simulated time from a ground station (a ``ground``); then wait for it to end."""
     import os
     import signal
+    import socket
     import subprocess
     import sys
     import time
     cmd = [sys.executable, "-m", "companion.cli", "demo", "--profile", row.profile, "--mission", row.mission,
            "--scenario", str(scenario), "--odometry", row.odometry, "--laps", "1", "--no-lockstep",
            "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir)]
+    if row.ground is not None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            gcs_port = s.getsockname()[1]
+        cmd += ["--gcs", f"udpin:127.0.0.1:{gcs_port}"]
     with open(log_dir / "demo.out", "w") as out:
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
         try:
             deadline = time.monotonic() + timeout_s
-            while _last_t_s(log_dir) < float(row.stop["at_s"]):
+            while _last_t_s(log_dir) < float(row.paced["at_s"]):
                 if proc.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"{row.name}: the flight ended before the stop (see {log_dir}/demo.out)")
+                    raise RuntimeError(f"{row.name}: the flight ended before the fault (see {log_dir}/demo.out)")
                 time.sleep(0.05)
-            proc.send_signal(signal.SIGSTOP)
-            time.sleep(float(row.stop["wall_s"]))
-            proc.send_signal(signal.SIGCONT)
+            if row.stop is not None:
+                proc.send_signal(signal.SIGSTOP)
+                time.sleep(float(row.stop["wall_s"]))
+                proc.send_signal(signal.SIGCONT)
+            elif row.starve is not None:
+                _starve(proc.pid, row.starve)
+            else:
+                _repeat_change_speed(gcs_port, row.ground, log_dir)
             proc.wait(timeout_s)
         finally:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
+
+
+def _spin(stop) -> None:
+    while not stop.is_set():
+        sum(range(10_000))
+
+
+def _starve(pid: int, starve: dict) -> None:
+    """The companion process (every thread of it) pinned to one core beside ``hogs`` busy processes pinned there
+    too, for ``wall_s`` of wall time: it gets 1 / (hogs + 1) of a core (the SITL, its child process, keeps the
+    other). Linux only (``os.sched_setaffinity``)."""
+    import multiprocessing
+    import os
+    import time
+    core = max(os.sched_getaffinity(0))
+    threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    before = {t: os.sched_getaffinity(t) for t in threads}
+    stop = multiprocessing.Event()
+    hogs = [multiprocessing.Process(target=_spin, args=(stop,), daemon=True) for _ in range(int(starve["hogs"]))]
+    for hog in hogs:
+        hog.start()
+        os.sched_setaffinity(hog.pid, {core})
+    try:
+        for t in threads:
+            os.sched_setaffinity(t, {core})
+        time.sleep(float(starve["wall_s"]))
+    finally:
+        stop.set()
+        for t, cpus in before.items():
+            try:
+                os.sched_setaffinity(t, cpus)
+            except OSError:   # a thread that has ended
+                pass
+        for hog in hogs:
+            hog.join(5.0)
+
+
+def _repeat_change_speed(port: int, ground: dict, log_dir: Path) -> None:
+    """A ground station (pymavlink, system 255) sending the same MAV_CMD_DO_CHANGE_SPEED to the companion
+    (component 191) at ``rate_hz`` of simulated time, for ``duration_s`` of it, with its heartbeat at 1 Hz."""
+    import time
+
+    from pymavlink import mavutil
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
+    m = mavutil.mavlink
+    wall_period_s = 1.0 / (float(ground["rate_hz"]) * PACED_SPEEDUP)
+    end_s = float(ground["at_s"]) + float(ground["duration_s"])
+    beat = 0.0
+    try:
+        while _last_t_s(log_dir) < end_s:
+            if time.monotonic() - beat >= 1.0 / PACED_SPEEDUP:
+                gcs.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                beat = time.monotonic()
+            gcs.mav.command_long_send(1, 191, m.MAV_CMD_DO_CHANGE_SPEED, 0, 1, float(ground["speed_m_s"]), -1,
+                                      0, 0, 0, 0)
+            time.sleep(wall_period_s)
+    finally:
+        gcs.close()

@@ -130,7 +130,10 @@ class ControlLoop:
             if self.flight is not None and self.flight.on_route():
                 self.flight.items_reached(*self.route.reached(before, self.planner_state.memory.true_next_k))
             self.controller_state, command, _ = control(self.controller_config, self.controller_state, setpoint, est, dt_s)
-            if self.driver.mode is DroneMode.MOVING:
+            # Once the policy has said land, nothing more is commanded: what this loop computes now may rest on a
+            # stale estimate (a starved process once sank the vehicle at 1.5 m/s on it), and the executor is
+            # asking the autopilot to land; until it does, the autopilot's own offboard-loss failsafe holds.
+            if self.driver.mode is DroneMode.MOVING and self.policy.response is not Response.LAND:
                 try:
                     self.driver.move(command)
                     sent_s = self.clock.now_s()
@@ -158,15 +161,16 @@ class ControlLoop:
                             self.verdict, self.nis_ratio)
 
     # ---- parameters and re-plans: between two cycles ---------------------------------------------------
-    def set_speed_cap(self, speed_m_s: float | None) -> None:
+    def set_speed_cap(self, speed_m_s: float | None) -> bool:
         """MAV_CMD_DO_CHANGE_SPEED: at most this horizontal speed in every mode (None: the envelope alone);
         a route being flown is re-planned at the next cycle, as for a parameter change (not when the cap stays
-        the same: a stream of repeated commands once re-planned the route for each)."""
+        the same: a stream of repeated commands once re-planned the route for each). True when it changed."""
         if speed_m_s == self.route.speed_cap_m_s:
-            return
+            return False
         self.route.speed_cap_m_s = speed_m_s
         if self.pending_profile is None:
             self.pending_profile = self.profile
+        return True
 
     def _apply_profile(self, est) -> None:
         """Parameters set over MAVLink (and a speed cap) take effect here, between two control cycles: the
@@ -207,7 +211,8 @@ class ControlLoop:
                             sensor_faults=driver.sensor_faults(),
                             distance_m=math.hypot(est.position_ned_m[0], est.position_ned_m[1]),
                             position_std_m=est.position_std_m,
-                            battery_pct=driver.status.battery_pct if driver.status is not None else None)
+                            battery_pct=driver.status.battery_pct if driver.status is not None else None,
+                            input_delay_s=self.estimator.input_delay.delay_s())
         self.verdict = verdict = assess(self.integrity_limits, snapshot)
         self.nis_ratio = nis_ratio(self.integrity_limits, innovations)
         if self.flight is None or not self.flight.airborne():   # on the ground: logged; take-off checks it

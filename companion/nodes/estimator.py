@@ -12,6 +12,7 @@ import asyncio
 import dataclasses
 import logging
 import math
+from collections import deque
 
 import numpy as np
 
@@ -23,6 +24,32 @@ from companion.monitor import missing_sources
 log = logging.getLogger("companion.estimator")
 
 MIN_HEIGHT_M = 0.05   # the flow's scale never divides by less (on the ground the estimate reads about 0)
+DELAY_WINDOW_S = 10.0  # the usual delay of the vehicle's telemetry: the least over this window
+
+
+class InputDelay:
+    """How much later than usual the vehicle's telemetry is handled: each attitude sample's arrival (this clock)
+    minus its time on the vehicle's clock, over the least of the last DELAY_WINDOW_S (the link's own delay, and
+    the offset of the two clocks). A starved process, or a link backed up, handles every sample late: its
+    cycles then run on time after the inputs that trigger them, and only this shows it."""
+
+    def __init__(self, window_s: float = DELAY_WINDOW_S):
+        self.window_s = window_s
+        self._least: deque[tuple[float, float]] = deque()   # (arrival, offset), offsets increasing
+        self.latest_s: float | None = None
+
+    def add(self, arrival_s: float, vehicle_time_s: float) -> None:
+        offset = arrival_s - vehicle_time_s
+        while self._least and self._least[-1][1] >= offset:
+            self._least.pop()
+        self._least.append((arrival_s, offset))
+        while arrival_s - self._least[0][0] > self.window_s:
+            self._least.popleft()
+        self.latest_s = offset
+
+    def delay_s(self) -> float | None:
+        """The newest sample's delay beyond the least in the window (None before the first)."""
+        return None if self.latest_s is None else self.latest_s - self._least[0][1]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +75,7 @@ class EstimatorNode:
         self.measured = asyncio.Event()   # a horizontal velocity or position was fused: a control cycle runs
         self.last_measurement: Measurement | None = None
         self.bad_samples = 0
+        self.input_delay = InputDelay()
 
     async def run(self) -> None:
         while True:
@@ -82,6 +110,8 @@ class EstimatorNode:
         this clock) say which frame it came from, for the latency columns of flight.csv."""
         if isinstance(sample, AttitudeSample):
             self.history.add(sample)
+            if sample.vehicle_time_s is not None:
+                self.input_delay.add(sample.stamp_s, sample.vehicle_time_s)
             if self.fusion.estimator is None:
                 log.info("estimator started at the odometry origin, yaw %.1f deg", math.degrees(sample.yaw_rad))
         before = self.fusion.fused_s.copy()

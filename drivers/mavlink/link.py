@@ -83,14 +83,6 @@ class TlogWriter:
     def write(self, packet: bytes) -> None:
         self._file.write(struct.pack(">Q", int(time.time() * 1e6)) + packet)
 
-    def inject(self, buf: bytes, frames: int = 0) -> None:
-        """Bytes that are not a frame of this link (the SITL's mavlink_flood fault): written to every peer as they
-        are, not logged; ``frames``: how many messages a parser will deliver from them (counted as sent, for the
-        lockstep)."""
-        if not self._closed and self._peers:
-            self.sent += frames
-            self._send_bytes(buf)
-
     def close(self) -> None:
         self._file.close()
 

@@ -47,6 +47,7 @@ def test_a_calm_cycle_is_ok():
      "altitude: mean NIS 20.0"),
     ({"backlog": 500}, Level.DEGRADED, "backlog", "500 telemetry samples waiting"),
     ({"battery_pct": 5.0}, Level.UNTRUSTED, "battery", "battery critical: 5 % left"),
+    ({"input_delay_s": 0.3, "backlog": 500}, Level.UNTRUSTED, "loop", "telemetry handled 300 ms later than usual"),
     ({"distance_m": 49.0, "position_std_m": 1.5}, Level.UNTRUSTED, "fence", "at the geofence: 49.0 m from the origin"),
     ({"telemetry_age_s": 0.8, "velocity_std_m_s": 3.0, "missing": ("no attitude",)}, Level.UNTRUSTED, "link",
      "telemetry lost: nothing from the autopilot for 0.80 s"),   # what follows from the silence is not listed
@@ -55,6 +56,25 @@ def test_each_check_names_its_finding(changes, level, check, says):
     v = verdict(**changes)
     assert v.level is level and [f.check for f in v.findings] == [check]
     assert says in v.reason, v.reason
+
+
+def test_the_input_delay_is_the_newest_samples_beyond_the_least_in_its_window():
+    from companion.nodes.estimator import InputDelay
+    delay = InputDelay(window_s=10.0)
+    assert delay.delay_s() is None
+    rng = np.random.default_rng(1)
+    for k in range(500):   # 50 Hz, a link of 20-30 ms, the companion's clock 1000 s ahead of the vehicle's
+        t = 0.02 * k
+        delay.add(1000.0 + t + 0.02 + 0.01 * rng.random(), t)
+        assert delay.delay_s() < 0.011
+    for k in range(500, 525):   # starved: each sample handled 0.3 s late, and later
+        t = 0.02 * k
+        delay.add(1000.0 + t + 0.3 + 0.01 * (k - 500), t)
+    assert delay.delay_s() == pytest.approx(0.3 + 0.24 - 0.02, abs=0.011)
+    for k in range(525, 1200):  # a lasting new delay becomes the usual one once the window has passed
+        t = 0.02 * k
+        delay.add(1000.0 + t + 0.5, t)
+    assert delay.delay_s() == pytest.approx(0.0)
 
 
 def test_a_battery_at_its_threshold_or_unknown_is_no_finding():
