@@ -44,6 +44,19 @@ __all__ = ["AIRBORNE", "ON_ROUTE", "Action", "Companion", "CycleTiming", "Flight
 log = logging.getLogger("companion.app")
 
 
+async def guarded(name: str, coro, on_failure) -> None:
+    """Run the node ``coro``; if it fails (an exception nothing in it expected: a bug, a library's surprise),
+    log it and ``on_failure(text)``. A failing node ends the flight safely instead of tearing down the TaskGroup,
+    the control loop and the executor's landing with it."""
+    try:
+        await coro
+    except asyncio.CancelledError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - whatever a node raises, the vehicle must be left safe
+        log.exception("the %s node failed", name)
+        on_failure(f"the {name} node failed: {type(exc).__name__}: {exc}")
+
+
 class Companion:
     def __init__(self, profile, driver: DroneDriver, clock: Clock, mission: Mission | None, flight_log: FlightLog | None,
                  on_stop: str = "land", odometry: str = "vehicle", frame_source=None, *, wait_for_start: bool = False,
@@ -83,16 +96,16 @@ class Companion:
                 loop.add_signal_handler(sig, self.executor.request_stop, sig.name)
             except (NotImplementedError, RuntimeError):  # not the main thread
                 pass
+        nodes = {"driver": self.driver.run(), "estimator": self.estimator.run(), "control": self.control.run()}
+        if self.estimator.flow_node is not None:
+            nodes["flow"] = self.estimator.flow_node.run()
+        if self.ground is not None:
+            nodes["ground"] = self.ground.run()
         try:
             async with asyncio.TaskGroup() as tg:
-                helpers = [tg.create_task(self.driver.run(), name="driver"),
-                           tg.create_task(self.estimator.run(), name="estimator"),
-                           tg.create_task(self.control.run(), name="control")]
-                if self.estimator.flow_node is not None:
-                    helpers.append(tg.create_task(self.estimator.flow_node.run(), name="flow"))
-                if self.ground is not None:
-                    helpers.append(tg.create_task(self.ground.run(), name="ground"))
-                if self.lockstep is not None:
+                helpers = [tg.create_task(guarded(name, coro, self._node_failed), name=name)
+                           for name, coro in nodes.items()]
+                if self.lockstep is not None:   # a broken lockstep ends the run: the simulation stops with it
                     helpers.append(tg.create_task(self.lockstep.run(), name="lockstep"))
                 outcome = await tg.create_task(self.executor.execute(), name="executor")
                 for task in helpers:
@@ -111,6 +124,12 @@ class Companion:
 
     def request_stop(self, why: str = "stop requested") -> None:
         self.executor.request_stop(why)
+
+    def _node_failed(self, text: str) -> None:
+        """A node stopped on an error: in flight the policy lands with it as the reason; on the ground the
+        flight ends there."""
+        self.control.policy.event(text)
+        self.executor.request_stop(text)
 
     # ---- what ground stations (companion.gcs) ask and set ---------------------------------------------
     @property

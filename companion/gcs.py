@@ -83,6 +83,9 @@ class GroundStationLink:
                 replies = statustexts(mavlink.MAV_SEVERITY_WARNING, why) if why else [self._mission_current()]
             elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                 why = self._position_target(msg)
+                if why:
+                    log.warning("position target from %d/%d rejected: %s", msg.get_srcSystem(), msg.get_srcComponent(),
+                                why)
                 replies = statustexts(mavlink.MAV_SEVERITY_WARNING, f"position target rejected: {why}") if why else []
             else:
                 return

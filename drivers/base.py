@@ -121,11 +121,15 @@ class DroneDriver(abc.ABC):
         of it: take-off is refused."""
         return None if self._on_ground() else "the vehicle reports it is in the air"
 
-    async def takeoff(self, altitude_m: float) -> None:
-        self._require("takeoff")
+    def refuse_if_in_the_air(self) -> None:
+        """DriverError when the vehicle is not on the ground (:meth:`in_the_air`): nothing may take it over."""
         if (why := self.in_the_air()) is not None:
             raise DriverError(f"refusing to take off: {why}; a companion never takes control of a flying vehicle "
                               "(land it with the autopilot's own means first)")
+
+    async def takeoff(self, altitude_m: float) -> None:
+        self._require("takeoff")
+        self.refuse_if_in_the_air()
         self._set_mode(DroneMode.TAKING_OFF)
         try:
             await self._takeoff(altitude_m)

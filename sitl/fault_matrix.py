@@ -23,6 +23,10 @@ MATRIX = Path(__file__).resolve().parent / "faults.yaml"
 MAX_DESCENT_M_S = 1.5     # twice PX4's MPC_LAND_SPEED (0.7 m/s): a hard landing, not a fall
 PACED_SPEEDUP = 3.0       # rows that stop the companion: paced at this (tests/integration/test_sitl_flights.SPEEDUP)
 EXPECTS = ("completed", "land", "refused")
+# what a row's ground station does from at_s (besides its heartbeat at 1 Hz from the start), and the keys it needs
+GROUND_ACTIONS = {"change_speed": {"duration_s", "rate_hz", "speed_m_s"},   # the same DO_CHANGE_SPEED again and again
+                  "silence": set(),                                          # nothing more: the link is cut
+                  "targets": {"targets"}}                                    # SET_POSITION_TARGET_LOCAL_NED, each 3 times
 GROUNDED_M = 0.2          # a refused take-off: the vehicle never rose higher than this (the rangefinder's noise)
 
 
@@ -38,11 +42,13 @@ class Row:
     mission: str = "square"
     profile: str = "sitl-quad"
     stop: dict | None = None      # {at_s, wall_s}: SIGSTOP the companion at about at_s of simulated time
-    ground: dict | None = None    # {at_s, duration_s, rate_hz, speed_m_s}: a ground station repeats DO_CHANGE_SPEED
+    ground: dict | None = None    # a ground station on demo's --gcs link (GROUND_ACTIONS): what it does from at_s
     starve: dict | None = None    # {at_s, wall_s, hogs}: the companion pinned to one core with busy processes
     scenario: str = "calm"        # the shipped scenario the faults are added to
     max_d_max_m: float | None = None        # completed rows: the largest distance from the path (ground truth)
     max_vertical_m_s: float | None = None   # ... and the fastest vertical speed in trajectory mode (ground truth)
+    logs: str | None = None       # a line of events.log must say this (what the companion did about the fault)
+    demo_args: tuple[str, ...] = ()   # more `companion demo` options for the row (e.g. --then hover)
 
     @property
     def paced(self) -> dict | None:
@@ -85,9 +91,13 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
         stop, ground, starve = raw.get("stop"), raw.get("ground"), raw.get("starve")
         if stop is not None and not (isinstance(stop, dict) and {"at_s", "wall_s"} <= set(stop)):
             raise ValueError(f"{where} ({raw['name']}): stop needs at_s and wall_s")
-        if ground is not None and not (isinstance(ground, dict)
-                                       and {"at_s", "duration_s", "rate_hz", "speed_m_s"} <= set(ground)):
-            raise ValueError(f"{where} ({raw['name']}): ground needs at_s, duration_s, rate_hz and speed_m_s")
+        if ground is not None:
+            action = ground.get("do", "change_speed") if isinstance(ground, dict) else None
+            if action not in GROUND_ACTIONS:
+                raise ValueError(f"{where} ({raw['name']}): ground.do must be one of {', '.join(GROUND_ACTIONS)}")
+            missing = ({"at_s"} | GROUND_ACTIONS[action]) - set(ground)
+            if missing:
+                raise ValueError(f"{where} ({raw['name']}): ground ({action}) needs {', '.join(sorted(missing))}")
         if starve is not None and not (isinstance(starve, dict) and {"at_s", "wall_s", "hogs"} <= set(starve)):
             raise ValueError(f"{where} ({raw['name']}): starve needs at_s, wall_s and hogs")
         if sum(x is not None for x in (stop, ground, starve)) > 1:
@@ -103,7 +113,8 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
                         test=bool(raw.get("test", False)), mission=raw.get("mission", "square"),
                         profile=raw.get("profile", "sitl-quad"), stop=stop, ground=ground, starve=starve,
                         scenario=raw.get("scenario", "calm"), max_d_max_m=raw.get("max_d_max_m"),
-                        max_vertical_m_s=raw.get("max_vertical_m_s")))
+                        max_vertical_m_s=raw.get("max_vertical_m_s"), logs=raw.get("logs"),
+                        demo_args=tuple(str(a) for a in raw.get("demo_args", ()))))
     if not rows:
         raise ValueError(f"{path}: no rows")
     return rows
@@ -155,6 +166,8 @@ def judge(row: Row, log_dir: Path) -> RowResult:
         problems.append(f"expected the take-off refused; the vehicle rose to {result.max_height_m:.2f} m")
     if row.expect in ("land", "refused") and row.says not in result.outcome:
         problems.append(f"expected the outcome to say {row.says!r}; it said {result.outcome!r}")
+    if row.logs is not None and row.logs not in (log_dir / "events.log").read_text():
+        problems.append(f"expected events.log to say {row.logs!r}")
     if row.max_d_max_m is not None or row.max_vertical_m_s is not None:
         _judge_tracking(row, log_dir, truth, result)
     if row.expect == "refused" and result.completed:
@@ -214,8 +227,8 @@ def _last_t_s(log_dir: Path) -> float:
 
 def _fly_paced(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0) -> None:
     """``companion demo --no-lockstep`` as a process; at about ``at_s`` of its clock, SIGSTOP it for ``stop.wall_s``
-    of wall time then SIGCONT (a ``stop``), starve it of CPU for ``starve.wall_s`` (a ``starve``), or repeat MAV_CMD_DO_CHANGE_SPEED to it at ``rate_hz`` for
-    ``duration_s`` of simulated time from a ground station (a ``ground``); then wait for it to end."""
+    of wall time then SIGCONT (a ``stop``), starve it of CPU for ``starve.wall_s`` (a ``starve``), or have a ground
+    station on its --gcs link act (a ``ground``: _ground_station); then wait for it to end."""
     import os
     import signal
     import socket
@@ -224,7 +237,7 @@ def _fly_paced(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0
     import time
     cmd = [sys.executable, "-m", "companion.cli", "demo", "--profile", row.profile, "--mission", row.mission,
            "--scenario", str(scenario), "--odometry", row.odometry, "--laps", "1", "--no-lockstep",
-           "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir)]
+           "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir), *row.demo_args]
     if row.ground is not None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.bind(("127.0.0.1", 0))
@@ -234,18 +247,19 @@ def _fly_paced(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
         try:
             deadline = time.monotonic() + timeout_s
-            while _last_t_s(log_dir) < float(row.paced["at_s"]):
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"{row.name}: the flight ended before the fault (see {log_dir}/demo.out)")
-                time.sleep(0.05)
-            if row.stop is not None:
-                proc.send_signal(signal.SIGSTOP)
-                time.sleep(float(row.stop["wall_s"]))
-                proc.send_signal(signal.SIGCONT)
-            elif row.starve is not None:
-                _starve(proc.pid, row.starve)
+            if row.ground is not None:
+                _ground_station(gcs_port, row.ground, log_dir, proc, deadline)
             else:
-                _repeat_change_speed(gcs_port, row.ground, log_dir)
+                while _last_t_s(log_dir) < float(row.paced["at_s"]):
+                    if proc.poll() is not None or time.monotonic() > deadline:
+                        raise RuntimeError(f"{row.name}: the flight ended before the fault (see {log_dir}/demo.out)")
+                    time.sleep(0.05)
+                if row.stop is not None:
+                    proc.send_signal(signal.SIGSTOP)
+                    time.sleep(float(row.stop["wall_s"]))
+                    proc.send_signal(signal.SIGCONT)
+                else:
+                    _starve(proc.pid, row.starve)
             proc.wait(timeout_s)
         finally:
             if proc.poll() is None:
@@ -288,24 +302,35 @@ def _starve(pid: int, starve: dict) -> None:
             hog.join(5.0)
 
 
-def _repeat_change_speed(port: int, ground: dict, log_dir: Path) -> None:
-    """A ground station (pymavlink, system 255) sending the same MAV_CMD_DO_CHANGE_SPEED to the companion
-    (component 191) at ``rate_hz`` of simulated time, for ``duration_s`` of it, with its heartbeat at 1 Hz."""
+def _ground_station(port: int, ground: dict, log_dir: Path, proc, deadline: float) -> None:
+    """A ground station (pymavlink, system 255) on the companion's --gcs link: its heartbeat at 1 Hz of simulated
+    time from the start; from ``at_s`` of the flight's clock, what ``ground["do"]`` says (GROUND_ACTIONS), until
+    the flight ends (``silence``: no heartbeat either)."""
     import time
 
     from pymavlink import mavutil
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
     m = mavutil.mavlink
-    wall_period_s = 1.0 / (float(ground["rate_hz"]) * PACED_SPEEDUP)
-    end_s = float(ground["at_s"]) + float(ground["duration_s"])
-    beat = 0.0
+    action, at_s = ground.get("do", "change_speed"), float(ground["at_s"])
+    period_s = 1.0 / (float(ground.get("rate_hz", 10.0)) * PACED_SPEEDUP)   # wall time between two sends
+    beat = sent = 0
     try:
-        while _last_t_s(log_dir) < end_s:
+        while proc.poll() is None and time.monotonic() < deadline:
+            now_s = _last_t_s(log_dir)
+            if action == "silence" and now_s >= at_s:
+                time.sleep(0.05)
+                continue
             if time.monotonic() - beat >= 1.0 / PACED_SPEEDUP:
                 gcs.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 0)
                 beat = time.monotonic()
-            gcs.mav.command_long_send(1, 191, m.MAV_CMD_DO_CHANGE_SPEED, 0, 1, float(ground["speed_m_s"]), -1,
-                                      0, 0, 0, 0)
-            time.sleep(wall_period_s)
+            if now_s >= at_s and action == "change_speed" and now_s < at_s + float(ground["duration_s"]):
+                gcs.mav.command_long_send(1, 191, m.MAV_CMD_DO_CHANGE_SPEED, 0, 1, float(ground["speed_m_s"]), -1,
+                                          0, 0, 0, 0)
+            elif now_s >= at_s and action == "targets" and sent < 3:
+                for north, east, down in ground["targets"]:
+                    gcs.mav.set_position_target_local_ned_send(0, 1, 191, m.MAV_FRAME_LOCAL_NED, 0b110111111000,
+                                                               north, east, down, 0, 0, 0, 0, 0, 0, 0, 0)
+                sent += 1
+            time.sleep(period_s)
     finally:
         gcs.close()

@@ -4,13 +4,15 @@
 # Each row: the fault (sitl/scenario.py Fault: kind, start_s, duration_s, value) on the calm scenario (or the
 # shipped scenario named by `scenario`), or a stop of the companion process (SIGSTOP at about at_s of simulated time for wall_s of wall time: flown paced
 # at 3x, as in lockstep a stopped companion stops simulated time too), the odometry and mission it is flown
-# with, or a ground station (`ground`: the same MAV_CMD_DO_CHANGE_SPEED at rate_hz of simulated time for
-# duration_s from at_s, over demo's --gcs link; flown paced at 3x too), and what must happen:
+# with, or a ground station on demo's --gcs link (`ground`, flown paced at 3x too: its heartbeat from the
+# start, and from at_s `do`: change_speed, the same MAV_CMD_DO_CHANGE_SPEED at rate_hz of simulated time for
+# duration_s; silence, nothing more, the link cut; targets, each SET_POSITION_TARGET_LOCAL_NED position three
+# times), `demo_args` for the flight, and what must happen:
 #   expect: completed  - the mission is completed and the vehicle lands
 #   expect: land       - the companion ends the flight and lands within within_s of the fault's start, saying
 #                        `says` (a part of the outcome message)
 #   expect: refused    - the companion refuses to take off, saying `says`; the vehicle never leaves the ground
-# A row may also bound how the route was flown (ground truth): max_d_max_m, the largest distance from the path;
+# `logs`: a line of events.log must say this. A row may also bound how the route was flown (ground truth): max_d_max_m, the largest distance from the path;
 # max_vertical_m_s, the fastest vertical speed in trajectory mode.
 # Every row also passes only if, against ground truth: the vehicle ends landed and disarmed, never leaves the
 # geofence (50 m, 10 m up for sitl-quad) and never descends faster than max_descent_m_s (1.5 m/s: twice
@@ -149,7 +151,7 @@ rows:
     says: "no horizontal velocity"
   - name: DO_CHANGE_SPEED repeated at 20 Hz for 20 s
     odometry: vehicle
-    ground: {at_s: 20, duration_s: 20, rate_hz: 20, speed_m_s: 1.0}   # the same cap again and again, from 20 s
+    ground: {do: change_speed, at_s: 20, duration_s: 20, rate_hz: 20, speed_m_s: 1.0}   # the same cap, from 20 s
     expect: completed       # the cap applies once (one re-plan); the repeats change nothing
     max_d_max_m: 0.5        # the nominal square's d_max is 0.2-0.3 m (ground truth, one lap)
     max_vertical_m_s: 0.9   # v_at_z_max 0.75 m/s; re-planning on each once reached 1.86 m/s against a 1.0 limit
@@ -159,3 +161,14 @@ rows:
     expect: land            # every input handled late (its cycles run on time after them): the loop check lands
     within_s: 4.0
     says: "starved of CPU"
+  - name: ground station link cut
+    odometry: vehicle
+    ground: {do: silence, at_s: 20}
+    demo_args: [--then, hover, --gcs-timeout, "10"]   # hover after the route, waiting for commands
+    expect: completed       # the route needs no ground station; hovering idle with none heard for 10 s: land
+    logs: "no ground station heard for 10 s while holding: landing"
+  - name: position targets below the ground and outside the fence
+    odometry: vehicle
+    ground: {do: targets, at_s: 20, targets: [[0.0, 0.0, 5.0], [80.0, 0.0, -3.0]]}   # 5 m down; 80 m north
+    expect: completed       # both refused before they fly; the mission goes on
+    logs: "position target from 255/190 rejected"

@@ -263,11 +263,17 @@ class Executor:
             log.error("flight aborted: %s", exc)
             await self._safe_end()
             return FlightOutcome(False, Phase.ABORTED, str(exc), self._trajectory_time())
+        except Exception as exc:  # noqa: BLE001 - a bug here too must leave the vehicle landing or hovering
+            log.exception("flight aborted on an internal error")
+            await self._safe_end()
+            return FlightOutcome(False, Phase.ABORTED, f"internal error: {type(exc).__name__}: {exc}",
+                                 self._trajectory_time())
 
     async def _execute(self) -> FlightOutcome:
         driver = self.driver
         await driver.connect(timeout_s=15.0)
         await driver.configure(uses_thrust_stage=self.profile.control.thrust is not None)
+        driver.refuse_if_in_the_air()   # before anything else: a restarted companion never takes a flying vehicle
         if not await self._until(lambda: self.estimator.estimator is not None, 10.0, "attitude telemetry"):
             return await self._stopped()
         self._report_sources()

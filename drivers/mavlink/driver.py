@@ -424,12 +424,11 @@ class MavlinkDriver(DroneDriver):
 
     # ---- hooks -----------------------------------------------------------------------------------
     def in_the_air(self) -> str | None:
-        if self.landed:
+        if self.landed or not self.armed:   # a disarmed multirotor is not flying (its landed state may be undefined)
             return None
         state = {M.MAV_LANDED_STATE_IN_AIR: "in the air", M.MAV_LANDED_STATE_TAKEOFF: "taking off",
                  M.MAV_LANDED_STATE_LANDING: "landing"}.get(self.landed_state, "not on the ground")
-        return (f"the autopilot says the vehicle is {state} (EXTENDED_SYS_STATE; {'armed' if self.armed else 'disarmed'}"
-                f", mode {self._mode_text()})")
+        return f"the autopilot says the vehicle is {state} (EXTENDED_SYS_STATE; armed, mode {self._mode_text()})"
 
     async def _takeoff(self, altitude_m: float) -> None:
         rules = self.rules

@@ -286,6 +286,15 @@ def test_companion_crash_meets_px4s_own_failsafe_position_mode_by_default(tmp_pa
         assert now["mode"] == "position" and now["armed"] == "1" and now["landed"] == "0"
         moved = math.dist([float(held["north_m"]), float(held["east_m"])], [float(now["north_m"]), float(now["east_m"])])
         assert moved < 1.0   # it holds its position (it braked from trajectory speed first)
+        # The companion restarted (as its service would be) finds the vehicle in the air and never takes it over:
+        # no mode change, no arming, no command; the autopilot keeps it (issue 12).
+        again = cli("run", "--profile", "sitl-quad", "--connect", f"mavlink:udpin:127.0.0.1:{free_port}",
+                    "--mission", "square", "--speedup", LOCKSTEP_SPEEDUP, "--log-dir", str(tmp_path / "again"))
+        out_again, _ = again.communicate(timeout=60)
+        assert again.returncode == 1, out_again
+        assert "refusing to take off: the autopilot says the vehicle is in the air" in out_again, out_again
+        after = last_truth_row(tmp_path / "truth.csv")
+        assert after["mode"] == "position" and after["armed"] == "1" and after["landed"] == "0"
     finally:
         out = stop(sitl)
     assert "failsafe position (COM_OBL_RC_ACT 0)" in out
