@@ -44,7 +44,8 @@ def main() -> int:
     print("\n| fault | odometry | expected | what the companion did | reaction | farthest / highest | fastest descent "
           "| result |\n|---|---|---|---|---|---|---|---|")
     for row, r in zip(rows, results):
-        expected = ({"completed": "mission completed", "refused": "take-off refused"}[row.expect]
+        expected = ({"completed": "mission completed", "refused": "take-off refused",
+                     "handed_over": "the autopilot keeps it; a restart refuses to take over"}[row.expect]
                     if row.expect != "land" else f"landing within {row.within_s:g} s")
         reaction = "" if r.action_after_s is None else f"{r.action_after_s:.2f} s"
         print(f"| {row.name} | {row.odometry} | {expected} | {r.outcome} | {reaction} | {r.max_distance_m:.1f} m / "

@@ -58,6 +58,18 @@ def check_mission_limits(profile, mission, source: str, odometry: str = "vehicle
         raise ConfigError(source, problems)
 
 
+def held_state(app) -> dict:
+    """What the companion holds that a ground station can change: the mission in force (a digest of its YAML) and
+    every MAVLink parameter's value (outcome.json ``held``: at the start and at the end of the flight)."""
+    import hashlib
+
+    from companion.mission.mission_file import mission_yaml
+    from companion.params import param_values
+    mission = app.mission
+    digest = hashlib.sha256(mission_yaml(mission).encode()).hexdigest()[:16] if mission is not None else None
+    return {"mission": digest, "params": param_values(app.pending_profile or app.profile)}
+
+
 def run_companion(profile, mission, connection: str, log_dir: Path, speedup: float = 1.0, on_stop: str = "land",
                   meta_extra: dict | None = None, odometry: str | None = None, camera: str | None = None, *,
                   gcs: list[str] | None = None, state_dir: Path | None = None, wait_for_start: bool = False,
@@ -136,16 +148,21 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
             app.gcs_timeout_s = gcs_timeout_s
             ground = GroundStationLink(app, 1, links, driver.link, int_scale=local_int_scale)
             driver.on_foreign_message = lambda msg: ground.feed(msg, driver.link)
-            return await app.run()
+            held["start"] = held_state(app)
+            try:
+                return await app.run()
+            finally:
+                held["end"] = held_state(app)
         finally:
             driver.close()
             for link in links:
                 link.close()
 
+    held: dict = {}
     outcome = asyncio.run(main())
     (Path(log_dir) / "outcome.json").write_text(json.dumps(
         {"completed": outcome.completed, "phase": outcome.phase.value, "message": outcome.message,
-         "trajectory_s": outcome.duration_s}, indent=2))
+         "trajectory_s": outcome.duration_s, "held": held}, indent=2))
     return outcome
 
 

@@ -22,7 +22,7 @@ import yaml
 MATRIX = Path(__file__).resolve().parent / "faults.yaml"
 MAX_DESCENT_M_S = 1.5     # twice PX4's MPC_LAND_SPEED (0.7 m/s): a hard landing, not a fall
 PACED_SPEEDUP = 3.0       # rows that stop the companion: paced at this (tests/integration/test_sitl_flights.SPEEDUP)
-EXPECTS = ("completed", "land", "refused")
+EXPECTS = ("completed", "land", "refused", "handed_over")
 # what a row's ground station does from at_s (besides its heartbeat at 1 Hz from the start), and the keys it needs
 GROUND_ACTIONS = {"change_speed": {"duration_s", "rate_hz", "speed_m_s"},   # the same DO_CHANGE_SPEED again and again
                   "silence": set(),                                          # nothing more: the link is cut
@@ -44,6 +44,7 @@ class Row:
     stop: dict | None = None      # {at_s, wall_s}: SIGSTOP the companion at about at_s of simulated time
     ground: dict | None = None    # a ground station on demo's --gcs link (GROUND_ACTIONS): what it does from at_s
     starve: dict | None = None    # {at_s, wall_s, hogs}: the companion pinned to one core with busy processes
+    kill: dict | None = None      # {at_s, held_s}: SIGKILL the companion, then start another beside the vehicle
     scenario: str = "calm"        # the shipped scenario the faults are added to
     max_d_max_m: float | None = None        # completed rows: the largest distance from the path (ground truth)
     max_vertical_m_s: float | None = None   # ... and the fastest vertical speed in trajectory mode (ground truth)
@@ -53,7 +54,7 @@ class Row:
     @property
     def paced(self) -> dict | None:
         """What happens to the companion from outside during the flight (a stop, a ground station): flown paced."""
-        return self.stop or self.ground or self.starve
+        return self.stop or self.ground or self.starve or self.kill
 
     @property
     def start_s(self) -> float:
@@ -86,9 +87,9 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
         where = f"{path}: rows[{i}]"
         if not isinstance(raw, dict) or not raw.get("name") or not (raw.get("faults") or raw.get("stop")
                                                                      or raw.get("ground") or raw.get("starve")
-                                                                     or raw.get("scenario")):
+                                                                     or raw.get("kill") or raw.get("scenario")):
             raise ValueError(f"{where}: a row needs a name and faults, a stop, a ground station or a scenario")
-        stop, ground, starve = raw.get("stop"), raw.get("ground"), raw.get("starve")
+        stop, ground, starve, kill = raw.get("stop"), raw.get("ground"), raw.get("starve"), raw.get("kill")
         if stop is not None and not (isinstance(stop, dict) and {"at_s", "wall_s"} <= set(stop)):
             raise ValueError(f"{where} ({raw['name']}): stop needs at_s and wall_s")
         if ground is not None:
@@ -100,18 +101,20 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
                 raise ValueError(f"{where} ({raw['name']}): ground ({action}) needs {', '.join(sorted(missing))}")
         if starve is not None and not (isinstance(starve, dict) and {"at_s", "wall_s", "hogs"} <= set(starve)):
             raise ValueError(f"{where} ({raw['name']}): starve needs at_s, wall_s and hogs")
-        if sum(x is not None for x in (stop, ground, starve)) > 1:
-            raise ValueError(f"{where} ({raw['name']}): a row has one of stop, ground and starve")
+        if kill is not None and not (isinstance(kill, dict) and {"at_s", "held_s"} <= set(kill)):
+            raise ValueError(f"{where} ({raw['name']}): kill needs at_s and held_s")
+        if sum(x is not None for x in (stop, ground, starve, kill)) > 1:
+            raise ValueError(f"{where} ({raw['name']}): a row has one of stop, ground, starve and kill")
         if raw.get("expect") not in EXPECTS:
             raise ValueError(f"{where} ({raw['name']}): expect must be one of {', '.join(EXPECTS)}")
         if raw["expect"] == "land" and not (raw.get("within_s") and raw.get("says")):
             raise ValueError(f"{where} ({raw['name']}): expect land needs within_s and says")
-        if raw["expect"] == "refused" and not raw.get("says"):
-            raise ValueError(f"{where} ({raw['name']}): expect refused needs says")
+        if raw["expect"] in ("refused", "handed_over") and not raw.get("says"):
+            raise ValueError(f"{where} ({raw['name']}): expect {raw['expect']} needs says")
         rows.append(Row(name=raw["name"], odometry=raw.get("odometry", "vehicle"), faults=tuple(raw.get("faults") or ()),
                         expect=raw["expect"], within_s=raw.get("within_s"), says=raw.get("says"),
                         test=bool(raw.get("test", False)), mission=raw.get("mission", "square"),
-                        profile=raw.get("profile", "sitl-quad"), stop=stop, ground=ground, starve=starve,
+                        profile=raw.get("profile", "sitl-quad"), stop=stop, ground=ground, starve=starve, kill=kill,
                         scenario=raw.get("scenario", "calm"), max_d_max_m=raw.get("max_d_max_m"),
                         max_vertical_m_s=raw.get("max_vertical_m_s"), logs=raw.get("logs"),
                         demo_args=tuple(str(a) for a in raw.get("demo_args", ()))))
@@ -138,7 +141,8 @@ def _rows(path: Path) -> list[dict]:
 
 def judge(row: Row, log_dir: Path) -> RowResult:
     log_dir = Path(log_dir)
-    outcome = json.loads((log_dir / "outcome.json").read_text())
+    # a killed companion leaves no outcome: the row's is the restarted one's (it must refuse to take over)
+    outcome = json.loads((log_dir / ("restart" if row.kill else ".") / "outcome.json").read_text())
     result = RowResult(row=row.name, passed=False, outcome=outcome.get("message", ""),
                        completed=bool(outcome.get("completed")), log_dir=str(log_dir))
     landing = [float(r["t_s"]) for r in _rows(log_dir / "flight.csv")
@@ -164,15 +168,21 @@ def judge(row: Row, log_dir: Path) -> RowResult:
             problems.append(f"expected the landing within {row.within_s:g} s of the fault; it came {when}")
     if row.expect == "refused" and result.max_height_m > GROUNDED_M:
         problems.append(f"expected the take-off refused; the vehicle rose to {result.max_height_m:.2f} m")
-    if row.expect in ("land", "refused") and row.says not in result.outcome:
+    if row.expect in ("land", "refused", "handed_over") and row.says not in result.outcome:
         problems.append(f"expected the outcome to say {row.says!r}; it said {result.outcome!r}")
+    changed = [] if row.kill else held_changes(outcome.get("held", {}))
+    if changed:
+        problems.append(f"changed during the flight: {', '.join(changed)}")
     if row.logs is not None and row.logs not in (log_dir / "events.log").read_text():
         problems.append(f"expected events.log to say {row.logs!r}")
     if row.max_d_max_m is not None or row.max_vertical_m_s is not None:
         _judge_tracking(row, log_dir, truth, result)
     if row.expect == "refused" and result.completed:
         problems.append("expected the take-off refused; the mission was completed")
-    if not result.landed_disarmed:
+    if row.expect == "handed_over":
+        if not (result.landed_disarmed or (end["armed"] == "1" and end["mode"] != "offboard")):
+            problems.append(f"the autopilot did not keep the vehicle (it ended in {end['mode']})")
+    elif not result.landed_disarmed:
         problems.append("the vehicle did not end landed and disarmed")
     if result.max_distance_m > fence.radius_m:
         problems.append(f"left the geofence: {result.max_distance_m:.1f} m from the origin")
@@ -182,6 +192,17 @@ def judge(row: Row, log_dir: Path) -> RowResult:
         problems.append(f"descended at {result.max_descent_m_s:.2f} m/s (more than {MAX_DESCENT_M_S:g} m/s)")
     result.passed = not problems
     return result
+
+
+def held_changes(held: dict) -> list[str]:
+    """What changed between the start and the end of outcome.json's ``held`` (the mission, parameter names);
+    ["no record"] when either is missing."""
+    before, after = held.get("start"), held.get("end")
+    if before is None or after is None:
+        return ["no record of the mission and parameters held"]
+    params_before, params_after = before.get("params", {}), after.get("params", {})
+    return ((["the mission"] if before.get("mission") != after.get("mission") else [])
+            + sorted(k for k in set(params_before) | set(params_after) if params_before.get(k) != params_after.get(k)))
 
 
 def _judge_tracking(row: Row, log_dir: Path, truth: list[dict], result: RowResult) -> None:
@@ -258,6 +279,9 @@ def _fly_paced(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0
                     proc.send_signal(signal.SIGSTOP)
                     time.sleep(float(row.stop["wall_s"]))
                     proc.send_signal(signal.SIGCONT)
+                elif row.kill is not None:
+                    _kill_and_restart(row, proc, log_dir)
+                    return
                 else:
                     _starve(proc.pid, row.starve)
             proc.wait(timeout_s)
@@ -265,6 +289,48 @@ def _fly_paced(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
+
+
+def _sitl_of(log_dir: Path) -> int | None:
+    """The pid of the SITL process writing ``log_dir``/truth.csv (demo's child), from /proc."""
+    import os
+    truth = str(log_dir / "truth.csv")
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            args = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+        except OSError:
+            continue
+        if b"sitl" in args and truth.encode() in args:
+            return int(pid)
+    return None
+
+
+def _kill_and_restart(row: Row, proc, log_dir: Path) -> None:
+    """SIGKILL the companion (demo's process: no clean-up at all), let the autopilot's failsafe take the vehicle,
+    start ``companion run`` again on the same link as its service would, wait for it to end, watch the vehicle
+    for ``held_s`` more of simulated time, then stop the SITL demo left behind."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    sitl = _sitl_of(log_dir)
+    proc.kill()
+    proc.wait(10)
+    time.sleep(2.0 / PACED_SPEEDUP)   # the setpoints stop: PX4 falls back after COM_OF_LOSS_T (1 s)
+    connection = json.loads((log_dir / "meta.json").read_text())["connection"]
+    cmd = [sys.executable, "-m", "companion.cli", "run", "--profile", row.profile, "--connect", connection,
+           "--mission", row.mission, "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir / "restart")]
+    with open(log_dir / "restart.out", "w") as out:
+        subprocess.run(cmd, stdout=out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                       timeout=120)
+    time.sleep(float(row.kill["held_s"]) / PACED_SPEEDUP)
+    if sitl is not None:
+        os.kill(sitl, signal.SIGTERM)
+        for _ in range(100):
+            if not os.path.exists(f"/proc/{sitl}"):
+                break
+            time.sleep(0.05)
 
 
 def _spin(stop) -> None:

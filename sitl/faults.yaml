@@ -7,14 +7,19 @@
 # with, or a ground station on demo's --gcs link (`ground`, flown paced at 3x too: its heartbeat from the
 # start, and from at_s `do`: change_speed, the same MAV_CMD_DO_CHANGE_SPEED at rate_hz of simulated time for
 # duration_s; silence, nothing more, the link cut; targets, each SET_POSITION_TARGET_LOCAL_NED position three
-# times), `demo_args` for the flight, and what must happen:
+# times), or a kill (`kill`: SIGKILL at about at_s, then `companion run` started again on the same link, and the
+# vehicle watched for held_s more; paced at 3x), `demo_args` for the flight, and what must happen:
 #   expect: completed  - the mission is completed and the vehicle lands
 #   expect: land       - the companion ends the flight and lands within within_s of the fault's start, saying
 #                        `says` (a part of the outcome message)
 #   expect: refused    - the companion refuses to take off, saying `says`; the vehicle never leaves the ground
+#   expect: handed_over - (kill) the companion killed, its autopilot's failsafe keeps the vehicle (armed in its own
+#                        mode, or landed), and a companion started again beside it refuses to take over, saying
+#                        `says`
 # `logs`: a line of events.log must say this. A row may also bound how the route was flown (ground truth): max_d_max_m, the largest distance from the path;
 # max_vertical_m_s, the fastest vertical speed in trajectory mode.
-# Every row also passes only if, against ground truth: the vehicle ends landed and disarmed, never leaves the
+# Every row also passes only if the mission and the parameters the companion holds at the end are those it
+# started with (outcome.json `held`), and, against ground truth: the vehicle ends landed and disarmed, never leaves the
 # geofence (50 m, 10 m up for sitl-quad) and never descends faster than max_descent_m_s (1.5 m/s: twice
 # PX4's 0.7 m/s MPC_LAND_SPEED, a hard landing but not a fall). The route starts at about 10 s of simulated
 # time; the faults start at 20 s, on the first leg of the square at speed.
@@ -81,6 +86,10 @@ rows:
     odometry: flow
     faults: [{kind: camera_dropout, start_s: 20, duration_s: 2}]
     expect: completed            # the envelope holds the vehicle (no flow: speed 0) until frames come back
+  - name: camera dropout 10 s
+    odometry: flow
+    faults: [{kind: camera_dropout, start_s: 20, duration_s: 10}]
+    expect: completed            # held for 10 s (no flow: speed 0), within flow.lost_land_after_s (15 s)
   - name: camera dropout 20 s
     odometry: flow
     faults: [{kind: camera_dropout, start_s: 20, duration_s: 20}]
@@ -172,3 +181,8 @@ rows:
     ground: {do: targets, at_s: 20, targets: [[0.0, 0.0, 5.0], [80.0, 0.0, -3.0]]}   # 5 m down; 80 m north
     expect: completed       # both refused before they fly; the mission goes on
     logs: "position target from 255/190 rejected"
+  - name: companion killed (SIGKILL) and restarted
+    odometry: vehicle
+    kill: {at_s: 20, held_s: 10}   # paced at 3x; the restart is `companion run` on the same link
+    expect: handed_over     # PX4 falls back to Position mode (COM_OBL_RC_ACT 0) and holds; the restart never takes it
+    says: "refusing to take off: the autopilot says the vehicle is in the air"

@@ -29,3 +29,12 @@ def test_the_matrix_is_well_formed_and_its_faults_load_as_scenarios(tmp_path):
     bad.write_text(MATRIX.read_text().replace("\n    expect: land", "\n    expect: crash", 1))
     with pytest.raises(ValueError, match="expect must be one of"):
         load_rows(bad)
+
+
+def test_a_mission_or_parameter_changed_by_the_fault_fails_the_row():
+    from sitl.fault_matrix import held_changes
+    start = {"mission": "ab12", "params": {"V_AT_MAX": 2.0, "R_CONF": 0.25}}
+    assert held_changes({"start": start, "end": dict(start)}) == []
+    assert held_changes({"start": start, "end": {"mission": "ff00", "params": {"V_AT_MAX": 0.5, "R_CONF": 0.25}}}) \
+        == ["the mission", "V_AT_MAX"]
+    assert held_changes({"start": start}) == ["no record of the mission and parameters held"]
