@@ -145,10 +145,12 @@ def judge(row: Row, log_dir: Path) -> RowResult:
     outcome = json.loads((log_dir / ("restart" if row.kill else ".") / "outcome.json").read_text())
     result = RowResult(row=row.name, passed=False, outcome=outcome.get("message", ""),
                        completed=bool(outcome.get("completed")), log_dir=str(log_dir))
-    landing = [float(r["t_s"]) for r in _rows(log_dir / "flight.csv")
-               if r["phase"] in ("landing", "landed", "aborted") and float(r["t_s"]) >= row.start_s]
+    cycles = _rows(log_dir / "flight.csv") if (log_dir / "flight.csv").exists() else []
+    start_s = stop_started_s(cycles, row.start_s) if row.stop else row.start_s
+    landing = [float(r["t_s"]) for r in cycles
+               if r["phase"] in ("landing", "landed", "aborted") and float(r["t_s"]) >= start_s]
     if landing and not result.completed:
-        result.action_after_s = landing[0] - row.start_s
+        result.action_after_s = landing[0] - start_s
     truth = _rows(log_dir / "truth.csv")
     end = truth[-1]
     result.landed_disarmed = end["landed"] == "1" and end["armed"] == "0"
@@ -192,6 +194,17 @@ def judge(row: Row, log_dir: Path) -> RowResult:
         problems.append(f"descended at {result.max_descent_m_s:.2f} m/s (more than {MAX_DESCENT_M_S:g} m/s)")
     result.passed = not problems
     return result
+
+
+def stop_started_s(cycles: list[dict], at_s: float) -> float:
+    """When a stopped companion stopped: the last control cycle before the longest pause between two cycles from
+    ``at_s`` on (the harness stops it "at about" at_s: it sees the flight's clock through flight.csv, flushed once
+    a second, up to 3 s of flight late at 3x)."""
+    times = [float(r["t_s"]) for r in cycles if float(r["t_s"]) >= at_s]
+    if len(times) < 2:
+        return at_s
+    k = max(range(len(times) - 1), key=lambda i: times[i + 1] - times[i])
+    return times[k]
 
 
 def held_changes(held: dict) -> list[str]:

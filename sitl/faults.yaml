@@ -106,7 +106,7 @@ rows:
   - name: companion stopped 1 s (SIGSTOP)
     odometry: vehicle
     stop: {at_s: 20, wall_s: 1}   # paced at 3x: 3 s of flight without the companion; PX4 holds position after 1.1 s
-    expect: land
+    expect: land                  # timed from the stop (the last cycle before the pause), not from at_s
     within_s: 4.0
     says: "starved of CPU"
   - name: companion stopped 5 s (SIGSTOP)

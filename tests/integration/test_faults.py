@@ -38,3 +38,10 @@ def test_a_mission_or_parameter_changed_by_the_fault_fails_the_row():
     assert held_changes({"start": start, "end": {"mission": "ff00", "params": {"V_AT_MAX": 0.5, "R_CONF": 0.25}}}) \
         == ["the mission", "V_AT_MAX"]
     assert held_changes({"start": start}) == ["no record of the mission and parameters held"]
+
+
+def test_a_stop_is_timed_from_the_last_cycle_before_the_pause():
+    from sitl.fault_matrix import stop_started_s
+    cycles = [{"t_s": f"{t:.2f}"} for t in [19.0, 19.5, 20.0, 20.5, 21.0, 21.02, 24.0, 24.02, 24.04]]
+    assert stop_started_s(cycles, 20.0) == 21.02   # stopped after the cycle at 21.02 s, running again at 24.0 s
+    assert stop_started_s(cycles[:3], 20.0) == 20.0
