@@ -19,7 +19,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import OUT_DIR, fresh_dir, write_result  # noqa: E402
 
-from sitl.fault_matrix import MAX_DESCENT_M_S, fly, load_rows  # noqa: E402
+from sitl.fault_matrix import EXPECTS, MAX_DESCENT_M_S, fly, load_rows  # noqa: E402
 
 
 def main() -> int:
@@ -44,9 +44,7 @@ def main() -> int:
     print("\n| fault | odometry | expected | what the companion did | reaction | farthest / highest | fastest descent "
           "| result |\n|---|---|---|---|---|---|---|---|")
     for row, r in zip(rows, results):
-        expected = ({"completed": "mission completed", "refused": "take-off refused",
-                     "handed_over": "the autopilot keeps it; a restart refuses to take over"}[row.expect]
-                    if row.expect != "land" else f"landing within {row.within_s:g} s")
+        expected = EXPECTS[row.expect].format(within_s=row.within_s or 0.0)
         reaction = "" if r.action_after_s is None else f"{r.action_after_s:.2f} s"
         print(f"| {row.name} | {row.odometry} | {expected} | {r.outcome} | {reaction} | {r.max_distance_m:.1f} m / "
               f"{r.max_height_m:.1f} m | {r.max_descent_m_s:.2f} m/s | {'pass' if r.passed else 'FAIL: ' + '; '.join(r.problems)} |")

@@ -145,10 +145,10 @@ class GroundStationLink:
             self.broadcast(msg)
 
     def integrity_changed(self, response, text: str) -> None:
-        """The failsafe policy's changes (companion.policy), as STATUSTEXT: slowing down a warning, a landing
-        critical."""
+        """The failsafe policy's changes (companion.policy), as STATUSTEXT: slowing down a warning, returning home
+        and landing critical."""
         severity = {"fly": mavlink.MAV_SEVERITY_INFO, "slow": mavlink.MAV_SEVERITY_WARNING,
-                    "land": mavlink.MAV_SEVERITY_CRITICAL}[response.value]
+                    "return": mavlink.MAV_SEVERITY_CRITICAL, "land": mavlink.MAV_SEVERITY_CRITICAL}[response.value]
         for msg in statustexts(severity, f"companion: {text}"):
             self.broadcast(msg)
 

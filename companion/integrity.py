@@ -51,7 +51,8 @@ Checks and where their numbers come from:
   vehicle itself: wind, a bad estimate);
 - **backlog**: telemetry samples waiting for the estimator, against ``max_backlog``;
 - **battery**: the autopilot's remaining charge (SYS_STATUS ``battery_remaining``) below
-  ``battery_land_pct``: the flight ends at once, whatever the estimate (the SITL does not simulate the
+  ``battery_return_pct``: degraded, low (the policy returns home); below ``battery_land_pct``: untrusted,
+  critical, the flight ends at once, whatever the estimate (the SITL does not simulate the
   autopilot's own battery failsafe: its action is a parameter, PX4's COM_LOW_BAT_ACT or ArduPilot's
   BATT_FS_CRT_ACT, and the companion must not count on it).
 """
@@ -147,6 +148,7 @@ class Limits:
     fence_radius_m: float
     flow_lost_land_after_s: float
     battery_land_pct: float = 0.0
+    battery_return_pct: float = 0.0
 
     @classmethod
     def from_profile(cls, profile) -> "Limits":
@@ -158,7 +160,7 @@ class Limits:
                    ceiling_m=profile.geofence.max_altitude_m + i.ceiling_margin_m, max_backlog=i.max_backlog,
                    max_height_disagreement_m=i.max_height_disagreement_m, max_silence_s=i.max_silence_s,
                    fence_radius_m=profile.geofence.radius_m, flow_lost_land_after_s=profile.flow.lost_land_after_s,
-                   battery_land_pct=i.battery_land_pct)
+                   battery_land_pct=i.battery_land_pct, battery_return_pct=i.battery_return_pct)
 
 
 def chi2_quantile(probability: float, dof: int) -> float:
@@ -216,6 +218,9 @@ def assess(limits: Limits, s: Snapshot) -> Verdict:
     if s.battery_pct is not None and s.battery_pct < limits.battery_land_pct:
         add(Level.UNTRUSTED, "battery", f"battery critical: {s.battery_pct:.0f} % left (integrity.battery_land_pct "
                                         f"{limits.battery_land_pct:g} %)")
+    elif s.battery_pct is not None and s.battery_pct < limits.battery_return_pct:
+        add(Level.DEGRADED, "battery", f"battery low: {s.battery_pct:.0f} % left (integrity.battery_return_pct "
+                                       f"{limits.battery_return_pct:g} %)")
     for line in s.missing:
         add(Level.UNTRUSTED, "sources", line)
     for reason in s.sensor_faults:

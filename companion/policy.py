@@ -12,7 +12,9 @@ of the flight and the landing) and logs each change.
 | untrusted otherwise, for less than ``integrity.untrusted_land_after_s`` | ``slow`` (one bad cycle is not a failure; the speed is already capped) |
 | untrusted otherwise, for ``integrity.untrusted_land_after_s`` or longer | ``land``: the flight ends and the autopilot lands on its own estimate (the companion's cannot hold a position) |
 | the event "the vehicle left offboard control" (its own failsafe, a pilot) | ``land`` (the executor asks the autopilot to land; it may already be landing or holding on its own) |
+| the battery low (a degraded ``battery`` finding, ``integrity.battery_return_pct``) | ``return``: back to the take-off point at the current height, then land there (the executor flies it as MAV_CMD_NAV_RETURN_TO_LAUNCH) |
 
+``return`` is latched too, until it becomes ``land`` (a worse verdict on the way, or the landing at home).
 ``land`` is latched: nothing after it returns the vehicle to the companion's commands; its reason is
 the flight's outcome ("flying blind: no altitude: ...", "telemetry lost: ...", "control cycle 2998 ms
 late ...: the loop was stopped or starved of CPU", "estimate untrusted for 0.3 s: ...").
@@ -36,6 +38,7 @@ IMMEDIATE = ("loop", "link", "battery", "sources", "flow", "sensor")   # checks 
 class Response(enum.Enum):
     FLY = "fly"
     SLOW = "slow"
+    RETURN = "return"
     LAND = "land"
 
 
@@ -68,15 +71,14 @@ class Policy:
         if immediate:
             self.response, self.reason = Response.LAND, _land_reason(immediate)
             return self.response
-        if verdict.level is Level.UNTRUSTED:
-            if self._untrusted_since_s is None:
-                self._untrusted_since_s = now_s
-            if now_s - self._untrusted_since_s >= self.settings.untrusted_land_after_s:
-                self.response = Response.LAND
-                self.reason = f"estimate untrusted for {self.settings.untrusted_land_after_s:g} s: {verdict.reason}"
-                return self.response
-        else:
-            self._untrusted_since_s = None
+        if self.response is Response.RETURN:
+            return self._untrusted_lands(verdict, now_s) or self.response
+        low = [f for f in verdict.findings if f.check == "battery" and f.level is Level.DEGRADED]
+        if low:
+            self.response, self.reason = Response.RETURN, low[0].reason
+            return self.response
+        if self._untrusted_lands(verdict, now_s):
+            return self.response
         if verdict.level is Level.OK:
             if self._ok_since_s is None:
                 self._ok_since_s = now_s
@@ -88,6 +90,19 @@ class Policy:
             self.response, self.reason = Response.SLOW, verdict.reason
         return self.response
 
+    def _untrusted_lands(self, verdict: Verdict, now_s: float) -> Response | None:
+        """``land`` once the verdict has been untrusted for ``untrusted_land_after_s`` in one piece (None: not)."""
+        if verdict.level is not Level.UNTRUSTED:
+            self._untrusted_since_s = None
+            return None
+        if self._untrusted_since_s is None:
+            self._untrusted_since_s = now_s
+        if now_s - self._untrusted_since_s < self.settings.untrusted_land_after_s:
+            return None
+        self.response = Response.LAND
+        self.reason = f"estimate untrusted for {self.settings.untrusted_land_after_s:g} s: {verdict.reason}"
+        return self.response
+
     def event(self, reason: str) -> Response:
         """An external event that ends the flight (the vehicle left offboard control): ``land``, for good."""
         if self.response is not Response.LAND:
@@ -95,8 +110,9 @@ class Policy:
         return self.response
 
     def speed_limit_m_s(self) -> float | None:
-        """The cap this response puts on the horizontal speed (None: none)."""
-        return None if self.response is Response.FLY else self.settings.degraded_speed_m_s
+        """The cap this response puts on the horizontal speed (None: none; returning home on a low battery is no
+        reason to fly slower)."""
+        return None if self.response in (Response.FLY, Response.RETURN) else self.settings.degraded_speed_m_s
 
 
 def _land_reason(findings: list[Finding]) -> str:

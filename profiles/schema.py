@@ -368,6 +368,10 @@ class IntegritySettings:
     max_silence_s: float = spec(0.5, unit="s", minimum=0.05, maximum=60.0,
                                 doc="nothing at all from the autopilot this long (its streams run at 10-50 Hz): "
                                     "untrusted, telemetry lost")
+    battery_return_pct: float = spec(15.0, unit="%", minimum=0.0, maximum=100.0,
+                                     doc="the autopilot's remaining charge below this in flight: the vehicle returns "
+                                         "to the take-off point at its height and lands there (PX4's BAT_LOW_THR "
+                                         "default; 0: off)")
     battery_land_pct: float = spec(7.0, unit="%", minimum=0.0, maximum=100.0,
                                    doc="the autopilot's remaining charge below this in flight: the flight ends and the "
                                        "vehicle lands (PX4's BAT_CRIT_THR default; 0: off)")

@@ -22,7 +22,11 @@ import yaml
 MATRIX = Path(__file__).resolve().parent / "faults.yaml"
 MAX_DESCENT_M_S = 1.5     # twice PX4's MPC_LAND_SPEED (0.7 m/s): a hard landing, not a fall
 PACED_SPEEDUP = 3.0       # rows that stop the companion: paced at this (tests/integration/test_sitl_flights.SPEEDUP)
-EXPECTS = ("completed", "land", "refused", "handed_over")
+EXPECTS = {"completed": "mission completed", "land": "landing within {within_s:g} s", "refused": "take-off refused",
+           "handed_over": "the autopilot keeps it; a restart refuses to take over",
+           "returned": "back to the take-off point, landed there"}   # each expectation, as the results table says it
+HOME_M = 1.5              # returned: landed this close to the take-off point (planner.checkpoint_clearance_m 0.5, and
+                          # the drift of the autopilot's own landing on its position estimate)
 # what a row's ground station does from at_s (besides its heartbeat at 1 Hz from the start), and the keys it needs
 GROUND_ACTIONS = {"change_speed": {"duration_s", "rate_hz", "speed_m_s"},   # the same DO_CHANGE_SPEED again and again
                   "silence": set(),                                          # nothing more: the link is cut
@@ -109,7 +113,7 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
             raise ValueError(f"{where} ({raw['name']}): expect must be one of {', '.join(EXPECTS)}")
         if raw["expect"] == "land" and not (raw.get("within_s") and raw.get("says")):
             raise ValueError(f"{where} ({raw['name']}): expect land needs within_s and says")
-        if raw["expect"] in ("refused", "handed_over") and not raw.get("says"):
+        if raw["expect"] in ("refused", "handed_over", "returned") and not raw.get("says"):
             raise ValueError(f"{where} ({raw['name']}): expect {raw['expect']} needs says")
         rows.append(Row(name=raw["name"], odometry=raw.get("odometry", "vehicle"), faults=tuple(raw.get("faults") or ()),
                         expect=raw["expect"], within_s=raw.get("within_s"), says=raw.get("says"),
@@ -170,7 +174,12 @@ def judge(row: Row, log_dir: Path) -> RowResult:
             problems.append(f"expected the landing within {row.within_s:g} s of the fault; it came {when}")
     if row.expect == "refused" and result.max_height_m > GROUNDED_M:
         problems.append(f"expected the take-off refused; the vehicle rose to {result.max_height_m:.2f} m")
-    if row.expect in ("land", "refused", "handed_over") and row.says not in result.outcome:
+    if row.expect == "returned":
+        home_m = math.hypot(float(end["north_m"]), float(end["east_m"]))
+        if result.completed or home_m > HOME_M:
+            problems.append(f"expected a return to the take-off point; it ended {home_m:.1f} m from it"
+                            + (", the mission completed" if result.completed else ""))
+    if row.expect in ("land", "refused", "handed_over", "returned") and row.says not in result.outcome:
         problems.append(f"expected the outcome to say {row.says!r}; it said {result.outcome!r}")
     changed = [] if row.kill else held_changes(outcome.get("held", {}))
     if changed:

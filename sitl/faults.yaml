@@ -13,6 +13,7 @@
 #   expect: land       - the companion ends the flight and lands within within_s of the fault's start, saying
 #                        `says` (a part of the outcome message)
 #   expect: refused    - the companion refuses to take off, saying `says`; the vehicle never leaves the ground
+#   expect: returned   - the companion flies back to the take-off point and lands within 1.5 m of it, saying `says`
 #   expect: handed_over - (kill) the companion killed, its autopilot's failsafe keeps the vehicle (armed in its own
 #                        mode, or landed), and a companion started again beside it refuses to take over, saying
 #                        `says`
@@ -132,6 +133,12 @@ rows:
     expect: land
     within_s: 1.0
     says: "battery critical"
+    test: true
+  - name: battery low (12 %)
+    odometry: vehicle
+    faults: [{kind: battery_drop, start_s: 20, value: 12}]
+    expect: returned        # below integrity.battery_return_pct (15 %): home at its height, and land there
+    says: "battery low: 12 % left"
     test: true
   - name: camera unreadable frames for 2 s
     odometry: flow

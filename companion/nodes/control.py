@@ -222,9 +222,12 @@ class ControlLoop:
         if response is not before:
             text = (f"integrity {verdict.level.label}: {before.value} -> {response.value}"
                     + (f" ({self.policy.reason})" if self.policy.reason else ""))
-            {Response.LAND: log.error, Response.SLOW: log.warning, Response.FLY: log.info}[response](text)
+            {Response.LAND: log.error, Response.RETURN: log.warning, Response.SLOW: log.warning,
+             Response.FLY: log.info}[response](text)
             if self.on_integrity is not None:
                 self.on_integrity(response, text)
+            if response is Response.RETURN:
+                self.flight.return_home(self.policy.reason)
 
     def behind_s(self) -> float:
         """How far the loop is behind its timer floor (0 while it keeps up)."""

@@ -139,6 +139,13 @@ class Executor:
     def on_route(self) -> bool:
         return self.phase in ON_ROUTE
 
+    def return_home(self, why: str) -> None:
+        """The failsafe policy says return (a low battery): flown as MAV_CMD_NAV_RETURN_TO_LAUNCH, at once, in any
+        phase of the flight but a return or a landing already under way."""
+        if self.phase in AIRBORNE and self.phase is not Phase.RETURNING:
+            log.warning("%s: returning to the take-off point", why)
+            self._queue(Request(Action.RETURN))
+
     def items_reached(self, passed: list[int], next_seq: int | None) -> None:
         """The control loop's planner passed these mission items; ``next_seq`` is now the current one."""
         if self.on_item_reached is not None:
@@ -161,6 +168,8 @@ class Executor:
     def command(self, action: Action, **kw) -> str | None:
         """Queue a ground-station command; returns why it cannot be done now (None = accepted)."""
         phase = self.phase
+        if self.control.policy.response is Response.RETURN and action not in (Action.LAND, Action.RETURN):
+            return f"returning home ({self.control.policy.reason}): only a landing can be commanded"
         if action is Action.START:
             if self.mission is None:
                 return "no mission: upload one first"
@@ -499,6 +508,9 @@ class Executor:
         await self.driver.rest()
         if self.mission_finished:
             return FlightOutcome(True, Phase.LANDED, "mission complete, landed", self._trajectory_time())
+        if self.control.policy.response is Response.RETURN:
+            return FlightOutcome(False, Phase.LANDED, f"returned to the take-off point and landed: "
+                                                      f"{self.control.policy.reason}", self._trajectory_time())
         return FlightOutcome(False, Phase.LANDED, "landed on command before the mission was complete",
                              self._trajectory_time())
 

@@ -47,6 +47,7 @@ def test_a_calm_cycle_is_ok():
      "altitude: mean NIS 20.0"),
     ({"backlog": 500}, Level.DEGRADED, "backlog", "500 telemetry samples waiting"),
     ({"battery_pct": 5.0}, Level.UNTRUSTED, "battery", "battery critical: 5 % left"),
+    ({"battery_pct": 12.0}, Level.DEGRADED, "battery", "battery low: 12 % left"),
     ({"input_delay_s": 0.3, "backlog": 500}, Level.UNTRUSTED, "loop", "telemetry handled 300 ms later than usual"),
     ({"distance_m": 49.0, "position_std_m": 1.5}, Level.UNTRUSTED, "fence", "at the geofence: 49.0 m from the origin"),
     ({"telemetry_age_s": 0.8, "velocity_std_m_s": 3.0, "missing": ("no attitude",)}, Level.UNTRUSTED, "link",
@@ -78,7 +79,8 @@ def test_the_input_delay_is_the_newest_samples_beyond_the_least_in_its_window():
 
 
 def test_a_battery_at_its_threshold_or_unknown_is_no_finding():
-    assert verdict(battery_pct=LIMITS.battery_land_pct) == OK and verdict(battery_pct=None) == OK
+    assert verdict(battery_pct=LIMITS.battery_return_pct) == OK and verdict(battery_pct=None) == OK
+    assert verdict(battery_pct=LIMITS.battery_land_pct).level is Level.DEGRADED   # low, not yet critical
 
 
 def test_too_few_samples_are_not_judged_and_the_worst_finding_sets_the_level():
@@ -136,6 +138,7 @@ SETTINGS = PolicySettings.from_profile(PROFILE)
 UNTRUSTED = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "innovations", "body_velocity: gated"),))
 DEGRADED = Verdict(Level.DEGRADED, (Finding(Level.DEGRADED, "backlog", "300 waiting"),))
 LINK_LOST = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "link", "telemetry lost: nothing for 0.6 s"),))
+LOW = Verdict(Level.DEGRADED, (Finding(Level.DEGRADED, "battery", "battery low: 12 % left"),))
 BATTERY = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "battery", "battery critical: 5 % left"),))
 BLIND = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "sources", "no altitude: not measured for 1.0 s"),
                                   Finding(Level.UNTRUSTED, "sources", "no attitude: never measured")))
@@ -153,13 +156,18 @@ BLIND = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "sources", "no altitu
     ([OK, LINK_LOST], Response.LAND),                   # a check that waited its own time: at once
     ([BLIND], Response.LAND),
     ([OK, BATTERY], Response.LAND),                     # battery critical: at once
+    ([OK, LOW], Response.RETURN),                       # battery low: home, whatever the speed
+    ([LOW, OK, DEGRADED, UNTRUSTED], Response.RETURN),  # latched, one bad cycle on the way changes nothing ...
+    ([LOW] + [UNTRUSTED] * 20, Response.LAND),          # ... an estimate untrusted for 0.3 s lands there
+    ([LOW, BATTERY], Response.LAND),                    # and so does a critical battery
 ])
 def test_each_verdict_sequence_to_its_response(verdicts, response):
     policy = Policy(SETTINGS)
     for k, v in enumerate(verdicts):
         result = policy.update(v, 0.05 * k)
     assert result is response
-    assert policy.speed_limit_m_s() == (None if response is Response.FLY else SETTINGS.degraded_speed_m_s)
+    assert policy.speed_limit_m_s() == (None if response in (Response.FLY, Response.RETURN)
+                                        else SETTINGS.degraded_speed_m_s)
 
 
 levels = st.sampled_from([OK, DEGRADED, UNTRUSTED, LINK_LOST])
