@@ -131,7 +131,12 @@ def _floats(column: list[str]) -> np.ndarray:
 
 
 def path_distance_and_tangent(points: np.ndarray, path: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
-    """For each point, the distance to the polyline ``path`` and the unit tangent of its nearest segment."""
+    """For each point, the distance to the polyline ``path`` and the unit tangent of its nearest segment. A path of
+    one point (a one-waypoint route: a hover) has no direction: the distance to that point, a zero tangent."""
+    if len(path) == 0:
+        raise ValueError("no planned path to measure against")
+    if len(path) == 1:
+        return np.linalg.norm(points - path[0], axis=1), np.zeros((len(points), 3))
     a, b = path[:-1], path[1:]
     seg = b - a
     length2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-12)
@@ -274,11 +279,18 @@ def format_report(report: FlightReport) -> str:
     if paper:
         lines.append(f"{'paper Table 1':22}{paper['d_mean_m']:10.2f}{paper['d_max_m']:10.2f}{paper['v_mean_m_s']:12.2f}"
                      f"{paper['v_max_m_s']:11.2f}{paper['leg_mean_m']:8.2f}{paper['duration_s']:8.1f}")
-    if report.drift_m is not None:
+    if report.drift_m is not None and report.distance_flown_m >= 1.0:
         lines.append(f"estimate drift at the end: {report.drift_m:.2f} m = {report.drift_pct:.2f} % of "
                      f"{report.distance_flown_m:.1f} m flown")
-    lines.append(f"time in trajectory mode {report.duration_s:.1f} s; planned {report.planned_duration_s:.1f} s; "
-                 f"time-optimal on the same path and limits {report.min_time_s:.1f} s (ratio {report.min_time_ratio:.2f})")
+    elif report.drift_m is not None:   # a hover: a share of nothing flown says nothing
+        lines.append(f"estimate drift at the end: {report.drift_m:.2f} m ({report.distance_flown_m:.1f} m flown)")
+    if report.min_time_s > 0:
+        lines.append(f"time in trajectory mode {report.duration_s:.1f} s; planned {report.planned_duration_s:.1f} s; "
+                     f"time-optimal on the same path and limits {report.min_time_s:.1f} s "
+                     f"(ratio {report.min_time_ratio:.2f})")
+    else:
+        lines.append(f"time in trajectory mode {report.duration_s:.1f} s: a route with no leg to fly (one waypoint); "
+                     "d_mean and d_max are the distances from it")
     for name, label in (("lateness_ms", "control cycle lateness"), ("cycle_ms", "control cycle duration"),
                         ("capture_to_command_ms", "capture to command")):
         stats = (report.timing or {}).get(name)

@@ -92,6 +92,23 @@ def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
     assert "vs estimate" in text and "vs ground truth" not in text
 
 
+def test_a_one_waypoint_mission_flies_lands_and_reports_what_it_was(tmp_path):
+    # issue 13: it flew, landed and printed "flight COMPLETED", then "no report: attempt to get argmin of an empty
+    # sequence" and exited 1; `companion report` on its log exited 2 with numpy's error
+    mission = tmp_path / "one.yaml"
+    mission.write_text("mission_version: 1\nname: one\nframe: local_ned\nperiodic: false\nyaw: {mode: hold}\n"
+                       "waypoints:\n  - [1.0, 0.0, -2.0]\n")
+    proc = cli("demo", "--mission", str(mission), "--log-dir", str(tmp_path / "log"))
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out
+    assert "flight COMPLETED" in out and "a route with no leg to fly (one waypoint)" in out, out
+    summary = json.loads((tmp_path / "log" / "summary.json").read_text())
+    assert summary["truth"]["d_max_m"] < 0.5, out   # the hover at the waypoint (planner.checkpoint_clearance_m)
+    report = cli("report", str(tmp_path / "log"), "--no-plots")
+    text, _ = report.communicate(timeout=60)
+    assert report.returncode == 0 and "no leg to fly" in text, text
+
+
 def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):
     # 25 % payload: the profile's hover thrust (0.5) is wrong by 25 %; the thrust stage's integrator finds it.
     # paced on the wall clock (--no-lockstep), so demo's real-time path stays tested
