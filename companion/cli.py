@@ -30,8 +30,12 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     from companion.planning.trajectory import PlannerConfig, TurnKind, plan_trajectory
     from profiles import load_profile
 
+    from companion.mission.limits import check_mission_limits
+
     profile = load_profile(args.profile)
     mission = load_mission(args.mission)
+    # the same limits as a flight: a mission `demo` and `run` refuse is refused here too (the profile's odometry)
+    check_mission_limits(profile, mission, args.mission, profile.estimation.odometry_source.value)
     points, periodic = mission.route()
     plan = plan_trajectory(points, periodic, PlannerConfig.from_profile(profile))
     prof = speed_profile(plan, args.step_m)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from companion.clock import RealClock, SimClock
 from companion.logs import FlightLog
+from companion.mission.limits import check_mission_limits
 
 log = logging.getLogger("companion.flight")
 
@@ -45,17 +46,6 @@ def load_flight_inputs(profile_name: str, mission_name: str, laps: int | None):
             raise ConfigError(str(mission_name), [Problem("laps", "--laps needs a periodic mission")])
         mission = dataclasses.replace(mission, laps=laps)
     return profile, mission
-
-
-def check_mission_limits(profile, mission, source: str, odometry: str = "vehicle") -> None:
-    """Every waypoint inside the geofence (and, on optical flow, the flow's altitude band); else a
-    ConfigError naming the waypoints (the mission is rejected before anything flies)."""
-    from companion.config import ConfigError, Problem
-    from companion.mission.limits import mission_problems
-
-    problems = [Problem(f"waypoints[{p.seq}]", p.message) for p in mission_problems(profile, mission, odometry)]
-    if problems:
-        raise ConfigError(source, problems)
 
 
 def held_state(app) -> dict:

@@ -20,7 +20,6 @@ import math
 from dataclasses import dataclass
 
 from companion.mission.mission_file import Mission, MissionFrame, mission_from_data
-from drivers.mavlink.conventions import mavlink
 
 FRAME_LOCAL_NED, FRAME_LOCAL_ENU, FRAME_LOCAL_OFFSET_NED, FRAME_MISSION = 1, 4, 7, 2
 LOCAL_FRAMES = (FRAME_LOCAL_NED, FRAME_LOCAL_ENU, FRAME_LOCAL_OFFSET_NED)
@@ -57,6 +56,7 @@ SPEC_INT_SCALE = 1e4
 
 def item_message(item: MissionItem, target: tuple[int, int], as_int: bool, int_scale: float = SPEC_INT_SCALE):
     """``item`` as MISSION_ITEM_INT (local x, y scaled) or as float MISSION_ITEM, addressed to ``target``."""
+    from drivers.mavlink.conventions import mavlink   # here: the mission checks (and `companion plan`) need no pymavlink
     args = (*target, item.seq, item.frame, item.command, item.current, item.autocontinue, *item.params)
     if as_int:
         scale = int_scale if item.frame in LOCAL_FRAMES else 1.0

@@ -49,3 +49,13 @@ def mission_problems(profile, mission: Mission, odometry: str) -> list[ItemProbl
         if why:
             out.append(ItemProblem(i, *why))
     return out
+
+
+def check_mission_limits(profile, mission, source: str, odometry: str = "vehicle") -> None:
+    """Every waypoint inside the geofence (and, on optical flow, the flow's altitude band); else a
+    ConfigError naming the waypoints (the mission is rejected before anything flies, or is planned)."""
+    from companion.config import ConfigError, Problem
+
+    problems = [Problem(f"waypoints[{p.seq}]", p.message) for p in mission_problems(profile, mission, odometry)]
+    if problems:
+        raise ConfigError(source, problems)

@@ -28,6 +28,17 @@ def test_plan_rejects_a_bad_mission_with_file_key_and_line(tmp_path):
     assert f"{bad}:4: waypoints[1]: altitude must be above the ground" in result.stderr
 
 
+def test_plan_refuses_what_a_flight_refuses(tmp_path):
+    # issue 13: `plan` accepted waypoints beyond the geofence that `demo` refuses
+    far = tmp_path / "far.yaml"
+    far.write_text("mission_version: 1\nname: far\nwaypoints:\n  - [0, 0, -2]\n  - [80, 0, -2]\n")
+    for command in (("plan", str(far), "--profile", "sitl-quad"), ("demo", "--mission", str(far),
+                                                                  "--log-dir", str(tmp_path / "log"))):
+        result = run(*command)
+        assert result.returncode == 2, result.stderr
+        assert "waypoints[1]" in result.stderr and "outside the geofence" in result.stderr, result.stderr
+
+
 def test_profile_commands():
     listed = run("profile", "list")
     assert listed.returncode == 0 and "ardrone2" in listed.stdout
