@@ -27,11 +27,7 @@ from _common import OUT_DIR, fresh_dir, write_result  # noqa: E402
 
 from companion.flight import demo  # noqa: E402
 from companion.report import analyse  # noqa: E402
-
-
-def _spin(stop) -> None:
-    while not stop.is_set():
-        sum(range(10_000))
+from sitl.fault_matrix import spin  # noqa: E402
 
 
 def _truth(log_dir: Path) -> list[tuple[float, float, float, float]]:
@@ -73,7 +69,7 @@ def main() -> int:
         truths = {}
         for tag in ("first", "second", "hog"):
             stop = multiprocessing.Event()
-            hogs = [multiprocessing.Process(target=_spin, args=(stop,), daemon=True)
+            hogs = [multiprocessing.Process(target=spin, args=(stop,), daemon=True)
                     for _ in range(os.cpu_count() or 1)] if tag == "hog" else []
             for h in hogs:
                 h.start()

@@ -122,9 +122,6 @@ class Companion:
                 self.flight_log.close()
         return outcome
 
-    def request_stop(self, why: str = "stop requested") -> None:
-        self.executor.request_stop(why)
-
     def _node_failed(self, text: str) -> None:
         """A node stopped on an error: in flight the policy lands with it as the reason; on the ground the
         flight ends there."""

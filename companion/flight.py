@@ -188,7 +188,7 @@ def run_sitl(profile, scenario, connections: list[str], speedup: float | None, t
             {"simulated_s": sitl.t_s, "wall_s": wall, "requested_speedup": speedup,
              "achieved_speedup": sitl.achieved_speedup, "setpoints_received": sitl.setpoints_received,
              "rejected_setpoints": sitl.autopilot.rejected_setpoints, "frames_sent": sitl.frames_sent,
-             "frames_dropped": sitl.frames_dropped}, indent=2))
+             "frames_dropped": sitl.frames_dropped, "malformed_sent": sitl.malformed_sent}, indent=2))
     return sitl.achieved_speedup
 
 

@@ -187,7 +187,7 @@ def judge(row: Row, log_dir: Path) -> RowResult:
     if row.logs is not None and row.logs not in (log_dir / "events.log").read_text():
         problems.append(f"expected events.log to say {row.logs!r}")
     if row.max_d_max_m is not None or row.max_vertical_m_s is not None:
-        _judge_tracking(row, log_dir, truth, result)
+        _judge_tracking(row, log_dir, cycles, truth, result)
     if row.expect == "refused" and result.completed:
         problems.append("expected the take-off refused; the mission was completed")
     if row.expect == "handed_over":
@@ -227,15 +227,14 @@ def held_changes(held: dict) -> list[str]:
             + sorted(k for k in set(params_before) | set(params_after) if params_before.get(k) != params_after.get(k)))
 
 
-def _judge_tracking(row: Row, log_dir: Path, truth: list[dict], result: RowResult) -> None:
+def _judge_tracking(row: Row, log_dir: Path, cycles: list[dict], truth: list[dict], result: RowResult) -> None:
     """How the route was flown despite the fault: its largest distance from the path and its fastest vertical
     speed in trajectory mode (the truth's samples between the first and last trajectory cycles, on the
     vehicle's clock)."""
     from companion.report import analyse
     report, _ = analyse(log_dir)
     result.d_max_m = report.truth.d_max_m if report.truth is not None else None
-    times = [float(r["vehicle_t_s"]) for r in _rows(log_dir / "flight.csv")
-             if r["phase"] == "trajectory" and r["vehicle_t_s"]]
+    times = [float(r["vehicle_t_s"]) for r in cycles if r["phase"] == "trajectory" and r["vehicle_t_s"]]
     if times:
         result.max_vertical_m_s = max((abs(float(r["vd_m_s"])) for r in truth if times[0] <= float(r["t_s"]) <= times[-1]),
                                       default=0.0)
@@ -274,7 +273,6 @@ def _fly_paced(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0
     station on its --gcs link act (a ``ground``: _ground_station); then wait for it to end."""
     import os
     import signal
-    import socket
     import subprocess
     import sys
     import time
@@ -282,9 +280,8 @@ def _fly_paced(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0
            "--scenario", str(scenario), "--odometry", row.odometry, "--laps", "1", "--no-lockstep",
            "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir), *row.demo_args]
     if row.ground is not None:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            gcs_port = s.getsockname()[1]
+        from companion.flight import free_port
+        gcs_port = free_port()
         cmd += ["--gcs", f"udpin:127.0.0.1:{gcs_port}"]
     with open(log_dir / "demo.out", "w") as out:
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
@@ -355,7 +352,8 @@ def _kill_and_restart(row: Row, proc, log_dir: Path) -> None:
             time.sleep(0.05)
 
 
-def _spin(stop) -> None:
+def spin(stop) -> None:
+    """A busy process's loop (a CPU hog), until ``stop`` (a multiprocessing.Event) is set."""
     while not stop.is_set():
         sum(range(10_000))
 
@@ -371,7 +369,7 @@ def _starve(pid: int, starve: dict) -> None:
     threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
     before = {t: os.sched_getaffinity(t) for t in threads}
     stop = multiprocessing.Event()
-    hogs = [multiprocessing.Process(target=_spin, args=(stop,), daemon=True) for _ in range(int(starve["hogs"]))]
+    hogs = [multiprocessing.Process(target=spin, args=(stop,), daemon=True) for _ in range(int(starve["hogs"]))]
     for hog in hogs:
         hog.start()
         os.sched_setaffinity(hog.pid, {core})

@@ -322,7 +322,8 @@ class Sitl:
 
     def _flood(self, packets: float) -> None:
         """mavlink_flood: this tick's share of malformed packets, one datagram each, on every link (after the
-        tick's telemetry; not MAVLink frames of the link: neither counted nor logged)."""
+        tick's telemetry; not frames of the link: not logged, and counted as sent only for what a parser will
+        deliver from them, for the lockstep)."""
         self._flood_due += packets
         while self._flood_due >= 1.0:
             self._flood_due -= 1.0

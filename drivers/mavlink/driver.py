@@ -125,7 +125,6 @@ class MavlinkDriver(DroneDriver):
         self.landed_state = M.MAV_LANDED_STATE_UNDEFINED
         self._own_thrust: deque[tuple[float, float]] = deque()   # (time, thrust x tilt cos) in the autopilot's modes
         self.battery_pct: float | None = None
-        self.unknown_messages = 0
         self.battery_v: float | None = None
         self.params: dict[str, float] = {}
         self.last_heartbeat_s: float | None = None
@@ -568,7 +567,6 @@ class MavlinkDriver(DroneDriver):
         if kind.startswith("UNKNOWN_"):
             # an id no dialect here has: no CRC to check it by, no way to read it; noise on the link as often as
             # not (a malformed packet parses as one); never a sign of life
-            self.unknown_messages += 1
             return
         if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID:
             if self.on_foreign_message is not None:

@@ -110,10 +110,8 @@ def test_a_restarted_companion_never_takes_control_of_a_flying_vehicle(free_port
             second.close()
         await land_and_wait(driver, clock)
 
-    import socket
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        second_port = s.getsockname()[1]
+    from companion.flight import free_port as another_port
+    second_port = another_port()
     asyncio.run(with_vehicle("sitl-quad", free_port, body, autopilot=autopilot, links=[second_port]))
 
 
