@@ -3,6 +3,8 @@
 Metrics over the trajectory-mode part of the flight (paper Table 1):
 - d_mean, d_max: distance from the vehicle to the reference path (the planned path with its arcs, 3-D);
 - v_mean, v_max: speed along the trajectory (velocity projected on the path tangent);
+  both at a reference point that follows the flight along the path (``path_distance_and_tangent``), so
+  overlapping legs (an out-and-back), crossings and laps are each measured against themselves;
 - leg_mean_m: mean horizontal distance between consecutive waypoints (the polygon's side); duration_s: time in trajectory mode.
 They are computed against the estimate (as the paper did) and, when the log holds the SITL's
 ``truth.csv``, against ground truth, with the final estimate drift as a percentage of the distance
@@ -130,31 +132,65 @@ def _floats(column: list[str]) -> np.ndarray:
     return np.array([float(v) if v else math.nan for v in column])
 
 
-def path_distance_and_tangent(points: np.ndarray, path: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
-    """For each point, the distance to the polyline ``path`` and the unit tangent of its nearest segment. A path of
-    one point (a one-waypoint route: a hover) has no direction: the distance to that point, a zero tangent."""
+# The reference point follows the flight along the path (never the globally nearest point, which on an
+# out-and-back or self-crossing route can be a point of another leg): each sample's is searched from the furthest
+# arc length reached so far, at most REACH_BACK_M behind it (the vehicle short of a reversal, noise while braking)
+# and REACH_AHEAD_M plus what MAX_SPEED_M_S covers until the sample ahead of it (a corner cut short: the next
+# samples catch up). Where two legs lie on one line (the reversal of an out-and-back), the tie goes to the leg
+# the vehicle is moving along.
+REACH_BACK_M = 0.3
+REACH_AHEAD_M = 1.0
+MAX_SPEED_M_S = 10.0
+_TIE_M2 = 1e-8   # squared distances this close are a tie
+
+
+def path_distance_and_tangent(points: np.ndarray, path: np.ndarray, t_s: np.ndarray | None = None,
+                              velocities: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """For each point (in flight order), the distance to the polyline ``path`` and the unit tangent at its
+    reference point, found locally along the path (see REACH_BACK_M): the route's legs in the order they are
+    flown, so a return leg over an outbound one, a crossing or the next lap is measured against itself. ``t_s``:
+    the points' times (the search reaches further after a gap); ``velocities``: which of two legs on one line.
+    A path of one point (a one-waypoint route: a hover) has no direction: the distance to it, a zero tangent."""
     if len(path) == 0:
         raise ValueError("no planned path to measure against")
+    points = np.asarray(points, dtype=float)
+    path = np.asarray(path, dtype=float)
     if len(path) == 1:
         return np.linalg.norm(points - path[0], axis=1), np.zeros((len(points), 3))
-    a, b = path[:-1], path[1:]
-    seg = b - a
-    length2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-12)
+    a = path[:-1]
+    seg = path[1:] - a
+    length = np.sqrt(np.einsum("ij,ij->i", seg, seg))
+    unit = np.where(length[:, None] > 1e-12, seg / np.maximum(length, 1e-12)[:, None], 0.0)
+    start_s = np.concatenate(([0.0], np.cumsum(length)[:-1]))
+    end_s = start_s + length
+    offset = np.einsum("ij,ij->i", unit, a)   # each segment's start along its own direction
+    gaps = np.diff(t_s, prepend=t_s[0]) if t_s is not None else np.zeros(len(points))
     dist = np.empty(len(points))
     tangent = np.empty((len(points), 3))
-    for start in range(0, len(points), chunk):
-        p = points[start:start + chunk, None, :]
-        u = np.clip(np.einsum("kij,ij->ki", p - a[None], seg) / length2, 0.0, 1.0)
-        nearest = a[None] + u[..., None] * seg[None]
-        d2 = np.einsum("kij,kij->ki", p - nearest, p - nearest)
-        best = np.argmin(d2, axis=1)
-        dist[start:start + chunk] = np.sqrt(d2[np.arange(len(best)), best])
-        tangent[start:start + chunk] = seg[best] / np.sqrt(length2[best])[:, None]
+    reached = 0.0
+    for i, p in enumerate(points):
+        s_lo = max(reached - REACH_BACK_M, 0.0)
+        s_hi = reached + REACH_AHEAD_M + MAX_SPEED_M_S * max(float(gaps[i]), 0.0)
+        lo = min(int(np.searchsorted(end_s, s_lo, side="left")), len(seg) - 1)
+        hi = max(int(np.searchsorted(start_s, s_hi, side="right")), lo + 1)
+        u = unit[lo:hi]
+        along = np.minimum(np.maximum(u @ p - offset[lo:hi], np.maximum(s_lo - start_s[lo:hi], 0.0)), length[lo:hi])
+        off = a[lo:hi] + along[:, None] * u - p
+        d2 = (off * off).sum(axis=1)
+        tied = np.flatnonzero(d2 <= d2.min() + _TIE_M2)
+        best = int(tied[0])
+        if len(tied) > 1 and velocities is not None:
+            best = int(tied[np.argmax(u[tied] @ velocities[i])])
+        k = lo + best
+        dist[i] = math.sqrt(d2[best])
+        tangent[i] = unit[k]
+        reached = max(reached, start_s[k] + along[best])
     return dist, tangent
 
 
-def track_metrics(positions: np.ndarray, velocities: np.ndarray, path: np.ndarray) -> tuple[TrackMetrics, np.ndarray, np.ndarray]:
-    dist, tangent = path_distance_and_tangent(positions, path)
+def track_metrics(positions: np.ndarray, velocities: np.ndarray, path: np.ndarray, t_s: np.ndarray | None = None
+                  ) -> tuple[TrackMetrics, np.ndarray, np.ndarray]:
+    dist, tangent = path_distance_and_tangent(positions, path, t_s, velocities)
     along = np.einsum("ij,ij->i", velocities, tangent)
     return TrackMetrics(float(np.mean(dist)), float(np.max(dist)), float(np.mean(along)), float(np.max(along))), dist, along
 
@@ -223,7 +259,7 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
     t = _floats(flight["t_s"])[in_traj]
     pos = np.column_stack([_floats(flight[c])[in_traj] for c in ("north_m", "east_m", "down_m")])
     vel = np.column_stack([_floats(flight[c])[in_traj] for c in ("vn_m_s", "ve_m_s", "vd_m_s")])
-    est_metrics, est_d, est_along = track_metrics(pos, vel, prof.position_ned_m)
+    est_metrics, est_d, est_along = track_metrics(pos, vel, prof.position_ned_m, t)
     route = np.array(meta["route_ned_m"], dtype=float)
     legs = np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1)  # horizontal: the polygons' sides
     legs = legs[legs > 1e-6]
@@ -240,7 +276,7 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
             raise ValueError(f"{log_dir}: flight.csv lacks vehicle_t_s, cannot align with truth.csv")
         tpos = np.column_stack([np.interp(vt, tt, _floats(truth[c])) for c in ("north_m", "east_m", "down_m")])
         tvel = np.column_stack([np.interp(vt, tt, _floats(truth[c])) for c in ("vn_m_s", "ve_m_s", "vd_m_s")])
-        truth_metrics, true_d, true_along = track_metrics(tpos, tvel, prof.position_ned_m)
+        truth_metrics, true_d, true_along = track_metrics(tpos, tvel, prof.position_ned_m, t)
         distance = float(np.sum(np.linalg.norm(np.diff(tpos, axis=0), axis=1)))
         drift = float(np.linalg.norm(pos[-1] - tpos[-1]))
         drift_pct = 100.0 * drift / max(distance, 1e-9)

@@ -42,7 +42,7 @@ class CycleTiming:
 
     trigger: str                       # "measurement" or "timer"
     measurement: Measurement | None
-    lateness_s: float                  # start - the fuse time (measurement) or the due time (timer)
+    lateness_s: float                  # start - the due time (timer); for a measurement, start - its fuse time if later
     duration_s: float | None           # wall time of the computation
     command_sent_s: float | None       # this clock; None when no command went out
 
@@ -89,7 +89,11 @@ class ControlLoop:
             measured.clear()
             now = self.clock.now_s()
             started = time.perf_counter()
-            lateness_s = now - (due if trigger == "timer" else self.estimator.last_measurement.fused_s)
+            # a measurement's cycle is late from its fuse time, and never less late than the timer's floor: after a
+            # stop (SIGSTOP, starvation) a fresh measurement must not hide that the cycle itself is seconds overdue
+            lateness_s = now - due
+            if trigger == "measurement":
+                lateness_s = max(lateness_s, now - self.estimator.last_measurement.fused_s)
             self.last_cycle_s = now
             try:
                 self.cycle(min(now - last, 5 * period) if now > last else period, trigger, lateness_s, started)

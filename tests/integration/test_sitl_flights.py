@@ -109,6 +109,23 @@ def test_a_one_waypoint_mission_flies_lands_and_reports_what_it_was(tmp_path):
     assert report.returncode == 0 and "no leg to fly" in text, text
 
 
+def test_an_out_and_back_is_measured_leg_by_leg_and_keeps_its_speed_limit(tmp_path):
+    # issue 13: the report took each sample's direction from the globally nearest path point, so the return leg
+    # over the outbound one counted as negative speed (a 40 m corridor: v_mean 0.00)
+    proc = cli("demo", "--mission", str(REPO / "tests" / "data" / "routes" / "out-and-back.yaml"),
+               "--log-dir", str(tmp_path))
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    truth = summary["truth"]
+    # 40 m of path in the time in trajectory mode: the mean along-track speed, within 3 % (the vehicle stops
+    # 0.1-0.2 m short of the reversal and of the end, 1 % of the path, and starts up to 0.1 m off waypoint 0)
+    assert truth["v_mean_m_s"] == pytest.approx(40.0 / summary["duration_s"], rel=0.03), out
+    assert truth["d_max_m"] < 0.5, out    # a straight line in calm air: tight tracking (measured 0.21 m)
+    # issue 13's bound on ground truth: never over the profile's v_at_max (sitl-quad: 2.0 m/s) by more than 5 %
+    assert truth["v_max_m_s"] <= 2.0 * 1.05, out
+
+
 def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):
     # 25 % payload: the profile's hover thrust (0.5) is wrong by 25 %; the thrust stage's integrator finds it.
     # paced on the wall clock (--no-lockstep), so demo's real-time path stays tested
