@@ -145,10 +145,11 @@ class GroundStationLink:
             self.broadcast(msg)
 
     def integrity_changed(self, response, text: str) -> None:
-        """The failsafe policy's changes (companion.policy), as STATUSTEXT: slowing down a warning, returning home
-        and landing critical."""
+        """The failsafe policy's changes (companion.policy), as STATUSTEXT: slowing down a warning, returning home,
+        landing and handing over to the autopilot's hold critical."""
         severity = {"fly": mavlink.MAV_SEVERITY_INFO, "slow": mavlink.MAV_SEVERITY_WARNING,
-                    "return": mavlink.MAV_SEVERITY_CRITICAL, "land": mavlink.MAV_SEVERITY_CRITICAL}[response.value]
+                    "return": mavlink.MAV_SEVERITY_CRITICAL, "land": mavlink.MAV_SEVERITY_CRITICAL,
+                    "hold": mavlink.MAV_SEVERITY_CRITICAL}[response.value]
         for msg in statustexts(severity, f"companion: {text}"):
             self.broadcast(msg)
 

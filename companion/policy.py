@@ -1,28 +1,39 @@
-"""The failsafe policy: what the integrity monitor's verdicts make the vehicle do. One place decides.
+"""The failsafe policy: what the integrity monitor's verdicts and the flight's external events make the vehicle
+do. One place decides.
 
-Pure and clock-free: :meth:`Policy.update` takes each cycle's verdict (companion.integrity) and the
-time, and returns the :class:`Response` in force; the app carries it out (the speed limit, or the end
-of the flight and the landing) and logs each change.
+Pure and clock-free: :meth:`Policy.update` takes each cycle's verdict (companion.integrity) and the time, and
+:meth:`Policy.event` an external event; both return the :class:`Response` in force; the control loop and the
+executor carry it out (the speed limit, a return, or the end of the flight) and log each change.
 
-| verdict | response |
-|---|---|
-| ok | ``fly``: the mission as planned (after ``slow``: once ok for ``integrity.recover_after_s``, so a verdict at its bound does not flap the speed) |
-| degraded | ``slow``: fly on, at most ``integrity.degraded_speed_m_s`` (the odometry stays trustworthy at low speed; the plan brakes to it) |
-| untrusted by a check that carries its own time (``IMMEDIATE``: the loop stalled, the link silent, the battery critical, a source missing for 1 s, the flow lost for ``flow.lost_land_after_s``, a sensor fault seen for 0.5 s) | ``land`` at once |
-| untrusted otherwise, for less than ``integrity.untrusted_land_after_s`` | ``slow`` (one bad cycle is not a failure; the speed is already capped) |
-| untrusted otherwise, for ``integrity.untrusted_land_after_s`` or longer | ``land``: the flight ends and the autopilot lands on its own estimate (the companion's cannot hold a position) |
-| the event "the vehicle left offboard control" (its own failsafe, a pilot) | ``land`` (the executor asks the autopilot to land; it may already be landing or holding on its own) |
-| the battery low (a degraded ``battery`` finding, ``integrity.battery_return_pct``) | ``return``: back to the take-off point at the current height, then land there (the executor flies it as MAV_CMD_NAV_RETURN_TO_LAUNCH) |
+| verdict or event | trigger (profile key) | response by default | may be set to |
+|---|---|---|---|
+| ok | | ``fly``: the mission as planned (after ``slow``: once ok for ``integrity.recover_after_s``, so a verdict at its bound does not flap the speed) | |
+| degraded | | ``slow``: fly on, at most ``integrity.degraded_speed_m_s`` (the odometry stays trustworthy at low speed; the plan brakes to it) | |
+| untrusted otherwise, for less than ``integrity.untrusted_land_after_s`` | | ``slow`` (one bad cycle is not a failure; the speed is already capped) | |
+| untrusted for ``integrity.untrusted_land_after_s`` in one piece, or a check that waited its own time: a source missing for 1 s, the flow lost for ``flow.lost_land_after_s``, a sensor fault seen for 0.5 s | ``integrity.on_estimate_untrusted`` | ``land`` | ``hold`` |
+| the loop stalled (``control.max_lateness_s``; also found by the executor when no cycle ran at all) | ``integrity.on_loop_stalled`` | ``land`` | ``hold`` |
+| telemetry lost (``integrity.max_silence_s``) | ``integrity.on_telemetry_lost`` | ``land`` | ``hold`` |
+| the battery low (``integrity.battery_return_pct``) | ``integrity.on_battery_low`` | ``return``: back to the take-off point at the current height, then land there (MAV_CMD_NAV_RETURN_TO_LAUNCH) | ``land``, ``slow`` |
+| the battery critical (``integrity.battery_land_pct``) | | ``land`` | |
+| the vehicle left offboard control (its own failsafe, a pilot) | ``integrity.on_left_offboard`` | ``land`` (the autopilot is asked to land; it may already be landing or holding on its own) | ``hold`` |
+| no ground station heard while hovering idle (``--gcs-timeout``) | ``integrity.on_gcs_silent`` | ``land`` | ``return``, ``hold`` |
+| a node of the companion failed (an error it could not recover from) | | ``land`` | |
 
-``return`` is latched too, until it becomes ``land`` (a worse verdict on the way, or the landing at home).
-``land`` is latched: nothing after it returns the vehicle to the companion's commands; its reason is
-the flight's outcome ("flying blind: no altitude: ...", "telemetry lost: ...", "control cycle 2998 ms
-late ...: the loop was stopped or starved of CPU", "estimate untrusted for 0.3 s: ...").
+``hold`` hands the vehicle over to the autopilot's own position hold and stops commanding it: for an autopilot
+that holds a position without the companion (its own flow sensor, GPS), where a landing where it stands is
+worse (water, people). The executor switches a vehicle still under offboard control to the autopilot's hold
+(PX4 AUTO.LOITER, ArduPilot GUIDED); a vehicle already in another mode (a pilot's) is left in it; a hold the
+autopilot refuses becomes a landing.
 
-The other external events keep their own handling, each in one place: a silent ground station
-(``--gcs-timeout``: land), the geofence for targets and missions (refused; speed mode stops at its
-edge), SIGINT/SIGTERM (land, or hover with ``--on-stop hover``), the driver's command timeout (hover,
-which a land always overrides: drivers.base).
+``land`` and ``hold`` end the flight and are latched: nothing after them returns the vehicle to the companion's
+commands. When findings ask for both at once, ``land`` wins. Their reason is the flight's outcome ("flying
+blind: no altitude: ...", "telemetry lost: ...", "control cycle 2998 ms late ...: the loop was stopped or
+starved of CPU", "estimate untrusted for 0.3 s: ..."). ``return`` is latched too, until it becomes ``land`` or
+``hold`` (a worse verdict on the way, or the landing at home).
+
+Elsewhere, each in one place: the geofence for targets and missions (refused; speed mode stops at its edge),
+SIGINT/SIGTERM (land, or hover with ``--on-stop hover``), the driver's command timeout (hover, which a land
+always overrides: drivers.base).
 """
 
 from __future__ import annotations
@@ -32,14 +43,43 @@ from dataclasses import dataclass
 
 from companion.integrity import Finding, Level, Verdict
 
-IMMEDIATE = ("loop", "link", "battery", "sources", "flow", "sensor")   # checks that already waited their own time
-
 
 class Response(enum.Enum):
     FLY = "fly"
     SLOW = "slow"
     RETURN = "return"
     LAND = "land"
+    HOLD = "hold"     # handed over to the autopilot's own position hold; the companion commands no more
+
+    @property
+    def ends_flight(self) -> bool:
+        return self in (Response.LAND, Response.HOLD)
+
+
+class Trigger(enum.Enum):
+    """What the configurable responses answer (the profile's ``integrity.on_<trigger>`` keys)."""
+
+    ESTIMATE_UNTRUSTED = "estimate_untrusted"
+    LOOP_STALLED = "loop_stalled"
+    TELEMETRY_LOST = "telemetry_lost"
+    BATTERY_LOW = "battery_low"
+    BATTERY_CRITICAL = "battery_critical"
+    LEFT_OFFBOARD = "left_offboard"
+    GCS_SILENT = "gcs_silent"
+    NODE_FAILED = "node_failed"
+
+
+# The checks that already waited their own time, and what each answers to (companion.integrity's check names)
+IMMEDIATE = {"loop": Trigger.LOOP_STALLED, "link": Trigger.TELEMETRY_LOST, "battery": Trigger.BATTERY_CRITICAL,
+             "sources": Trigger.ESTIMATE_UNTRUSTED, "flow": Trigger.ESTIMATE_UNTRUSTED,
+             "sensor": Trigger.ESTIMATE_UNTRUSTED}
+# What each configurable trigger may be answered with (the first: the default); the others always land.
+CHOICES = {Trigger.ESTIMATE_UNTRUSTED: (Response.LAND, Response.HOLD),
+           Trigger.LOOP_STALLED: (Response.LAND, Response.HOLD),
+           Trigger.TELEMETRY_LOST: (Response.LAND, Response.HOLD),
+           Trigger.BATTERY_LOW: (Response.RETURN, Response.LAND, Response.SLOW),
+           Trigger.LEFT_OFFBOARD: (Response.LAND, Response.HOLD),
+           Trigger.GCS_SILENT: (Response.LAND, Response.RETURN, Response.HOLD)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,12 +87,24 @@ class PolicySettings:
     untrusted_land_after_s: float
     degraded_speed_m_s: float
     recover_after_s: float
+    responses: tuple[tuple[Trigger, Response], ...] = ()   # the configured ones; the rest as CHOICES' first
 
     @classmethod
     def from_profile(cls, profile) -> "PolicySettings":
         i = profile.integrity
+        responses = tuple((trigger, Response(getattr(i, f"on_{trigger.value}").value)) for trigger in CHOICES)
         return cls(untrusted_land_after_s=i.untrusted_land_after_s, degraded_speed_m_s=i.degraded_speed_m_s,
-                   recover_after_s=i.recover_after_s)
+                   recover_after_s=i.recover_after_s, responses=responses)
+
+    def response_to(self, trigger: Trigger) -> Response:
+        """The response the profile sets for ``trigger`` (land for the triggers that are not configurable)."""
+        if trigger not in CHOICES:
+            return Response.LAND
+        configured = dict(self.responses).get(trigger, CHOICES[trigger][0])
+        if configured not in CHOICES[trigger]:
+            raise ValueError(f"{trigger.value}: {configured.value} is not one of "
+                             f"{', '.join(r.value for r in CHOICES[trigger])}")
+        return configured
 
 
 class Policy:
@@ -64,20 +116,23 @@ class Policy:
         self._ok_since_s: float | None = None
 
     def update(self, verdict: Verdict, now_s: float) -> Response:
-        """The response to this cycle's verdict (``land`` once decided, for good)."""
-        if self.response is Response.LAND:
+        """The response to this cycle's verdict (``land`` or ``hold`` once decided, for good)."""
+        if self.response.ends_flight:
             return self.response
         immediate = [f for f in verdict.findings if f.check in IMMEDIATE and f.level is Level.UNTRUSTED]
         if immediate:
-            self.response, self.reason = Response.LAND, _land_reason(immediate)
+            ends = [self.settings.response_to(IMMEDIATE[f.check]) for f in immediate]
+            self.response = Response.LAND if Response.LAND in ends else Response.HOLD
+            self.reason = _land_reason(immediate)
             return self.response
         if self.response is Response.RETURN:
-            return self._untrusted_lands(verdict, now_s) or self.response
+            return self._untrusted_ends(verdict, now_s) or self.response
         low = [f for f in verdict.findings if f.check == "battery" and f.level is Level.DEGRADED]
-        if low:
-            self.response, self.reason = Response.RETURN, low[0].reason
+        answer = self.settings.response_to(Trigger.BATTERY_LOW) if low else None
+        if answer in (Response.RETURN, Response.LAND):
+            self.response, self.reason = answer, low[0].reason
             return self.response
-        if self._untrusted_lands(verdict, now_s):
+        if self._untrusted_ends(verdict, now_s):
             return self.response
         if verdict.level is Level.OK:
             if self._ok_since_s is None:
@@ -90,8 +145,9 @@ class Policy:
             self.response, self.reason = Response.SLOW, verdict.reason
         return self.response
 
-    def _untrusted_lands(self, verdict: Verdict, now_s: float) -> Response | None:
-        """``land`` once the verdict has been untrusted for ``untrusted_land_after_s`` in one piece (None: not)."""
+    def _untrusted_ends(self, verdict: Verdict, now_s: float) -> Response | None:
+        """The end of the flight once the verdict has been untrusted for ``untrusted_land_after_s`` in one piece
+        (None: not)."""
         if verdict.level is not Level.UNTRUSTED:
             self._untrusted_since_s = None
             return None
@@ -99,14 +155,25 @@ class Policy:
             self._untrusted_since_s = now_s
         if now_s - self._untrusted_since_s < self.settings.untrusted_land_after_s:
             return None
-        self.response = Response.LAND
+        self.response = self.settings.response_to(Trigger.ESTIMATE_UNTRUSTED)
         self.reason = f"estimate untrusted for {self.settings.untrusted_land_after_s:g} s: {verdict.reason}"
         return self.response
 
-    def event(self, reason: str) -> Response:
-        """An external event that ends the flight (the vehicle left offboard control): ``land``, for good."""
-        if self.response is not Response.LAND:
-            self.response, self.reason = Response.LAND, reason
+    def event(self, reason: str, trigger: Trigger = Trigger.NODE_FAILED) -> Response:
+        """An external event (the vehicle left offboard control, the loop found stalled, the ground station
+        silent, a node failed): its configured response. One that ends the flight is latched with ``reason``; a
+        return is latched until something ends the flight; once ended, nothing changes."""
+        if self.response.ends_flight:
+            return self.response
+        answer = self.settings.response_to(trigger)
+        if answer.ends_flight or answer is Response.RETURN:
+            self.response, self.reason = answer, reason
+        return self.response
+
+    def hold_refused(self, why: str) -> Response:
+        """The autopilot refused the hold this policy handed the vehicle over to: ``land`` instead, for good."""
+        self.response = Response.LAND
+        self.reason = f"{self.reason}; the autopilot refused its hold ({why}): landing instead"
         return self.response
 
     def speed_limit_m_s(self) -> float | None:
@@ -116,7 +183,7 @@ class Policy:
 
 
 def _land_reason(findings: list[Finding]) -> str:
-    """The outcome's words for an immediate landing: the missing sources as "flying blind", the rest as found."""
+    """The outcome's words for an immediate end: the missing sources as "flying blind", the rest as found."""
     sources = [f.reason for f in findings if f.check == "sources"]
     others = [f.reason for f in findings if f.check != "sources"]
     return "; ".join(others + (["flying blind: " + "; ".join(sources)] if sources else []))

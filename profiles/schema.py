@@ -336,6 +336,25 @@ class GeofenceSettings:
         return []
 
 
+class EndResponse(enum.Enum):
+    """How a failure that ends the flight ends it (companion/policy.py)."""
+
+    LAND = "land"   # the autopilot lands where the vehicle is
+    HOLD = "hold"   # handed over to the autopilot's own position hold (it needs its own position source)
+
+
+class BatteryLowResponse(enum.Enum):
+    RETURN = "return"   # back to the take-off point at the current height, then land there
+    LAND = "land"       # land where the vehicle is
+    SLOW = "slow"       # fly on at integrity.degraded_speed_m_s (battery_land_pct still lands)
+
+
+class GcsSilentResponse(enum.Enum):
+    LAND = "land"
+    RETURN = "return"
+    HOLD = "hold"
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class IntegritySettings:
     """The integrity monitor (companion/integrity.py) and its failsafe policy (companion/policy.py)."""
@@ -369,18 +388,34 @@ class IntegritySettings:
                                 doc="nothing at all from the autopilot this long (its streams run at 10-50 Hz): "
                                     "untrusted, telemetry lost")
     battery_return_pct: float = spec(15.0, unit="%", minimum=0.0, maximum=100.0,
-                                     doc="the autopilot's remaining charge below this in flight: the vehicle returns "
-                                         "to the take-off point at its height and lands there (PX4's BAT_LOW_THR "
-                                         "default; 0: off)")
+                                     doc="the autopilot's remaining charge below this in flight: on_battery_low (by "
+                                         "default the vehicle returns to the take-off point at its height and lands "
+                                         "there; PX4's BAT_LOW_THR default; 0: off)")
     battery_land_pct: float = spec(7.0, unit="%", minimum=0.0, maximum=100.0,
                                    doc="the autopilot's remaining charge below this in flight: the flight ends and the "
                                        "vehicle lands (PX4's BAT_CRIT_THR default; 0: off)")
     untrusted_land_after_s: float = spec(0.3, unit="s", minimum=0.0, maximum=60.0,
-                                         doc="untrusted this long in flight: the flight ends and the vehicle lands")
+                                         doc="untrusted this long in flight: the flight ends (on_estimate_untrusted)")
     degraded_speed_m_s: float = spec(0.5, unit="m/s", minimum=0.0, maximum=50.0,
                                      doc="the horizontal speed cap while the verdict is degraded or untrusted")
     recover_after_s: float = spec(2.0, unit="s", minimum=0.0, maximum=600.0,
                                   doc="after a degraded or untrusted verdict, ok this long before the speed cap lifts")
+    on_estimate_untrusted: EndResponse = spec(
+        EndResponse.LAND, doc="the estimate untrusted (untrusted_land_after_s, a source missing, the flow lost, a "
+                              "sensor fault): land, or hold (hand over to the autopilot's own position hold)")
+    on_loop_stalled: EndResponse = spec(EndResponse.LAND, doc="a control cycle later than control.max_lateness_s (the "
+                                                              "companion stopped or starved of CPU): land, or hold")
+    on_telemetry_lost: EndResponse = spec(EndResponse.LAND, doc="nothing from the autopilot for max_silence_s: land "
+                                                                "(asked again until it answers), or hold")
+    on_battery_low: BatteryLowResponse = spec(BatteryLowResponse.RETURN,
+                                              doc="below battery_return_pct: return (home at this height, then land), "
+                                                  "land, or slow (fly on at degraded_speed_m_s)")
+    on_left_offboard: EndResponse = spec(EndResponse.LAND,
+                                         doc="the vehicle left offboard control (its failsafe, a pilot): land (the "
+                                             "autopilot is asked to), or hold (the companion leaves it in that mode)")
+    on_gcs_silent: GcsSilentResponse = spec(GcsSilentResponse.LAND,
+                                            doc="hovering idle with no ground station heard for --gcs-timeout: land, "
+                                                "return, or hold")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

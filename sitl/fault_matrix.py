@@ -23,7 +23,7 @@ MATRIX = Path(__file__).resolve().parent / "faults.yaml"
 MAX_DESCENT_M_S = 1.5     # twice PX4's MPC_LAND_SPEED (0.7 m/s): a hard landing, not a fall
 PACED_SPEEDUP = 3.0       # rows that stop the companion: paced at this (tests/integration/test_sitl_flights.SPEEDUP)
 EXPECTS = {"completed": "mission completed", "land": "landing within {within_s:g} s", "refused": "take-off refused",
-           "handed_over": "the autopilot keeps it; a restart refuses to take over",
+           "handed_over": "the autopilot keeps it (killed: a restart refuses to take over)",
            "returned": "back to the take-off point, landed there"}   # each expectation, as the results table says it
 HOME_M = 1.5              # returned: landed this close to the take-off point (planner.checkpoint_clearance_m 0.5, and
                           # the drift of the autopilot's own landing on its position estimate)
@@ -54,6 +54,7 @@ class Row:
     max_vertical_m_s: float | None = None   # ... and the fastest vertical speed in trajectory mode (ground truth)
     logs: str | None = None       # a line of events.log must say this (what the companion did about the fault)
     demo_args: tuple[str, ...] = ()   # more `companion demo` options for the row (e.g. --then hover)
+    profile_set: tuple[tuple[str, object], ...] = ()   # profile keys set for the row ({"integrity.on_...": "hold"})
 
     @property
     def paced(self) -> dict | None:
@@ -121,10 +122,38 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
                         profile=raw.get("profile", "sitl-quad"), stop=stop, ground=ground, starve=starve, kill=kill,
                         scenario=raw.get("scenario", "calm"), max_d_max_m=raw.get("max_d_max_m"),
                         max_vertical_m_s=raw.get("max_vertical_m_s"), logs=raw.get("logs"),
-                        demo_args=tuple(str(a) for a in raw.get("demo_args", ()))))
+                        demo_args=tuple(str(a) for a in raw.get("demo_args", ())),
+                        profile_set=_profile_set(raw.get("profile_set"), f"{where} ({raw['name']})")))
     if not rows:
         raise ValueError(f"{path}: no rows")
     return rows
+
+
+def _profile_set(raw, where: str) -> tuple[tuple[str, object], ...]:
+    if raw is None:
+        return ()
+    if not isinstance(raw, dict) or not all(isinstance(k, str) and "." in k for k in raw):
+        raise ValueError(f"{where}: profile_set maps dotted profile keys to values (integrity.on_loop_stalled: hold)")
+    return tuple(raw.items())
+
+
+def profile_file(row: Row, directory: Path) -> str:
+    """The row's profile: its name, or with ``profile_set`` a file beside the flight's log with those keys set
+    (validated here, so a bad key is named before anything flies)."""
+    if not row.profile_set:
+        return row.profile
+    from profiles import load_profile, resolve_profile_path
+    data = yaml.safe_load(resolve_profile_path(row.profile).read_text())
+    for dotted, value in row.profile_set:
+        *sections, key = dotted.split(".")
+        node = data
+        for name in sections:
+            node = node.setdefault(name, {})
+        node[key] = value
+    path = Path(directory) / "profile.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    load_profile(path)
+    return str(path)
 
 
 def scenario_file(row: Row, directory: Path) -> Path:
@@ -152,7 +181,7 @@ def judge(row: Row, log_dir: Path) -> RowResult:
     cycles = _rows(log_dir / "flight.csv") if (log_dir / "flight.csv").exists() else []
     start_s = stop_started_s(cycles, row.start_s) if row.stop else row.start_s
     landing = [float(r["t_s"]) for r in cycles
-               if r["phase"] in ("landing", "landed", "aborted") and float(r["t_s"]) >= start_s]
+               if r["phase"] in ("landing", "landed", "aborted", "handed_over") and float(r["t_s"]) >= start_s]
     if landing and not result.completed:
         result.action_after_s = landing[0] - start_s
     truth = _rows(log_dir / "truth.csv")
@@ -162,7 +191,7 @@ def judge(row: Row, log_dir: Path) -> RowResult:
     result.max_height_m = max(-float(r["down_m"]) for r in truth)
     result.max_descent_m_s = max((float(r["vd_m_s"]) for r in truth if r["landed"] == "0"), default=0.0)
     from profiles import load_profile
-    fence = load_profile(row.profile).geofence
+    fence = load_profile(profile_file(row, log_dir)).geofence
     problems = result.problems
     if row.expect == "completed" and not result.completed:
         problems.append(f"expected the mission completed; the outcome was: {result.outcome}")
@@ -172,6 +201,10 @@ def judge(row: Row, log_dir: Path) -> RowResult:
         elif result.action_after_s is None or result.action_after_s > row.within_s:
             when = "never" if result.action_after_s is None else f"after {result.action_after_s:.2f} s"
             problems.append(f"expected the landing within {row.within_s:g} s of the fault; it came {when}")
+    if row.expect == "handed_over" and row.within_s is not None and (result.action_after_s is None
+                                                                     or result.action_after_s > row.within_s):
+        when = "never" if result.action_after_s is None else f"after {result.action_after_s:.2f} s"
+        problems.append(f"expected the hand-over within {row.within_s:g} s of the fault; it came {when}")
     if row.expect == "refused" and result.max_height_m > GROUNDED_M:
         problems.append(f"expected the take-off refused; the vehicle rose to {result.max_height_m:.2f} m")
     if row.expect == "returned":
@@ -251,10 +284,11 @@ def fly(row: Row, log_dir: Path) -> RowResult:
     log_dir = Path(log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     scenario = scenario_file(row, log_dir)
+    profile = profile_file(row, log_dir)
     if row.paced is None:
-        demo(row.profile, row.mission, str(scenario), None, log_dir, 1, odometry=row.odometry)
+        demo(profile, row.mission, str(scenario), None, log_dir, 1, odometry=row.odometry)
     else:
-        _fly_paced(row, scenario, log_dir)
+        _fly_paced(row, profile, scenario, log_dir)
     return judge(row, log_dir)
 
 
@@ -267,7 +301,7 @@ def _last_t_s(log_dir: Path) -> float:
         return 0.0
 
 
-def _fly_paced(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0) -> None:
+def _fly_paced(row: Row, profile: str, scenario: Path, log_dir: Path, timeout_s: float = 300.0) -> None:
     """``companion demo --no-lockstep`` as a process; at about ``at_s`` of its clock, SIGSTOP it for ``stop.wall_s``
     of wall time then SIGCONT (a ``stop``), starve it of CPU for ``starve.wall_s`` (a ``starve``), or have a ground
     station on its --gcs link act (a ``ground``: _ground_station); then wait for it to end."""
@@ -276,7 +310,7 @@ def _fly_paced(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0
     import subprocess
     import sys
     import time
-    cmd = [sys.executable, "-m", "companion.cli", "demo", "--profile", row.profile, "--mission", row.mission,
+    cmd = [sys.executable, "-m", "companion.cli", "demo", "--profile", profile, "--mission", row.mission,
            "--scenario", str(scenario), "--odometry", row.odometry, "--laps", "1", "--no-lockstep",
            "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir), *row.demo_args]
     if row.ground is not None:
@@ -299,7 +333,7 @@ def _fly_paced(row: Row, scenario: Path, log_dir: Path, timeout_s: float = 300.0
                     time.sleep(float(row.stop["wall_s"]))
                     proc.send_signal(signal.SIGCONT)
                 elif row.kill is not None:
-                    _kill_and_restart(row, proc, log_dir)
+                    _kill_and_restart(row, profile, proc, log_dir)
                     return
                 else:
                     _starve(proc.pid, row.starve)
@@ -324,7 +358,7 @@ def _sitl_of(log_dir: Path) -> int | None:
     return None
 
 
-def _kill_and_restart(row: Row, proc, log_dir: Path) -> None:
+def _kill_and_restart(row: Row, profile: str, proc, log_dir: Path) -> None:
     """SIGKILL the companion (demo's process: no clean-up at all), let the autopilot's failsafe take the vehicle,
     start ``companion run`` again on the same link as its service would, wait for it to end, watch the vehicle
     for ``held_s`` more of simulated time, then stop the SITL demo left behind."""
@@ -338,7 +372,7 @@ def _kill_and_restart(row: Row, proc, log_dir: Path) -> None:
     proc.wait(10)
     time.sleep(2.0 / PACED_SPEEDUP)   # the setpoints stop: PX4 falls back after COM_OF_LOSS_T (1 s)
     connection = json.loads((log_dir / "meta.json").read_text())["connection"]
-    cmd = [sys.executable, "-m", "companion.cli", "run", "--profile", row.profile, "--connect", connection,
+    cmd = [sys.executable, "-m", "companion.cli", "run", "--profile", profile, "--connect", connection,
            "--mission", row.mission, "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir / "restart")]
     with open(log_dir / "restart.out", "w") as out:
         subprocess.run(cmd, stdout=out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),

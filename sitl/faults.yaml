@@ -14,9 +14,10 @@
 #                        `says` (a part of the outcome message)
 #   expect: refused    - the companion refuses to take off, saying `says`; the vehicle never leaves the ground
 #   expect: returned   - the companion flies back to the take-off point and lands within 1.5 m of it, saying `says`
-#   expect: handed_over - (kill) the companion killed, its autopilot's failsafe keeps the vehicle (armed in its own
-#                        mode, or landed), and a companion started again beside it refuses to take over, saying
-#                        `says`
+#   expect: handed_over - the autopilot keeps the vehicle (armed in its own mode, or landed), saying `says`: the
+#                        policy's `hold` (within within_s of the fault, if given), or (kill) the companion killed, its
+#                        autopilot's failsafe holding, and a companion started again beside it refusing to take over
+# `profile_set`: profile keys set for the row (e.g. integrity.on_estimate_untrusted: hold), on `profile`'s file.
 # `logs`: a line of events.log must say this. A row may also bound how the route was flown (ground truth): max_d_max_m, the largest distance from the path;
 # max_vertical_m_s, the fastest vertical speed in trajectory mode.
 # Every row also passes only if the mission and the parameters the companion holds at the end are those it
@@ -31,6 +32,14 @@ rows:
     expect: land
     within_s: 1.0
     says: "then fused: the estimate jumped"
+    test: true
+  - name: odometry glitch, handed over to the autopilot's hold
+    odometry: vehicle
+    faults: [{kind: odometry_glitch, start_s: 20, duration_s: 3, value: 2.0}]
+    profile_set: {integrity.on_estimate_untrusted: hold}   # for an autopilot with its own position source
+    expect: handed_over     # PX4 AUTO.LOITER: it holds on its own estimate; the companion commands no more
+    within_s: 1.0
+    says: "handed over to the autopilot: estimate untrusted"
     test: true
   - name: odometry dropout 2 s
     odometry: vehicle
@@ -183,6 +192,13 @@ rows:
     demo_args: [--then, hover, --gcs-timeout, "10"]   # hover after the route, waiting for commands
     expect: completed       # the route needs no ground station; hovering idle with none heard for 10 s: land
     logs: "no ground station heard for 10 s while holding: landing"
+  - name: ground station link cut, returning home
+    odometry: vehicle
+    ground: {do: silence, at_s: 20}
+    demo_args: [--then, hover, --gcs-timeout, "10"]
+    profile_set: {integrity.on_gcs_silent: return}
+    expect: completed       # the route, then hovering idle with none heard for 10 s: back home, landed there
+    logs: "no ground station heard for 10 s while holding: returning to the take-off point"
   - name: position targets below the ground and outside the fence
     odometry: vehicle
     ground: {do: targets, at_s: 20, targets: [[0.0, 0.0, 5.0], [80.0, 0.0, -3.0]]}   # 5 m down; 80 m north

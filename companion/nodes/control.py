@@ -134,10 +134,11 @@ class ControlLoop:
             if self.flight is not None and self.flight.on_route():
                 self.flight.items_reached(*self.route.reached(before, self.planner_state.memory.true_next_k))
             self.controller_state, command, _ = control(self.controller_config, self.controller_state, setpoint, est, dt_s)
-            # Once the policy has said land, nothing more is commanded: what this loop computes now may rest on a
-            # stale estimate (a starved process once sank the vehicle at 1.5 m/s on it), and the executor is
-            # asking the autopilot to land; until it does, the autopilot's own offboard-loss failsafe holds.
-            if self.driver.mode is DroneMode.MOVING and self.policy.response is not Response.LAND:
+            # Once the policy has ended the flight (land or hold), nothing more is commanded: what this loop
+            # computes now may rest on a stale estimate (a starved process once sank the vehicle at 1.5 m/s on it),
+            # and the executor is asking the autopilot to land or hold; until it does, the autopilot's own
+            # offboard-loss failsafe holds.
+            if self.driver.mode is DroneMode.MOVING and not self.policy.response.ends_flight:
                 try:
                     self.driver.move(command)
                     sent_s = self.clock.now_s()
@@ -226,8 +227,8 @@ class ControlLoop:
         if response is not before:
             text = (f"integrity {verdict.level.label}: {before.value} -> {response.value}"
                     + (f" ({self.policy.reason})" if self.policy.reason else ""))
-            {Response.LAND: log.error, Response.RETURN: log.warning, Response.SLOW: log.warning,
-             Response.FLY: log.info}[response](text)
+            {Response.LAND: log.error, Response.HOLD: log.error, Response.RETURN: log.warning,
+             Response.SLOW: log.warning, Response.FLY: log.info}[response](text)
             if self.on_integrity is not None:
                 self.on_integrity(response, text)
             if response is Response.RETURN:

@@ -3,11 +3,12 @@
 Connect, take off (refused while a source is missing or the estimate untrusted), position mode onto
 the route's first waypoint, trajectory mode to its end, hold, land; a ground-station command (pause,
 continue, go to, fly at a velocity, return, land, a new mission) interrupts the phase it arrives in.
-It decides nothing about integrity: once the failsafe policy (in the control loop) says land, or the
-vehicle leaves offboard control, the phase in progress ends with the policy's reason and the executor
-lands the vehicle (or leaves it hovering with ``on_stop = "hover"``), asking again until the autopilot
-confirms. A stop request (SIGINT/SIGTERM) ends the flight the same way; while landing it only waits
-for touchdown.
+It decides nothing about integrity: once the failsafe policy (companion.policy) ends the flight, on the
+control loop's verdict or an event the executor tells it of (the vehicle left offboard control, the loop
+found stalled, no ground station heard), the phase in progress ends with the policy's reason and the
+executor carries out its response: land the vehicle, asking again until the autopilot confirms, or hand
+it over to the autopilot's own hold. A stop request (SIGINT/SIGTERM) ends the flight with a landing (or
+a hover with ``on_stop = "hover"``); while landing it only waits for touchdown.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from companion.messages import DroneMode
 from companion.mission.mission_file import Mission, YawMode
 from companion.planning import planner as pl
 from companion.planning.fsm import speed_mode
-from companion.policy import Response
+from companion.policy import Response, Trigger
 from drivers.base import DriverError
 
 log = logging.getLogger("companion.executor")
@@ -54,6 +55,7 @@ class Phase(enum.Enum):
     LANDING = "landing"
     LANDED = "landed"
     ABORTED = "aborted"
+    HANDED_OVER = "handed_over"  # the policy's hold: the autopilot holds the vehicle on its own, in the air
 
 
 AIRBORNE = (Phase.TO_START, Phase.TRAJECTORY, Phase.PAUSED, Phase.HOLDING, Phase.POSITION, Phase.SPEED,
@@ -249,20 +251,21 @@ class Executor:
         return True
 
     def _check_flying(self) -> None:
-        """End the flight (DriverError with the policy's reason) once the failsafe policy says land; the policy
-        decides (companion.policy), this only carries it out. A loop stalled so long that no cycle has run since
+        """End the flight (DriverError with the policy's reason) once the failsafe policy says land or hold; the
+        policy decides (companion.policy), this only carries it out. A loop stalled so long that no cycle has run since
         is found here too, before blaming the inputs its stall left stale."""
         limits = self.control.integrity_limits
         behind = self.control.behind_s()
         if behind > limits.max_lateness_s:
-            self.control.policy.event(stalled(behind, limits))
+            self.control.policy.event(stalled(behind, limits), Trigger.LOOP_STALLED)
         if self.driver.mode is not DroneMode.MOVING:
-            self.control.policy.event(f"the vehicle left offboard control (now {self.driver.mode.value})")
-        if self.control.policy.response is Response.LAND:
+            self.control.policy.event(f"the vehicle left offboard control (now {self.driver.mode.value})",
+                                      Trigger.LEFT_OFFBOARD)
+        if self.control.policy.response.ends_flight:
             raise DriverError(self.control.policy.reason)
 
     def _flying_ok(self) -> bool:
-        return (self.driver.mode is DroneMode.MOVING and self.control.policy.response is not Response.LAND
+        return (self.driver.mode is DroneMode.MOVING and not self.control.policy.response.ends_flight
                 and self.control.behind_s() <= self.control.integrity_limits.max_lateness_s)
 
     async def execute(self) -> FlightOutcome:
@@ -271,6 +274,9 @@ class Executor:
         except (DriverError, OSError) as exc:
             log.error("flight aborted: %s", exc)
             await self._safe_end()
+            if self.phase is Phase.HANDED_OVER:
+                return FlightOutcome(False, Phase.HANDED_OVER, f"handed over to the autopilot: {exc}",
+                                     self._trajectory_time())
             return FlightOutcome(False, Phase.ABORTED, str(exc), self._trajectory_time())
         except Exception as exc:  # noqa: BLE001 - a bug here too must leave the vehicle landing or hovering
             log.exception("flight aborted on an internal error")
@@ -378,8 +384,13 @@ class Executor:
 
         if await self._until(lambda: not self._flying_ok() or unattended(), None, "a command", interruptible=True):
             self._check_flying()
-            log.warning("no ground station heard for %g s while %s: landing", self.gcs_timeout_s, self.phase.value)
-            return Request(Action.LAND)
+            why = f"no ground station heard for {self.gcs_timeout_s:g} s while {self.phase.value}"
+            answer = self.control.policy.settings.response_to(Trigger.GCS_SILENT)   # integrity.on_gcs_silent
+            if answer is Response.HOLD:
+                self.control.policy.event(why, Trigger.GCS_SILENT)
+                self._check_flying()   # ends the flight: handed over
+            log.warning("%s: %s", why, "returning to the take-off point" if answer is Response.RETURN else "landing")
+            return Request(Action.RETURN if answer is Response.RETURN else Action.LAND)
         return self._interruption()
 
     async def _fly_mission(self, request: Request) -> Request | None:
@@ -525,12 +536,16 @@ class Executor:
         return FlightOutcome(False, self.phase, "stopped on request", self._trajectory_time())
 
     async def _safe_end(self) -> None:
-        """Leave the vehicle hovering or landing on its own: stop commanding first, then tell it."""
+        """Leave the vehicle landing, hovering, or in the autopilot's own hold (the policy's ``hold``): stop
+        commanding first, then tell it. The policy's ``land`` lands whatever ``on_stop`` says."""
         self.control.planner_state = None
         driver = self.driver
+        response = self.control.policy.response
         try:
+            if response is Response.HOLD and await self._hand_over():
+                return
             if driver.mode in (DroneMode.MOVING, DroneMode.TAKING_OFF, DroneMode.HOVERING):
-                if self.on_stop == "hover":
+                if self.on_stop == "hover" and not response.ends_flight:
                     await driver.hover()
                 else:
                     self._set_phase(Phase.LANDING)
@@ -544,6 +559,31 @@ class Executor:
                 await driver.rest()
             except DriverError as exc:
                 log.warning("after landing: %s", exc)
+
+    async def _hand_over(self) -> bool:
+        """The policy's ``hold``: a vehicle still under offboard control goes into the autopilot's own hold (PX4
+        AUTO.LOITER, ArduPilot GUIDED); one the autopilot (its failsafe) or a pilot already has is left as it is;
+        either way the companion commands it no more. False when that cannot be done (the hold refused; the
+        vehicle landed): the caller lands it, or there is nothing to hand over."""
+        driver = self.driver
+        if driver.mode is DroneMode.IDLE:
+            return False
+        before = self.phase
+        self._set_phase(Phase.HANDED_OVER)   # decided: nothing is commanded from here on
+        if driver.mode is DroneMode.MOVING:
+            try:
+                await driver.hover()
+            except DriverError as exc:
+                log.error("the autopilot refused its own hold (%s): landing instead", exc)
+                self.control.policy.hold_refused(str(exc))
+                self._set_phase(before)
+                return False
+            log.warning("handed over: the autopilot holds the vehicle on its own estimate; the companion commands "
+                        "it no more (%s)", self.control.policy.reason)
+        else:
+            log.warning("handed over: the vehicle stays in the autopilot's %s (its own failsafe, or a pilot); the "
+                        "companion commands it no more", driver.mode.value)
+        return True
 
     async def _command_landing(self) -> None:
         """The land command, asked again until the autopilot answers, for at most LAND_RETRIES_FOR_S: a land lost

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from companion.estimation.estimator import Estimator, InnovationWindow
 from companion.integrity import (OK, Finding, InnovationStats, Level, Limits, Snapshot, Verdict, assess, chi2_quantile,
                                  nis_bound)
-from companion.policy import Policy, PolicySettings, Response
+from companion.policy import CHOICES, Policy, PolicySettings, Response, Trigger
 from profiles import load_profile
 
 PROFILE = load_profile("sitl-quad")
@@ -170,16 +170,84 @@ def test_each_verdict_sequence_to_its_response(verdicts, response):
                                         else SETTINGS.degraded_speed_m_s)
 
 
+def configured(**responses) -> PolicySettings:
+    """The default settings with some triggers' responses set, as the profile's integrity.on_<trigger> keys do."""
+    table = dict(SETTINGS.responses) | {Trigger(k): Response(v) for k, v in responses.items()}
+    return dataclasses.replace(SETTINGS, responses=tuple(table.items()))
+
+
+STALLED = Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "loop", "control cycle 2998 ms late"),))
+
+
+@pytest.mark.parametrize("responses, verdicts, response", [
+    ({"estimate_untrusted": "hold"}, [UNTRUSTED] * 20, Response.HOLD),
+    ({"estimate_untrusted": "hold"}, [UNTRUSTED] * 20 + [OK] * 100, Response.HOLD),   # latched
+    ({"estimate_untrusted": "hold"}, [BLIND], Response.HOLD),                         # a source missing
+    ({"estimate_untrusted": "hold"}, [OK, BATTERY], Response.LAND),                   # a critical battery lands
+    ({"estimate_untrusted": "hold"}, [LINK_LOST], Response.LAND),                     # another trigger's answer
+    ({"estimate_untrusted": "hold"}, [BLIND, BATTERY], Response.HOLD),                # handed over: latched
+    ({"telemetry_lost": "hold"}, [OK, LINK_LOST], Response.HOLD),
+    ({"loop_stalled": "hold"}, [OK, STALLED], Response.HOLD),
+    ({"loop_stalled": "hold"}, [OK, Verdict(Level.UNTRUSTED, STALLED.findings + BATTERY.findings)], Response.LAND),
+    ({"battery_low": "land"}, [OK, LOW], Response.LAND),
+    ({"battery_low": "slow"}, [OK, LOW], Response.SLOW),                              # flies on, capped
+    ({"battery_low": "slow"}, [LOW, BATTERY], Response.LAND),
+    ({"battery_low": "slow"}, [LOW] * 5 + [OK] * 41, Response.FLY),                   # charge back: not latched
+    ({"battery_low": "return", "estimate_untrusted": "hold"}, [LOW] + [UNTRUSTED] * 20, Response.HOLD),
+])
+def test_each_configured_response(responses, verdicts, response):
+    policy = Policy(configured(**responses))
+    for k, v in enumerate(verdicts):
+        result = policy.update(v, 0.05 * k)
+    assert result is response
+    assert result.ends_flight == (response in (Response.LAND, Response.HOLD))
+
+
+@pytest.mark.parametrize("trigger, answer, response", [
+    (Trigger.LEFT_OFFBOARD, "land", Response.LAND),
+    (Trigger.LEFT_OFFBOARD, "hold", Response.HOLD),
+    (Trigger.LOOP_STALLED, "hold", Response.HOLD),
+    (Trigger.GCS_SILENT, "return", Response.RETURN),
+    (Trigger.GCS_SILENT, "hold", Response.HOLD),
+    (Trigger.NODE_FAILED, None, Response.LAND),            # not configurable: always lands
+])
+def test_each_event_to_its_configured_response(trigger, answer, response):
+    policy = Policy(configured(**({trigger.value: answer} if answer else {})))
+    assert policy.event("why", trigger) is response and policy.reason == "why"
+    policy.update(LINK_LOST, 1.0)
+    assert policy.response is (response if response.ends_flight else Response.LAND)   # ended: for good
+
+
+def test_a_refused_hold_becomes_a_landing_that_says_why():
+    policy = Policy(configured(estimate_untrusted="hold"))
+    policy.update(BLIND, 0.0)
+    assert policy.hold_refused("AUTO.LOITER: no position estimate") is Response.LAND
+    assert policy.reason.endswith("the autopilot refused its hold (AUTO.LOITER: no position estimate): landing instead")
+    assert policy.update(OK, 1.0) is Response.LAND
+
+
+def test_every_configurable_trigger_is_a_profile_key_with_exactly_its_choices():
+    import typing
+    hints = typing.get_type_hints(type(PROFILE.integrity))
+    for trigger, choices in CHOICES.items():
+        key = f"on_{trigger.value}"
+        assert [m.value for m in hints[key]] == [c.value for c in choices], trigger
+        assert getattr(PROFILE.integrity, key).value == choices[0].value   # the default: the safe first
+
+
 levels = st.sampled_from([OK, DEGRADED, UNTRUSTED, LINK_LOST])
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(levels, st.floats(0.001, 0.2)), min_size=1, max_size=200))
-def test_no_sequence_of_verdicts_keeps_an_untrusted_estimate_in_control(sequence):
-    """Whatever the verdicts and the cycle intervals: untrusted for untrusted_land_after_s in one piece ends
-    the flight, and nothing after that hands the vehicle back; the companion flies faster than the degraded cap
-    only when no verdict was bad, or every verdict has been OK for recover_after_s."""
-    policy, t, untrusted_since, must_land = Policy(SETTINGS), 0.0, None, False
+@given(st.lists(st.tuples(levels, st.floats(0.001, 0.2)), min_size=1, max_size=200),
+       st.sampled_from(["land", "hold"]), st.sampled_from(["land", "hold"]))
+def test_no_sequence_of_verdicts_keeps_an_untrusted_estimate_in_control(sequence, on_untrusted, on_link):
+    """Whatever the verdicts, the cycle intervals and the responses configured: untrusted for
+    untrusted_land_after_s in one piece ends the flight (land or hold: the companion commands no more), and
+    nothing after that hands the vehicle back; the companion flies faster than the degraded cap only when no
+    verdict was bad, or every verdict has been OK for recover_after_s."""
+    chosen = configured(estimate_untrusted=on_untrusted, telemetry_lost=on_link)
+    policy, t, untrusted_since, must_land = Policy(chosen), 0.0, None, False
     ever_bad, ok_since = False, None
     for v, dt in sequence:
         t += dt
@@ -194,7 +262,7 @@ def test_no_sequence_of_verdicts_keeps_an_untrusted_estimate_in_control(sequence
             ok_since = t if ok_since is None else ok_since
         else:
             ever_bad, ok_since = True, None
-        assert (response is Response.LAND) == must_land
+        assert response.ends_flight == must_land
         may_fly = v.level is Level.OK and (not ever_bad or t - ok_since >= SETTINGS.recover_after_s)
         assert (response is Response.FLY) == (may_fly and not must_land)
 

@@ -120,3 +120,10 @@ def test_opencv_calibration_file_replaces_the_intrinsics(tmp_path):
     (tmp_path / "bottom_camera.yaml").write_text("%YAML:1.0\n---\nimage_width: 640\n")
     with pytest.raises(ConfigError, match="camera_matrix must be"):
         load_profile(profile_path)
+
+
+def test_a_failsafe_response_outside_its_choices_is_refused_with_them(tmp_path):
+    path = write(tmp_path, BASE + "integrity:\n  on_battery_low: hold\n")
+    with pytest.raises(ConfigError, match=r"integrity.on_battery_low: expected one of return, land, slow; got 'hold'"):
+        load_profile(path)
+    assert load_profile(write(tmp_path, BASE + "integrity:\n  on_estimate_untrusted: hold\n")).integrity.on_estimate_untrusted.value == "hold"
