@@ -27,7 +27,7 @@ def _table_rows(distance_m, step_m: float) -> list[int]:
 def _cmd_plan(args: argparse.Namespace) -> int:
     from companion.mission.mission_file import load_mission
     from companion.planning.speed_profile import speed_profile
-    from companion.planning.trajectory import PlannerConfig, TurnKind, plan_trajectory
+    from companion.planning.trajectory import PlannerConfig, TurnKind, merged_text, plan_trajectory
     from profiles import load_profile
 
     from companion.mission.limits import check_mission_limits
@@ -45,8 +45,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
              f"profile {profile.name}: v_at_max {env.v_at_max_m_s} m/s, v_ct_max {env.v_ct_max_m_s} m/s, "
              f"R_conf {env.r_conf_m} m, a_xy_max {env.a_xy_max_m_s2} m/s^2, a_turn_max {env.a_turn_m_s2} m/s^2, "
              f"t_rv_max {env.t_rv_max_s} s, v_stall_turn {env.v_stall_turn_m_s} m/s"]
-    if plan.removed_indices:
-        lines.append(f"merged waypoints closer than R_conf: {', '.join(map(str, plan.removed_indices))}")
+    if (merged := merged_text(plan)) is not None:
+        lines.append(merged)
     shown = plan.waypoints if not args.unique else plan.waypoints[: len(mission.waypoints_ned_m) + 1]
     lines.append(f"\n{'#':>3} {'north':>8} {'east':>8} {'alt':>6} {'L_in[m]':>8} {'alpha[deg]':>10} {'kind':>8} "
                  f"{'R[m]':>8} {'V_turn':>7} {'s_end[m]':>8}")

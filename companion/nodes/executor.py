@@ -444,7 +444,11 @@ class Executor:
         log.info("route finished in %.1f s", self._trajectory_time())
         self.mission_finished = True
         self._set_phase(Phase.HOLDING)
-        self.control.planner_state = pl.hold(self.route.plan, self.estimator.estimate().position_ned_m, self.yaw_ref)
+        # the hold is the route's end: its last waypoint (the state machine's hover point), not where the vehicle
+        # happens to be when it came within planner.checkpoint_clearance_m of it, still moving (it sat up to 0.7 m off)
+        state = self.control.planner_state
+        end = state.memory.hold_point_ned_m if state is not None else self.estimator.estimate().position_ned_m
+        self.control.planner_state = pl.hold(self.route.plan, end, self.yaw_ref)
         if self.then == "land":
             hold_until = self.clock.now_s() + HOLD_BEFORE_LANDING_S
             if not await self._until(lambda: self.clock.now_s() >= hold_until, None, "hold", interruptible=True):

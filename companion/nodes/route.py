@@ -13,7 +13,7 @@ import asyncio
 import dataclasses
 import logging
 
-from companion.planning.trajectory import PlannerConfig, plan_trajectory, plan_trajectory_steps
+from companion.planning.trajectory import PlannerConfig, merged_text, plan_trajectory, plan_trajectory_steps
 
 log = logging.getLogger("companion.route")
 
@@ -46,6 +46,8 @@ class RouteNode:
         self.points, self.seqs, self.periodic = list(points), list(seqs), periodic
         self.plan = plan
         self.cancel()
+        if (merged := merged_text(plan, self.seqs)) is not None:   # as `companion plan` says it
+            log.warning("%s", merged)
 
     async def plan_and_set(self, points: list, seqs: list, periodic: bool) -> None:
         """:meth:`set`, planned in slices between control cycles: the route and its plan change together once

@@ -389,6 +389,18 @@ def plan_trajectory_steps(waypoints_ned_m: Sequence[Sequence[float]], periodic: 
     return TrajectoryPlan(WaypointTable(columns), periodic, config, tuple(int(i) for i in removed))
 
 
+def merged_text(plan: TrajectoryPlan, names: Sequence | None = None, shown: int = 20) -> str | None:
+    """What the plan merged, in words for `companion plan` and the flight log (None: nothing): the waypoints
+    closer than R_conf to their neighbour, by ``names`` (e.g. mission items) or index, the first ``shown``."""
+    removed = plan.removed_indices
+    if not removed:
+        return None
+    label = [names[i] if names is not None and i < len(names) and names[i] is not None else i for i in removed]
+    listed = ", ".join(map(str, label[:shown])) + (f" and {len(label) - shown} more" if len(label) > shown else "")
+    return (f"merged {len(removed)} waypoint{'s' if len(removed) > 1 else ''} closer than R_conf "
+            f"({plan.config.r_conf_m:g} m) to their neighbours: {listed}")
+
+
 def plan_trajectory(waypoints_ned_m: Sequence[Sequence[float]], periodic: bool, config: PlannerConfig) -> TrajectoryPlan:
     """Plan turns and turn speeds for a route (original: ``planify_trajectory``).
 

@@ -124,6 +124,10 @@ def test_an_out_and_back_is_measured_leg_by_leg_and_keeps_its_speed_limit(tmp_pa
     assert truth["d_max_m"] < 0.5, out    # a straight line in calm air: tight tracking (measured 0.21 m)
     # issue 13's bound on ground truth: never over the profile's v_at_max (sitl-quad: 2.0 m/s) by more than 5 %
     assert truth["v_max_m_s"] <= 2.0 * 1.05, out
+    # the hold after the route is on its last waypoint (0, 0), not where the vehicle came within the 0.35 m
+    # clearance of it: it lands 0.06 m from it (0.27 m when it held where it was); calm air, the autopilot's land
+    end = last_truth_row(tmp_path / "truth.csv")
+    assert math.hypot(float(end["north_m"]), float(end["east_m"])) < 0.2, end
 
 
 def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):

@@ -95,3 +95,13 @@ def test_a_replan_waits_for_the_cycle_and_a_newer_route_drops_it():
         return plan
 
     assert len(asyncio.run(run())) > 0
+
+
+def test_merged_waypoints_are_said_in_the_flight_log_as_plan_says_them(caplog):
+    # issue 13: `companion plan` said a merged duplicate waypoint, the flight's log did not
+    route = RouteNode(PROFILE, RealClock())
+    with caplog.at_level("WARNING", logger="companion.route"):
+        route.set([(0.0, 0.0, -2.0), (5.0, 0.0, -2.0), (5.1, 0.0, -2.0), (5.0, 5.0, -2.0)], [0, 1, 2, 3], False)
+    assert route.plan.removed_indices   # 0.1 m apart, R_conf 0.25 m
+    said = [r.getMessage() for r in caplog.records]
+    assert said == ["merged 1 waypoint closer than R_conf (0.25 m) to their neighbours: 2"], said
