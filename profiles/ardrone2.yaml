@@ -35,6 +35,7 @@ control:
   yaw: {kp: 0.838, ki: 0.0, kd: 0.351}             # DeltaKp 0.30 x (Kp 1.60, Kd 0.67) x 100 deg/s
   friction_linearisation: null
   output_tilt_filter_tr_s: 0.30    # the original's pitch/roll output LPF (Controller_Multirotor, tr 0.30 s)
+  speed_reference_tr_s: 0.90       # ~0.3 s lag of attitude + output filter: keeps v_at_max (docs/results.md, issue 13)
   thrust: null              # the AR.Drone takes climb-rate commands
 estimation:
   # No AR.Drone 2.0 model constants were published (the AR.Drone 1 identification, EKF_model_Parrot, is in

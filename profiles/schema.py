@@ -147,6 +147,12 @@ class ControlSettings:
     friction_linearisation: FrictionCurve | None = spec(None, doc="NLF: inverse of the identified friction curve; null = off")
     output_tilt_filter_tr_s: float | None = spec(None, unit="s", minimum=0.01, maximum=5.0,
                                                  doc="95 % response time of the roll/pitch output filter; null = off")
+    speed_reference_tr_s: float | None = spec(
+        None, unit="s", minimum=0.01, maximum=5.0,
+        doc="95 % response time of the along-track speed reference model: in trajectory mode the speed loop "
+            "tracks the planned speed through this filter (the vehicle's own lag), while the tilt feed-forward "
+            "accelerates it; without it the loop's integral winds up over each acceleration and overshoots "
+            "v_at_max; null = off")
     thrust: ThrustStage | None = spec(None, doc="climb-rate to thrust stage; null for vehicles that take climb rate")
 
     def problems(self) -> list[tuple[str, str]]:

@@ -6,7 +6,12 @@ Frames: world NED on the left of the cascade (position and speed loops), body FR
    saturated to v_ct_max (cross-track) and the feed-forward to v_at_max (along-track), so
    v_at + v_ct <= v_xy_max; in POSITION mode the PID gets the whole v_xy_max; in SPEED mode the
    reference is the commanded velocity. The sum is saturated to v_xy_max (and to the setpoint's
-   ``speed_limit_m_s``, the odometry envelope, when given).
+   ``speed_limit_m_s``, the odometry envelope, when given). With ``speed_reference_tr_s`` the
+   feed-forward's magnitude (the planned along-track speed; its direction stays the path's) goes
+   through a first-order reference model first: the speed loop then tracks the speed the vehicle can
+   follow while the tilt feed-forward (from the unfiltered plan) accelerates it, so its integral does
+   not wind up over an acceleration and carry the vehicle past v_at_max (not in the paper or the
+   original: the ardrone2 profile overshot 2.0 m/s by 0.20 m/s on ground truth without it).
 2. Speed loop (world): PID per axis -> world tilt demand (rad, positive = accelerate that way),
    saturated to max_tilt as a vector.
 3. Yaw decoupling (Eq. 3): rotate the demand into the body frame, pitch = -forward, roll = right.
@@ -58,6 +63,7 @@ class ControllerConfig:
     nlf_x: tuple[float, float] | None = None  # (v_sat_m_s, k_per_rad) of the forward friction curve
     nlf_y: tuple[float, float] | None = None
     output_tilt_filter_tr_s: float | None = None
+    speed_reference_tr_s: float | None = None
     thrust: ThrustConfig | None = None
 
     @classmethod
@@ -77,7 +83,8 @@ class ControllerConfig:
                    velocity_xy=gains(ctl.velocity_xy), yaw=gains(ctl.yaw),
                    nlf_x=(nlf.v_sat_x_m_s, nlf.k_x_per_rad) if nlf else None,
                    nlf_y=(nlf.v_sat_y_m_s, nlf.k_y_per_rad) if nlf else None,
-                   output_tilt_filter_tr_s=ctl.output_tilt_filter_tr_s, thrust=thrust)
+                   output_tilt_filter_tr_s=ctl.output_tilt_filter_tr_s,
+                   speed_reference_tr_s=ctl.speed_reference_tr_s, thrust=thrust)
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +99,7 @@ class ControllerState:
     pitch_filter: LowPassState = LowPassState()
     roll_filter: LowPassState = LowPassState()
     mode: ControlMode | None = None
+    speed_reference: LowPassState = LowPassState()   # the along-track speed reference model (TRAJECTORY)
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,6 +143,7 @@ def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint
     ref = setpoint.position_ned_m
     ff = setpoint.velocity_ff_ned_m_s
     trajectory = mode is ControlMode.TRAJECTORY
+    speed_reference = state.speed_reference
 
     # 1. Position loop -> world speed reference.
     if mode is ControlMode.SPEED:
@@ -146,7 +155,13 @@ def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint
         state_y, uy = pid_step(cfg.position_xy, xy_limit, state.y, ref[1] - pos[1], dt_s)
         v_ref_xy = saturate_norm(np.array([ux, uy]), xy_limit)
         if trajectory:
-            v_ref_xy = v_ref_xy + saturate_norm(np.array([ff[0], ff[1]]), cfg.v_at_max_m_s)
+            ff_xy = saturate_norm(np.array([ff[0], ff[1]]), cfg.v_at_max_m_s)
+            if cfg.speed_reference_tr_s is not None:
+                planned = float(np.hypot(ff_xy[0], ff_xy[1]))
+                speed_reference = low_pass_step(speed_reference, planned, dt_s, cfg.speed_reference_tr_s)
+                if planned > 1e-9:
+                    ff_xy = ff_xy * (speed_reference.output / planned)
+            v_ref_xy = v_ref_xy + ff_xy
     speed_cap = cfg.v_xy_max_m_s
     if setpoint.speed_limit_m_s is not None:
         speed_cap = min(speed_cap, max(0.0, setpoint.speed_limit_m_s))
@@ -189,7 +204,7 @@ def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint
         thrust = max(t.thrust_min_norm, min(t.thrust_max_norm, (t.hover_thrust_norm + delta) / tilt_cos))
 
     new_state = ControllerState(state_x, state_y, state_z, state_vx, state_vy, state_yaw, state_climb,
-                                pitch_filter, roll_filter, mode)
+                                pitch_filter, roll_filter, mode, speed_reference)
     target = AttitudeTarget(stamp_s=setpoint.stamp_s, roll_rad=roll, pitch_rad=pitch, yaw_rate_rad_s=yaw_rate,
                             velocity_down_m_s=vd, thrust_norm=thrust)
     debug = ControlDebug((float(v_ref_xy[0]), float(v_ref_xy[1]), vd), (float(tilt_world[0]), float(tilt_world[1])))

@@ -74,6 +74,9 @@ def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
     # three laps do. benchmarks/table1.py holds the 3-lap flights to the paper's own d_mean.
     assert summary["truth"]["d_mean_m"] <= 1.5 * paper["d_mean_m"], out
     assert summary["truth"]["d_max_m"] <= paper["d_max_m"], out
+    # issue 13: the speed limit kept on ground truth, within 5 % of v_at_max (ardrone2: 2.0 m/s; 3 laps measure
+    # 1.96-1.98 m/s with its speed reference model, 2.10-2.14 m/s before it: docs/results.md)
+    assert summary["truth"]["v_max_m_s"] <= 2.0 * 1.05, out
     # The estimate drifts by the odometry's 1 % scale error and noise only: well under 3 % of the distance.
     assert summary["drift_pct"] < 3.0, out
     end = last_truth_row(tmp_path / "truth.csv")

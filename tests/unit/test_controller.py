@@ -71,6 +71,30 @@ def test_trajectory_mode_splits_cross_and_along_track_saturations():
     assert math.hypot(*debug.velocity_reference_ned_m_s[:2]) == pytest.approx(cfg.v_xy_max_m_s)
 
 
+def test_the_speed_reference_model_follows_the_planned_speed_as_the_vehicle_can_in_the_paths_direction():
+    # control.speed_reference_tr_s (ardrone2 0.9 s): the planned along-track speed steps 0.5 -> 2.0 m/s north
+    cfg = ControllerConfig.from_profile(load_profile("ardrone2"))
+    dt, state, refs = 1 / 30, ControllerState(), []
+    for k in range(60):   # 2 s at 30 Hz
+        sp = _setpoint(velocity_ff_ned_m_s=(0.5 if k == 0 else 2.0, 0.0, 0.0))
+        state, _, debug = control(cfg, state, sp, _estimate(), dt)
+        refs.append(debug.velocity_reference_ned_m_s[0])
+    assert refs[0] == pytest.approx(0.5)                    # the first cycle starts the model at the plan
+    assert all(b >= a for a, b in zip(refs, refs[1:])) and max(refs) <= cfg.v_at_max_m_s
+    k95 = round(cfg.speed_reference_tr_s / dt)              # 95 % of the step after its response time
+    assert refs[k95] == pytest.approx(0.5 + 0.95 * 1.5, abs=0.02)
+    # the path turns east: the reference turns with it at once, only its magnitude is filtered
+    state, _, debug = control(cfg, state, _setpoint(velocity_ff_ned_m_s=(0.0, 2.0, 0.0)), _estimate(), dt)
+    vx, vy, _ = debug.velocity_reference_ned_m_s
+    assert vx == pytest.approx(0.0, abs=1e-12) and vy == pytest.approx(refs[-1], abs=0.01)
+    # without the model (sitl-quad), the planned speed itself
+    plain = ControllerConfig.from_profile(load_profile("sitl-quad"))
+    assert plain.speed_reference_tr_s is None
+    state, _, _ = control(plain, ControllerState(), _setpoint(velocity_ff_ned_m_s=(0.5, 0.0, 0.0)), _estimate(), dt)
+    _, _, debug = control(plain, state, _setpoint(velocity_ff_ned_m_s=(2.0, 0.0, 0.0)), _estimate(), dt)
+    assert debug.velocity_reference_ned_m_s[0] == pytest.approx(2.0)
+
+
 def test_envelope_speed_limit_caps_the_speed_reference():
     cfg = ControllerConfig.from_profile(load_profile("ardrone2"))
     sp = _setpoint(ControlMode.SPEED, velocity_ff_ned_m_s=(2.0, 1.0, 0.0), speed_limit_m_s=0.8)
