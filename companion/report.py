@@ -9,7 +9,7 @@ Metrics over the trajectory-mode part of the flight (paper Table 1):
 They are computed against the estimate (as the paper did) and, when the log holds the SITL's
 ``truth.csv``, against ground truth, with the final estimate drift as a percentage of the distance
 flown. ``min_time_ratio`` compares the flown time with the time-optimal speed profile on the same
-path under the same speed and acceleration limits.
+path under the plan's own speed limits and the same acceleration limit (a lower bound: speed_profile).
 """
 
 from __future__ import annotations
@@ -284,7 +284,7 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
                       truth_yaw=np.interp(vt, tt, np.unwrap(_floats(truth["yaw_rad"]))))
     env = profile.envelope
     duration = float(t[-1] - t[0])
-    min_time = time_optimal_duration_s(prof, env.v_at_max_m_s, env.a_xy_max_m_s2, env.a_turn_m_s2)
+    min_time = time_optimal_duration_s(prof, env.a_xy_max_m_s2)
     completed = bool(data["outcome"].get("completed")) if data["outcome"] else False
     report = FlightReport(mission=meta.get("mission", ""), profile=profile.name, samples=int(in_traj.sum()),
                           leg_mean_m=float(np.mean(legs)) if len(legs) else 0.0, duration_s=duration,

@@ -22,6 +22,8 @@ class SpeedProfile:
     position_ned_m: np.ndarray    # (k, 3) path samples
     phase: tuple[str, ...]        # "straight" or "turn" per sample
     duration_s: float             # time to fly it at the planned speed
+    limit_m_s: np.ndarray | None = None   # the plan's own speed limit at each sample (no acceleration limit in it):
+                                          # the segment's along-track limit, V_turn on an arc and at a turn waypoint
 
 
 def _plan_arrays(plan: TrajectoryPlan):
@@ -81,7 +83,8 @@ def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
     n = len(plan)
     if n < 2:
         point = np.array([plan.waypoints[0].position_ned_m]) if n else np.zeros((0, 3))
-        return SpeedProfile(np.zeros(len(point)), np.zeros(len(point)), point, ("straight",) * len(point), 0.0)
+        return SpeedProfile(np.zeros(len(point)), np.zeros(len(point)), point, ("straight",) * len(point), 0.0,
+                            np.zeros(len(point)))
     arrays = _plan_arrays(plan)
     position, direction_in, normal, length, straight_end, turn_start, turn_speed, radius, sweep, arc = arrays
     last_k = n if plan.periodic else n - 1
@@ -96,6 +99,11 @@ def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
     s = start[seg] + step_m * (np.arange(len(seg)) - np.repeat(np.cumsum(count) - count, count))
     straight_pos = position[pi_][seg] + s[:, None] * direction_in[wi][seg]
     straight_v = _straight_speeds(plan, ks[seg], s, arrays)
+    cfg = plan.config
+    straight_limit = segment_speed_limits_m_s(direction_in, cfg.v_at_max_m_s, cfg.v_at_z_max_m_s)[wi][seg]
+    # a waypoint passed without an arc (a stall turn, a nearly straight one): its V_turn where its straight starts
+    at_vertex = (s <= start[seg] + 1e-9) & ~arc[pi_][seg]
+    straight_limit = np.where(at_vertex, np.minimum(straight_limit, turn_speed[pi_][seg]), straight_limit)
     # Arcs: the circle through the turn's tangent points, sampled by angle.
     arcs = np.flatnonzero(arc[wi])
     aw = wi[arcs]
@@ -115,35 +123,38 @@ def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
     order = np.argsort(np.concatenate([2 * seg, 2 * arcs[arc_id] + 1]), kind="stable")
     path = np.concatenate([straight_pos, arc_pos])[order]
     v = np.concatenate([straight_v, arc_v])[order]
+    limit = np.concatenate([straight_limit, arc_v])[order]
     is_turn = np.concatenate([np.zeros(len(seg), bool), np.ones(len(arc_id), bool)])[order]
     if not plan.periodic:
         path = np.vstack([path, position[-1]])
         v = np.append(v, 0.0)
+        limit = np.append(limit, 0.0)
         is_turn = np.append(is_turn, False)
     phases = tuple(np.where(is_turn, "turn", "straight").tolist())
     steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
     distance = np.concatenate([[0.0], np.cumsum(steps)])
     mean_speed = np.maximum(0.5 * (v[:-1] + v[1:]), 1e-3)
-    return SpeedProfile(distance, v, path, phases, float(np.sum(steps / mean_speed)))
+    return SpeedProfile(distance, v, path, phases, float(np.sum(steps / mean_speed)), limit)
 
 
-def time_optimal_duration_s(profile: SpeedProfile, v_max_m_s: float, a_along_m_s2: float, a_lateral_m_s2: float,
-                            start_m_s: float = 0.0, end_m_s: float = 0.0) -> float:
-    """Minimum time to fly the same path under the same limits: |v| <= v_max, |dv/dt| <= a_along and
-    v^2 kappa <= a_lateral (curvature kappa from the path samples), from ``start_m_s`` to ``end_m_s``.
+def time_optimal_duration_s(profile: SpeedProfile, a_along_m_s2: float, start_m_s: float = 0.0,
+                            end_m_s: float = 0.0) -> float:
+    """Minimum time to fly the same path under the same limits: the plan's own speed limit at each sample
+    (``limit_m_s``: the segment's along-track limit from v_at_max and v_at_z_max, V_turn = sqrt(R a_turn_max) on
+    each arc, v_stall_turn at a stall turn, the segment limit through a nearly straight waypoint, 0 at an
+    open route's end) and |dv/dt| <= a_along, from ``start_m_s`` to ``end_m_s``.
 
-    The classic forward/backward pass over the speed limit curve; a lower bound for any speed planner
-    on this path (it ignores the response time of the speed loop that ``t_rv_max`` allows for).
+    The classic forward/backward pass over that speed limit curve: a lower bound for any speed plan that keeps
+    the same limits on this path (it has none of the response-time margin that ``t_rv_max`` adds, so
+    :func:`speed_profile`'s duration is never shorter). The curvature of the samples is not used: the path's
+    corners without an arc (a nearly straight waypoint of a dense route) are flown without slowing by the plan,
+    and a bound that slowed for them was longer than the flight it should bound (issue 13).
     """
     path = profile.position_ned_m
-    if len(path) < 3:
+    if len(path) < 2 or profile.limit_m_s is None:
         return 0.0
     ds = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    a, b, c = path[:-2], path[1:-1], path[2:]
-    ab, bc, ca = (np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1))
-    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    kappa = np.concatenate([[0.0], 2.0 * area2 / np.maximum(ab * bc * ca, 1e-12), [0.0]])  # Menger curvature
-    v = np.minimum(v_max_m_s, np.sqrt(a_lateral_m_s2 / np.maximum(kappa, 1e-9)))
+    v = np.array(profile.limit_m_s, dtype=float)
     v[0], v[-1] = min(v[0], start_m_s), min(v[-1], end_m_s)
     for i in range(1, len(v)):
         v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + 2.0 * a_along_m_s2 * ds[i - 1]))

@@ -140,3 +140,34 @@ def test_the_profile_samples_the_path_every_step_and_ends_at_rest():
     assert np.all(steps > 0) and np.all(steps <= 0.05 + 1e-9)
     assert prof.speed_m_s[-1] == 0.0 and np.allclose(prof.position_ned_m[-1], (0, 6, -3))
     assert "turn" in prof.phase and prof.duration_s > prof.distance_m[-1] / CONFIGS[0].v_at_max_m_s
+
+
+@SETTINGS
+@given(st.lists(waypoint, min_size=2, max_size=12), st.booleans(), st.sampled_from(CONFIGS))
+def test_the_time_optimal_bound_is_never_longer_than_the_plan_and_the_plan_keeps_its_limits(points, periodic, config):
+    """Issue 13: the bound is the fastest flight under the plan's own limits (so no speed plan on the same limits is
+    faster, the plan's own included), and the plan never asks for more than those limits."""
+    plan = plan_trajectory(points, periodic, config)
+    prof = sp.speed_profile(plan, 0.05)
+    if len(prof.distance_m) < 2:
+        return
+    assert np.all(prof.speed_m_s <= prof.limit_m_s + 1e-9)
+    bound = sp.time_optimal_duration_s(prof, config.a_xy_max_m_s2, prof.speed_m_s[0], prof.speed_m_s[-1])
+    assert bound <= prof.duration_s * (1 + 1e-9)
+
+
+def test_a_dense_route_is_bounded_below_its_plan_not_above_it():
+    # 1000 waypoints 0.3 m apart on a spiral (issue 13's dense route): corners too slight for an arc, flown at speed
+    # by the plan. The bound took the path samples' curvature at those corners and came out 2.6 times the plan
+    # (403.9 s against 153.8 s); it now keeps the plan's limits, and the path is the polyline's length.
+    theta, points = 0.0, []
+    while len(points) < 1000:
+        radius = 2.0 + 0.25 * theta
+        points.append((radius * math.cos(theta), radius * math.sin(theta), -3.0))
+        theta += 0.3 / math.hypot(radius, 0.25)
+    polyline = float(np.sum(np.linalg.norm(np.diff(np.array(points), axis=0), axis=1)))
+    plan = plan_trajectory(points, False, CONFIGS[0])
+    prof = sp.speed_profile(plan, 0.05)
+    assert prof.distance_m[-1] <= 1.05 * polyline          # issue 13: never longer than 1.05x the polyline
+    bound = sp.time_optimal_duration_s(prof, CONFIGS[0].a_xy_max_m_s2)
+    assert polyline / CONFIGS[0].v_at_max_m_s < bound <= prof.duration_s
