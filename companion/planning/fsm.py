@@ -7,7 +7,9 @@ plus the POSITION and SPEED modes. Frame: world NED, metres.
 Checkpoints are counted with unwrapped integers (``target_k``): waypoint = k mod N on a periodic
 route, so laps never confuse "reached" flags. ``true_next_k`` is the next waypoint the vehicle must
 physically come within ``checkpoint_clearance_m`` of; a stall turn continues only once its waypoint
-was really reached, otherwise the vehicle hovers onto it first.
+was really reached, otherwise the vehicle hovers onto it first. A nearly straight waypoint (no arc, no
+slowing: TurnKind.STRAIGHT) is passed through whether it was reached or not (the original hovered onto
+it too; on a dense route that meant flying back to most of them).
 
 Safety zones (too far cross-track, behind the segment start, off the arc) fall back to HOVER.
 A non-periodic route ends in HOVER on its last waypoint, with ``finished`` set.
@@ -128,6 +130,10 @@ def speed_mode(velocity_ned_m_s: Vec3, altitude_hold_down_m: float) -> FsmMemory
                      speed_command_ned_m_s=(velocity_ned_m_s[0], velocity_ned_m_s[1], 0.0))
 
 
+TRUE_CHECKPOINT_WINDOW = 16   # waypoints behind the target checked for "reached" each cycle (a dense route passes
+                              # many straight-through ones unreached: the scan must not grow with them)
+
+
 def _distance(a, b) -> float:
     return float(np.linalg.norm(np.asarray(a, dtype=float) - np.asarray(b, dtype=float)))
 
@@ -136,7 +142,7 @@ def _update_true_checkpoint(plan: TrajectoryPlan, memory: FsmMemory, position: n
     """Advance ``true_next_k`` past every waypoint up to the current target that the vehicle is within clearance of."""
     clearance = plan.config.checkpoint_clearance_m
     reached = memory.true_next_k
-    for k in range(memory.true_next_k, memory.target_k + 1):
+    for k in range(max(memory.true_next_k, memory.target_k - TRUE_CHECKPOINT_WINDOW), memory.target_k + 1):
         if _distance(position, plan.at(k).position_ned_m) <= clearance:
             reached = k + 1
     if not plan.periodic:
@@ -201,8 +207,11 @@ def step(plan: TrajectoryPlan, memory: FsmMemory, position_ned_m: Vec3, velocity
                 if target.kind is TurnKind.ARC:
                     memory = replace(memory, state=FsmState.TURN)
                     continue
-                if memory.true_next_k > previous_k:
-                    continue  # stays STRAIGHT on the next segment
+                if memory.true_next_k > previous_k or target.kind is TurnKind.STRAIGHT:
+                    # stays STRAIGHT on the next segment: the waypoint was reached, or it is one the route passes
+                    # straight through at speed (a dense route's slight corner: missed by more than the clearance
+                    # at 2 m/s, it once sent the vehicle back to hover onto each one, 427 s for a 154 s plan)
+                    continue
                 memory, event = _hover(memory, target.position_ned_m,
                                        f"waypoint {index} not reached yet: hovering onto it")
                 continue

@@ -460,10 +460,13 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
                                                     0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0)
 
     try:
-        time.sleep(3)
         conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=250, source_component=190)
-        conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        assert conn.wait_heartbeat(timeout=10) is not None
+        deadline = time.monotonic() + 15   # our heartbeat until the companion, once listening, answers with its own
+        while True:
+            conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            if conn.wait_heartbeat(timeout=0.5) is not None:
+                break
+            assert proc.poll() is None and time.monotonic() < deadline, "no heartbeat from the companion"
         wait_for(lambda: last_phase(log_dir) == "waiting", 10, "waiting on the ground")
         assert command(mavutil.mavlink.MAV_CMD_NAV_LAND) == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         assert command(mavutil.mavlink.MAV_CMD_MISSION_START) == mavutil.mavlink.MAV_RESULT_ACCEPTED

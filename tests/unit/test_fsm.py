@@ -125,6 +125,25 @@ def test_stall_turns_really_reach_their_waypoint():
         assert closest <= plan.config.checkpoint_clearance_m
 
 
+def test_a_nearly_straight_waypoint_missed_by_more_than_the_clearance_is_flown_through():
+    # Issue 13: a dense route's slight corners (TurnKind.STRAIGHT) were hovered onto when missed by more than
+    # checkpoint_clearance_m (0.35 m): the 1000-waypoint spiral flew 427 s for a 154 s plan. Open loop: the
+    # vehicle passes the 178 deg corner at (10, 0) 0.5 m to its side, at speed.
+    from companion.planning.trajectory import TurnKind
+    profile = load_profile("ardrone2")
+    points = [(0, 0, -2), (10, 0, -2), (20, 0.35, -2)]
+    plan = plan_trajectory(points, False, PlannerConfig.from_profile(profile))
+    assert plan.waypoints[1].kind is TurnKind.STRAIGHT
+    zones = SafetyZones.from_profile(profile)
+    memory = start_trajectory(plan, (0.0, 0.0, -2.0))
+    states = []
+    for x in np.arange(0.0, 15.0, 0.05):
+        memory, out = step(plan, memory, (float(x), -0.5, -2.0), (2.0, 0.0, 0.0), zones)
+        states.append(out.state)
+    assert set(states) == {FsmState.STRAIGHT} and memory.target_k == 2 and memory.true_next_k == 1
+    # a stall turn missed so still hovers onto its waypoint: a real stop (test_stall_turns_really_reach_their_waypoint)
+
+
 def test_safety_zone_cross_track_falls_back_to_hover_at_the_foot_point():
     profile = load_profile("ardrone2")
     plan = plan_trajectory([(0, 0, -2), (10, 0, -2), (10, 10, -2)], False, PlannerConfig.from_profile(profile))
