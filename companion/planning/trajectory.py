@@ -9,7 +9,8 @@ both segments whose closest point lies R_conf/2 from the waypoint::
     R = (R_conf/2) sin(alpha/2) / (1 - sin(alpha/2))
 
 Sharp turns (R below the radius at ``turn_alpha_min``) are stall turns flown at ``v_stall_turn``
-through the waypoint; nearly straight ones (R above the radius at ``turn_alpha_max``) get no arc.
+through the waypoint; nearly straight ones (R above the radius at ``turn_alpha_max``) get no arc and are
+passed at most at sqrt(R_c a_turn_max), R_c the circle through them and their neighbours (a dense route's curve).
 Arcs are flown at V_turn = min(sqrt(R a_turn_max), segment speed limits).
 
 The planned speed on a straight is the minimum over a forward pass (braking towards the next turns,
@@ -44,7 +45,7 @@ class TurnKind(enum.Enum):
 
     ARC = "arc"            # circular arc at V_turn, tangent to both segments
     STALL = "stall"        # sharp turn: slow to v_stall_turn and really reach the waypoint
-    STRAIGHT = "straight"  # nearly collinear: no arc, keep speed
+    STRAIGHT = "straight"  # nearly collinear: no arc, flown through at the speed its neighbours' circle allows
     END = "end"            # first or last waypoint of a non-periodic route: stop point
     SINGLE = "single"      # a one-waypoint route: hover there
 
@@ -325,7 +326,14 @@ def _plan_slice(points: np.ndarray, indices: np.ndarray, lo: int, hi: int, perio
                             np.where(interior, length_in - config.r_conf_m,
                                      np.where(has_in, np.maximum(length_in - config.r_conf_m, 0.0), 0.0)))
     arc_speed = np.minimum(np.sqrt(np.where(arc, radius, 0.0) * config.a_turn_max_m_s2), np.minimum(v_in, v_out))
-    speed = np.where(arc, arc_speed, np.where(straight, np.minimum(v_in, v_out), config.v_stall_turn_m_s))
+    # A nearly straight waypoint has no arc, but a chain of them (a dense route) is a curve: the circle through
+    # it and its neighbours (|previous - next| / (2 sin inner angle)) bounds its speed as an arc's radius would.
+    chord = np.linalg.norm(points[(i + 1) % n] - points[(i - 1) % n], axis=1)
+    sine = np.sin(alpha)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        through = np.where(sine > 1e-9, chord / (2.0 * np.where(sine > 1e-9, sine, 1.0)), np.inf)
+    through_speed = np.minimum(np.sqrt(np.where(straight, through, 0.0) * config.a_turn_max_m_s2), np.minimum(v_in, v_out))
+    speed = np.where(arc, arc_speed, np.where(straight, through_speed, config.v_stall_turn_m_s))
     kinds = np.where(arc, _KINDS.index(TurnKind.ARC), np.where(straight, _KINDS.index(TurnKind.STRAIGHT), np.where(
         stall, _KINDS.index(TurnKind.STALL), _KINDS.index(TurnKind.END))))
     rows = slice(lo, hi)

@@ -56,7 +56,11 @@ def _plan_one_by_one(waypoints, periodic, config):
                 kind, turn_radius, speed = TurnKind.STALL, None, config.v_stall_turn_m_s
                 straight_end, turn_start = length_in - config.r_conf_m, 0.0
             elif radius > config.turn_radius_max_m or cross_norm <= 1e-12:
-                kind, turn_radius, speed = TurnKind.STRAIGHT, None, min(v_in, v_out)
+                # through it at the speed the circle through it and its neighbours allows (since 63ae42c's successor)
+                chord = float(np.linalg.norm(points[(i + 1) % n] - points[i - 1]))
+                circle = chord / (2.0 * math.sin(alpha)) if math.sin(alpha) > 1e-9 else math.inf
+                kind, turn_radius = TurnKind.STRAIGHT, None
+                speed = min(v_in, v_out, math.sqrt(circle * config.a_turn_max_m_s2))
                 straight_end, turn_start = length_in - config.r_conf_m, 0.0
             else:
                 kind, turn_radius = TurnKind.ARC, radius
