@@ -184,6 +184,8 @@ def judge(row: Row, log_dir: Path) -> RowResult:
                if r["phase"] in ("landing", "landed", "aborted", "handed_over") and float(r["t_s"]) >= start_s]
     if landing and not result.completed:
         result.action_after_s = landing[0] - start_s
+    elif outcome.get("phase") == "handed_over" and cycles and float(cycles[-1]["t_s"]) >= start_s:
+        result.action_after_s = float(cycles[-1]["t_s"]) - start_s   # nothing commanded after: the last cycle
     truth = _rows(log_dir / "truth.csv")
     end = truth[-1]
     result.landed_disarmed = end["landed"] == "1" and end["armed"] == "0"

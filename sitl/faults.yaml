@@ -192,6 +192,19 @@ rows:
     demo_args: [--then, hover, --gcs-timeout, "10"]   # hover after the route, waiting for commands
     expect: completed       # the route needs no ground station; hovering idle with none heard for 10 s: land
     logs: "no ground station heard for 10 s while holding: landing"
+  - name: a pilot takes over (R/C mode switch to Position)
+    odometry: vehicle
+    faults: [{kind: pilot_takeover, start_s: 20}]
+    expect: land            # the default on_left_offboard: the autopilot is asked to land
+    within_s: 1.5           # the mode change shows in the next HEARTBEAT (1 Hz)
+    says: "the vehicle left offboard control"
+  - name: a pilot takes over, and keeps it (on_left_offboard hold)
+    odometry: vehicle
+    faults: [{kind: pilot_takeover, start_s: 20}]
+    profile_set: {integrity.on_left_offboard: hold}
+    expect: handed_over     # the companion leaves the vehicle in the pilot's Position mode and commands nothing
+    within_s: 1.5
+    says: "handed over to the autopilot: the vehicle left offboard control"
   - name: ground station link cut, returning home
     odometry: vehicle
     ground: {do: silence, at_s: 20}

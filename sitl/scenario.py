@@ -137,6 +137,9 @@ class FaultKind(enum.Enum):
     LINK_CUT = "link_cut"                         # nothing sent nor received on the MAVLink links
     MAVLINK_FLOOD = "mavlink_flood"               # ``value`` malformed packets per second on every link, besides
     BATTERY_DROP = "battery_drop"                 # the battery reports ``value`` % left (a failing pack)
+    PILOT_TAKEOVER = "pilot_takeover"             # at start_s the pilot's R/C mode switch selects Position mode
+                                                  # (PX4: an R/C mode change takes over from offboard, docs.px4.io
+                                                  # "Offboard Mode"); the autopilot holds there
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -141,6 +141,7 @@ class Sitl:
         self.truth = VehicleState(position_ned_m=start, velocity_ned_m_s=np.zeros(3), yaw_rad=scenario.start_yaw_rad,
                                   landed=start[2] >= 0.0)
         self.gust = np.zeros(2)
+        self._pilot_took_over = False   # the scenario's pilot_takeover fault, applied once
         self.wind = np.array(scenario.wind.mean_ned_m_s, dtype=float)
         self.energy_used_wh = (1.0 - scenario.battery_initial_pct / 100.0) * self.sim.battery_capacity_wh
         self.t_s = 0.0
@@ -410,6 +411,9 @@ class Sitl:
         self.wind = np.array(w.mean_ned_m_s, dtype=float) + np.array([self.gust[0], self.gust[1], 0.0])
         if (gust := self._fault(FaultKind.WIND_GUST)) is not None:
             self.wind = self.wind + np.array([gust.value, 0.0, 0.0])
+        if self._fault(FaultKind.PILOT_TAKEOVER) is not None and not self._pilot_took_over and ap.armed:
+            self._pilot_took_over = True   # once: the switch is flipped, the pilot has the vehicle from now on
+            ap.set_mode(FlightMode.POSITION, self.truth, self.t_s)
         command = ap.command(self.truth, self.t_s)
         for _ in range(substeps):
             before = self.truth
