@@ -372,9 +372,8 @@ def plot_report(report: FlightReport, arrays: dict, out_dir: Path) -> list[Path]
         ax.plot(truth[:, 1], truth[:, 0], -truth[:, 2], "r", lw=1, alpha=0.7, label="ground truth")
     ax.scatter(wps[:, 1], wps[:, 0], -wps[:, 2], c="k", s=12)
     ax.set_xlabel("east [m]"), ax.set_ylabel("north [m]"), ax.set_zlabel("altitude [m]")
-    shown = [path, pos] + ([truth] if truth is not None else [])
-    equal_axes_3d(ax, np.column_stack([np.concatenate([a[:, 1] for a in shown]), np.concatenate([a[:, 0] for a in shown]),
-                                       -np.concatenate([a[:, 2] for a in shown])]))
+    ned = np.vstack([path, pos] + ([truth] if truth is not None else []))
+    equal_axes_3d(ax, ned[:, [1, 0, 2]] * np.array([1.0, 1.0, -1.0]))   # east, north, up
     ax.set_title(f"{title}: reference vs flown")
     ax.legend()
     written.append(out_dir / "trajectory_3d.png")

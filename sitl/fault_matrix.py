@@ -137,11 +137,17 @@ def _profile_set(raw, where: str) -> tuple[tuple[str, object], ...]:
     return tuple(raw.items())
 
 
+def profile_of(row: Row, directory: Path) -> str:
+    """The profile the row flies: its name, or with ``profile_set`` the file :func:`profile_file` writes."""
+    return str(Path(directory) / "profile.yaml") if row.profile_set else row.profile
+
+
 def profile_file(row: Row, directory: Path) -> str:
-    """The row's profile: its name, or with ``profile_set`` a file beside the flight's log with those keys set
-    (validated here, so a bad key is named before anything flies)."""
+    """The row's profile (:func:`profile_of`), with ``profile_set`` written beside the flight's log with those keys
+    set (validated here, so a bad key is named before anything flies)."""
+    path = profile_of(row, directory)
     if not row.profile_set:
-        return row.profile
+        return path
     from profiles import load_profile, resolve_profile_path
     data = yaml.safe_load(resolve_profile_path(row.profile).read_text())
     for dotted, value in row.profile_set:
@@ -150,10 +156,9 @@ def profile_file(row: Row, directory: Path) -> str:
         for name in sections:
             node = node.setdefault(name, {})
         node[key] = value
-    path = Path(directory) / "profile.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    Path(path).write_text(yaml.safe_dump(data, sort_keys=False))
     load_profile(path)
-    return str(path)
+    return path
 
 
 def scenario_file(row: Row, directory: Path) -> Path:
@@ -193,7 +198,7 @@ def judge(row: Row, log_dir: Path) -> RowResult:
     result.max_height_m = max(-float(r["down_m"]) for r in truth)
     result.max_descent_m_s = max((float(r["vd_m_s"]) for r in truth if r["landed"] == "0"), default=0.0)
     from profiles import load_profile
-    fence = load_profile(profile_file(row, log_dir)).geofence
+    fence = load_profile(profile_of(row, log_dir)).geofence
     problems = result.problems
     if row.expect == "completed" and not result.completed:
         problems.append(f"expected the mission completed; the outcome was: {result.outcome}")

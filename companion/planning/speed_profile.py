@@ -22,8 +22,8 @@ class SpeedProfile:
     position_ned_m: np.ndarray    # (k, 3) path samples
     phase: tuple[str, ...]        # "straight" or "turn" per sample
     duration_s: float             # time to fly it at the planned speed
-    limit_m_s: np.ndarray | None = None   # the plan's own speed limit at each sample (no acceleration limit in it):
-                                          # the segment's along-track limit, V_turn on an arc and at a turn waypoint
+    limit_m_s: np.ndarray         # the plan's own speed limit at each sample (no acceleration limit in it): the
+                                  # segment's along-track limit, V_turn on an arc and at a waypoint without one
 
 
 def _plan_arrays(plan: TrajectoryPlan):
@@ -141,17 +141,17 @@ def time_optimal_duration_s(profile: SpeedProfile, a_along_m_s2: float, start_m_
                             end_m_s: float = 0.0) -> float:
     """Minimum time to fly the same path under the same limits: the plan's own speed limit at each sample
     (``limit_m_s``: the segment's along-track limit from v_at_max and v_at_z_max, V_turn = sqrt(R a_turn_max) on
-    each arc, v_stall_turn at a stall turn, the segment limit through a nearly straight waypoint, 0 at an
-    open route's end) and |dv/dt| <= a_along, from ``start_m_s`` to ``end_m_s``.
+    each arc and at a nearly straight waypoint (R the circle through it and its neighbours), v_stall_turn at a
+    stall turn, 0 at an open route's end) and |dv/dt| <= a_along, from ``start_m_s`` to ``end_m_s``.
 
     The classic forward/backward pass over that speed limit curve: a lower bound for any speed plan that keeps
     the same limits on this path (it has none of the response-time margin that ``t_rv_max`` adds, so
-    :func:`speed_profile`'s duration is never shorter). The curvature of the samples is not used: the path's
-    corners without an arc (a nearly straight waypoint of a dense route) are flown without slowing by the plan,
-    and a bound that slowed for them was longer than the flight it should bound (issue 13).
+    :func:`speed_profile`'s duration is never shorter). The curvature of the samples is not used: at a waypoint without
+    an arc the sampled path has a kink of near-infinite curvature, and a bound that slowed for those kinks (a
+    dense route has hundreds) was longer than the flight it should bound (issue 13).
     """
     path = profile.position_ned_m
-    if len(path) < 2 or profile.limit_m_s is None:
+    if len(path) < 2:
         return 0.0
     ds = np.linalg.norm(np.diff(path, axis=0), axis=1)
     v = np.array(profile.limit_m_s, dtype=float)

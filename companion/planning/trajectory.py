@@ -325,15 +325,15 @@ def _plan_slice(points: np.ndarray, indices: np.ndarray, lo: int, hi: int, perio
     straight_end = np.where(arc, length_in - turn_start,
                             np.where(interior, length_in - config.r_conf_m,
                                      np.where(has_in, np.maximum(length_in - config.r_conf_m, 0.0), 0.0)))
-    arc_speed = np.minimum(np.sqrt(np.where(arc, radius, 0.0) * config.a_turn_max_m_s2), np.minimum(v_in, v_out))
     # A nearly straight waypoint has no arc, but a chain of them (a dense route) is a curve: the circle through
-    # it and its neighbours (|previous - next| / (2 sin inner angle)) bounds its speed as an arc's radius would.
+    # it and its neighbours (|previous - next| / (2 sin inner angle)) bounds its speed as an arc's radius does.
     chord = np.linalg.norm(points[(i + 1) % n] - points[(i - 1) % n], axis=1)
     sine = np.sin(alpha)
     with np.errstate(divide="ignore", invalid="ignore"):
         through = np.where(sine > 1e-9, chord / (2.0 * np.where(sine > 1e-9, sine, 1.0)), np.inf)
-    through_speed = np.minimum(np.sqrt(np.where(straight, through, 0.0) * config.a_turn_max_m_s2), np.minimum(v_in, v_out))
-    speed = np.where(arc, arc_speed, np.where(straight, through_speed, config.v_stall_turn_m_s))
+    circle = np.where(arc, radius, np.where(straight, through, 0.0))
+    circle_speed = np.minimum(np.sqrt(circle * config.a_turn_max_m_s2), np.minimum(v_in, v_out))
+    speed = np.where(arc | straight, circle_speed, config.v_stall_turn_m_s)
     kinds = np.where(arc, _KINDS.index(TurnKind.ARC), np.where(straight, _KINDS.index(TurnKind.STRAIGHT), np.where(
         stall, _KINDS.index(TurnKind.STALL), _KINDS.index(TurnKind.END))))
     rows = slice(lo, hi)
