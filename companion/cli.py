@@ -200,7 +200,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                             lockstep=args.lockstep,
                             state_dir=Path(args.state_dir) if args.state_dir else default_state_dir(),
                             wait_for_start=args.wait_for_start, then=args.then,
-                            local_int_scale=float(args.local_int_scale), gcs_timeout_s=args.gcs_timeout or None)
+                            local_int_scale=float(args.local_int_scale), gcs_timeout_s=args.gcs_timeout or None,
+                            record_frames=args.record_frames)
     return _print_outcome(outcome, log_dir)
 
 
@@ -215,7 +216,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                                     state_dir=Path(args.state_dir) if args.state_dir else None,
                                     local_int_scale=float(args.local_int_scale),
                                     gcs_timeout_s=args.gcs_timeout or None, arm_timeout_s=args.arm_timeout,
-                                    lockstep=args.lockstep)
+                                    lockstep=args.lockstep, record_frames=args.record_frames)
     code = _print_outcome(outcome, log_dir)
     print(f"wall-clock time {wall_s:.1f} s")
     return code
@@ -227,6 +228,97 @@ def _cmd_report(args: argparse.Namespace) -> int:
     except (ValueError, KeyError, FileNotFoundError) as exc:
         raise ConfigError(args.logdir, [Problem("", str(exc))]) from None
     return EXIT_OK
+
+
+def _cmd_flow(args: argparse.Namespace) -> int:
+    import json
+
+    from companion.config.schema import from_mapping
+    from companion.flow.frames import FrameError, ImageSequence, VideoFile
+    from companion.flow.replay import ReplayError, Truth, open_motion, plot_replay, replay, statistics, write_rows
+    from profiles import load_profile
+    from profiles.schema import Profile
+
+    source = Path(args.source.partition(":")[2] if args.source.startswith(("dir:", "video:")) else args.source)
+    log_dir = source if (source / "meta.json").is_file() else None
+    try:
+        if log_dir is not None:
+            if not (log_dir / "frames").is_dir():
+                raise ReplayError(f"{log_dir}: a flight log without recorded frames (fly with --record-frames)")
+            meta = json.loads((log_dir / "meta.json").read_text())
+            profile = (load_profile(args.profile) if args.profile else
+                       from_mapping(Profile, meta["profile_data"], str(log_dir / "meta.json")))
+            frames_at = log_dir / "frames"
+        else:
+            profile = load_profile(args.profile or "sitl-quad")
+            frames_at = source
+        if not (frames_at.is_dir() or frames_at.is_file()):
+            raise ReplayError(f"{args.source}: no such directory or video file")
+        motion_path = Path(args.motion) if args.motion else log_dir
+        if motion_path is None:
+            raise ReplayError("--motion is required unless SOURCE is a flight log directory (attitude, gyro and "
+                              "height for each frame: a flight's flow.csv, a motion CSV or a .tlog)")
+        motion = open_motion(motion_path)
+        truth_path = Path(args.truth) if args.truth else (log_dir / "truth.csv" if log_dir is not None else None)
+        truth = Truth(truth_path) if truth_path is not None and truth_path.is_file() else None
+        if args.truth and truth is None:
+            raise ReplayError(f"{args.truth}: no such file")
+        if frames_at.is_dir():
+            sequence = ImageSequence(frames_at, args.rate)
+            frames, total, restarted = sequence, len(sequence), sequence.restarted
+            origin = f"{frames_at} ({total} frames, capture times from {sequence.origin})"
+            name_of = lambda f: sequence.files[f.seq].name   # noqa: E731
+        elif frames_at.is_file():
+            video = VideoFile(frames_at, args.rate)
+            frames, total, restarted = video, video.frame_count, frozenset()
+            origin, name_of = f"{frames_at} (container timestamps)", (lambda f: f"{frames_at.name}#{f.seq}")
+    except (ReplayError, FrameError, KeyError, ValueError) as exc:
+        raise ConfigError(args.source, [Problem("", str(exc))]) from None
+    out = Path(args.out) if args.out else (log_dir or Path(".")) / "flow_replay.csv"
+    print(f"frames: {origin}\nmotion: {motion.source}" + (f"\ntruth: {truth.source}" if truth else ""), flush=True)
+    step = max(1, (total or 1000) // 10)
+
+    def progress(done):
+        if done % step == 0:
+            print(f"  {done}{'/' + str(total) if total else ''} frames", file=sys.stderr, flush=True)
+
+    try:
+        result = replay(frames, motion, profile.camera, profile.flow, truth, restarted, name_of, progress)
+    except FrameError as exc:
+        raise ConfigError(args.source, [Problem("", str(exc))]) from None
+    stats = statistics(result, profile.flow.low_quality_norm)
+    write_rows(result, out)
+    out.with_suffix(".json").write_text(json.dumps(stats, indent=2))
+    print(_format_flow_stats(stats))
+    written = [out, out.with_suffix(".json")]
+    if not args.no_plot and result.samples:
+        written.append(plot_replay(result, out.with_suffix(".png"), f"optical flow replay: {frames_at}",
+                                   profile.flow.low_quality_norm))
+    print("wrote " + ", ".join(str(p) for p in written))
+    return EXIT_OK if result.samples else 1
+
+
+def _format_flow_stats(stats: dict) -> str:
+    lines = [f"{stats['samples']} samples from {stats['frames']} frames ({stats['rejected']} rejected, "
+             f"{stats['no_motion']} without motion)"]
+    if "process_ms" in stats:
+        lines[-1] += f"; flow {stats['process_ms']['p50']:.1f} ms a frame (p50), {stats['process_ms']['p99']:.1f} ms (p99)"
+    if "flight" in stats:
+        f = stats["flight"]
+        lines.append(f"against the flight's own samples: {f['compared']} compared, largest difference "
+                     f"{f['max_difference_m_s']:.2g} m/s")
+
+    def pct(e):
+        return (f"n {e['n']:5d}  RMS {e['rms_m_s']:.3f}  p50 {e['p50_m_s']:.3f}  p95 {e['p95_m_s']:.3f}  "
+                f"max {e['max_m_s']:.3f} m/s" if e["n"] else "n     0")
+
+    if "error" in stats:
+        lines.append(f"error against truth: {pct(stats['error'])}")
+        lines.append(f"  quality >= {stats['error_trusted']['quality_min']:.2f} (trusted in flight): "
+                     f"{pct(stats['error_trusted'])}")
+        for band in stats["error_by_quality"]:
+            lines.append(f"  quality {band['quality_from']:.1f}-{band['quality_to']:.1f}: {pct(band)}")
+    return "\n".join(lines)
 
 
 DEFAULT_GCS_CLIENT = "udpout:127.0.0.1:14551"
@@ -413,6 +505,10 @@ def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, defa
                    help=speedup_help or "run this many times faster than real time (simulation only: the SITL must "
                         f"run with the same --speedup; default {default_speedup:g}; 10 is sustained on 2 cores)")
     p.add_argument("--log-dir", help="flight log directory (default flights/DATE-TIME-MISSION)")
+    p.add_argument("--record-frames", action="store_true",
+                   help="with --odometry flow: write every camera frame the flow processes into LOGDIR/frames "
+                        "(lossless PNG, with timestamps.csv), so 'companion flow LOGDIR' can replay it offline "
+                        "(about 60 kB a frame at 320x240: 1.8 MB/s at 30 fps)")
 
 
 def _add_service_arguments(p: argparse.ArgumentParser) -> None:
@@ -607,6 +703,34 @@ def build_parser() -> argparse.ArgumentParser:
     command.add_argument("values", nargs="*", help="start: first item; speed: m/s; goto: north east down")
     _add_client_arguments(command)
     command.set_defaults(func=_cmd_command)
+
+    flow = sub.add_parser(
+        "flow", help="optical flow offline: recorded frames + attitude/gyro/height -> velocities, errors, plots",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Runs the flight's optical-flow estimator over recorded frames, with the attitude, gyro rates "
+                    "and height of each frame from a log, and writes per-frame velocity, quality, inliers and "
+                    "timing (CSV), statistics (JSON) and, with ground truth, the error per quality band and plots "
+                    "(docs/flow.md).",
+        epilog="examples:\n"
+               "  companion demo --odometry flow --record-frames --log-dir /tmp/f\n"
+               "  companion flow /tmp/f                      # reproduces the flight's samples, errors against truth.csv\n"
+               "  companion flow dir:frames/ --motion motion.csv --truth truth.csv --profile ardrone2\n"
+               "  companion flow video:bottom.mp4 --motion flight.tlog --profile pelican\n\n"
+               "motion CSV columns: t_s, roll_rad, pitch_rad, p_rad_s, q_rad_s, r_rad_s, height_m (on the frames' "
+               "time base)\ntruth CSV columns: t_s, forward_m_s, right_m_s, or the SITL's truth.csv")
+    flow.add_argument("source", help="a flight log directory flown with --record-frames, dir:PATH (images: capture "
+                                     "times from timestamps.csv, the file names or --rate) or video:FILE")
+    flow.add_argument("--motion", metavar="FILE",
+                      help="attitude, gyro and height per frame: a flight log's flow.csv (as flown), a motion CSV "
+                           "or a MAVLink .tlog (ATTITUDE, DISTANCE_SENSOR or LOCAL_POSITION_NED); default: the log's")
+    flow.add_argument("--truth", metavar="FILE", help="ground truth velocity (default: the log's truth.csv, if any)")
+    flow.add_argument("--profile", help="camera and flow settings (default: the log's profile, else sitl-quad)")
+    flow.add_argument("--rate", type=_positive(float), metavar="HZ",
+                      help="frame rate for images with no capture times (and videos whose container has none)")
+    flow.add_argument("--out", metavar="CSV", help="per-frame output (default LOGDIR/flow_replay.csv or "
+                                                   "./flow_replay.csv); statistics and plot beside it (.json, .png)")
+    flow.add_argument("--no-plot", action="store_true", help="no PNG")
+    flow.set_defaults(func=_cmd_flow)
 
     report = sub.add_parser("report", help="Table 1 metrics and plots of a flight log directory",
                             description="Reads LOGDIR (flight.csv, meta.json, truth.csv when simulated) and "

@@ -64,8 +64,11 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
                   meta_extra: dict | None = None, odometry: str | None = None, camera: str | None = None, *,
                   gcs: list[str] | None = None, state_dir: Path | None = None, wait_for_start: bool = False,
                   then: str = "land", local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0,
-                  arm_timeout_s: float = 90.0, lockstep: str | None = None):
+                  arm_timeout_s: float = 90.0, lockstep: str | None = None, record_frames: bool = False):
     """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome.
+
+    ``record_frames``: flying on the camera, every frame the flow processes goes to LOGDIR/frames
+    (companion.flow.frames.FrameRecorder), for ``companion flow LOGDIR``.
 
     ``lockstep`` (``tcp:HOST:PORT``, a SITL started with ``--lockstep tcpin:HOST:PORT``): the companion's
     clock is the SITL's simulated time, stepped as companion/lockstep.py describes; ``speedup`` is unused.
@@ -83,6 +86,10 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
     from drivers.mavlink.link import MavlinkLink, TlogWriter, parse_connection
 
     odometry = odometry or profile.estimation.odometry_source.value
+    if record_frames and odometry != "flow":
+        from companion.config import ConfigError, Problem
+        raise ConfigError("--record-frames", [Problem("", f"records the camera's frames: it needs --odometry flow "
+                                                          f"(this flight's odometry is {odometry!r})")])
     parse_connection(connection)  # a bad connection string fails before anything starts
     for link in gcs or []:
         parse_connection(link)
@@ -136,6 +143,9 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
                             wait_for_start=wait_for_start, then=then, lockstep=client)
             app.store = store
             app.gcs_timeout_s = gcs_timeout_s
+            if record_frames and app.estimator.flow_node is not None:
+                from companion.flow.frames import FrameRecorder
+                app.estimator.flow_node.recorder = FrameRecorder(Path(log_dir) / "frames")
             ground = GroundStationLink(app, 1, links, driver.link, int_scale=local_int_scale)
             driver.on_foreign_message = lambda msg: ground.feed(msg, driver.link)
             held["start"] = held_state(app)
@@ -231,7 +241,7 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | N
          laps: int | None, autopilot: str | None = None, odometry: str | None = None, *, gcs: list[str] | None = None,
          then: str = "land", wait_for_start: bool = False, state_dir: Path | None = None,
          local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0, arm_timeout_s: float = 90.0,
-         lockstep: bool = True):
+         lockstep: bool = True, record_frames: bool = False):
     """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report.
     ``lockstep`` (the default): the two step together as fast as they can, or at most at ``speedup``, the
     same flight for the same seed whatever the machine's load; else both run paced at ``speedup`` (default 5).
@@ -259,7 +269,7 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | N
                                 odometry=odometry, camera=f"tcp:127.0.0.1:{camera_port}" if camera_port else None,
                                 gcs=gcs, state_dir=state_dir or log_dir / "state", wait_for_start=wait_for_start,
                                 then=then, local_int_scale=local_int_scale, gcs_timeout_s=gcs_timeout_s,
-                                arm_timeout_s=arm_timeout_s)
+                                arm_timeout_s=arm_timeout_s, record_frames=record_frames)
     finally:
         stop_process(proc, exits_by_itself_s=5.0 if lockstep else 0.0)
     return outcome, log_dir, time.monotonic() - wall0

@@ -127,9 +127,9 @@ class FlightLog:
             self._flow.writerow(FLOW_COLUMNS)
         self._flow.writerow([_f(sample.stamp_s, 3), _f(vehicle_t_s, 4), _f(sample.forward_m_s), _f(sample.right_m_s),
                              _f(sample.std_m_s), _f(sample.quality_norm, 3), sample.inliers, sample.features,
-                             _f(frame_vehicle_t_s, 4)]
-                            + ([_f(motion.roll_rad, 5), _f(motion.pitch_rad, 5), *(_f(r, 5) for r in motion.rates_rad_s),
-                                _f(motion.height0_m), _f(motion.height1_m)] if motion is not None else [""] * 7)
+                             _f(frame_vehicle_t_s, 6)]   # the flow's inputs to 1e-7 rad: `companion flow` replays them
+                            + ([_f(motion.roll_rad, 7), _f(motion.pitch_rad, 7), *(_f(r, 7) for r in motion.rates_rad_s),
+                                _f(motion.height0_m, 6), _f(motion.height1_m, 6)] if motion is not None else [""] * 7)
                             + ["" if frame_seq is None else str(frame_seq), _f(capture_s, 4), _f(fused_s, 4)])
 
     def close(self) -> None:

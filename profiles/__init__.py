@@ -40,9 +40,43 @@ def load_profile(name_or_path: str | Path) -> Profile:
     return profile
 
 
+def _ros_camera_info(path: Path):
+    """(K, distortion, width, height) from a ROS ``camera_info`` YAML file (camera_calibration's output:
+    ``camera_matrix: {rows: 3, cols: 3, data: [...]}``, ``distortion_model: plumb_bob``), or None when the
+    file is not one (an OpenCV FileStorage file starts with ``%YAML:1.0`` and is left to OpenCV)."""
+    import numpy as np
+
+    head = path.read_bytes()[:64]
+    if head.lstrip().startswith(b"%YAML:1") or head.lstrip().startswith(b"<?xml"):
+        return None
+    try:
+        data, _ = load_yaml_file(path)
+    except ConfigError:
+        return None
+    matrix = data.get("camera_matrix") if isinstance(data, dict) else None
+    if not (isinstance(matrix, dict) and "data" in matrix):
+        return None
+    model = data.get("distortion_model", "plumb_bob")
+    if model not in ("plumb_bob", "rational_polynomial"):
+        raise ConfigError(str(path), [Problem("distortion_model", f"{model!r}: only plumb_bob (k1, k2, p1, p2, k3) "
+                                                                  "is supported")])
+    try:
+        k = np.array(matrix["data"], dtype=float).reshape(3, 3)
+        coefficients = data.get("distortion_coefficients") or {}
+        dist = np.array(coefficients.get("data", []) if isinstance(coefficients, dict) else [], dtype=float)
+        width, height = float(data.get("image_width", 0)), float(data.get("image_height", 0))
+    except (TypeError, ValueError):
+        raise ConfigError(str(path), [Problem("camera_matrix", "expected 9 numbers in camera_matrix.data and "
+                                                               "numbers in distortion_coefficients.data")]) from None
+    if model == "rational_polynomial" and np.any(dist[5:] != 0.0):
+        raise ConfigError(str(path), [Problem("distortion_coefficients", "rational_polynomial with k4-k6 set: only "
+                                                                         "plumb_bob is supported")])
+    return k, dist, width, height
+
+
 def apply_calibration(camera, path: Path, where: str):
-    """Intrinsics from an OpenCV calibration file (cv2.FileStorage: camera_matrix 3x3, distortion_coefficients
-    with 4, 5 or more values, image_width, image_height)."""
+    """Intrinsics from a calibration file: OpenCV's (cv2.FileStorage YAML or XML: camera_matrix 3x3,
+    distortion_coefficients with 4, 5 or more values, image_width, image_height) or ROS's camera_info YAML."""
     import cv2
     import numpy as np
 
@@ -51,15 +85,19 @@ def apply_calibration(camera, path: Path, where: str):
 
     if not path.is_file():
         fail("no such calibration file")
-    storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    try:
-        if not storage.isOpened():
-            fail("not an OpenCV calibration file")
-        k = storage.getNode("camera_matrix").mat()
-        dist = storage.getNode("distortion_coefficients").mat()
-        width, height = storage.getNode("image_width").real(), storage.getNode("image_height").real()
-    finally:
-        storage.release()
+    ros = _ros_camera_info(path)
+    if ros is not None:
+        k, dist, width, height = ros
+    else:
+        storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        try:
+            if not storage.isOpened():
+                fail("not an OpenCV calibration file nor a ROS camera_info file")
+            k = storage.getNode("camera_matrix").mat()
+            dist = storage.getNode("distortion_coefficients").mat()
+            width, height = storage.getNode("image_width").real(), storage.getNode("image_height").real()
+        finally:
+            storage.release()
     if k is None or k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
         fail("camera_matrix must be a finite 3x3 matrix with positive focal lengths")
     coefficients = [] if dist is None else [float(v) for v in dist.ravel()]

@@ -156,7 +156,7 @@ rows:
   - name: camera frame size change for 2 s
     odometry: flow
     faults: [{kind: camera_resized, start_s: 20, duration_s: 2}]
-    expect: completed       # the intrinsics do not apply: rejected, as unreadable ones
+    expect: completed       # half size, the same aspect ratio: intrinsics scaled, tracks restarted at each change
   - name: textureless floor for 20 s
     odometry: flow
     faults: [{kind: textureless, start_s: 20, duration_s: 20}]

@@ -13,6 +13,7 @@ enters through b1: that is the derotation).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import cv2
@@ -30,6 +31,21 @@ def camera_to_body(mount_yaw_rad: float) -> np.ndarray:
 def camera_matrix(camera) -> np.ndarray:
     cx, cy = camera.principal_point_px
     return np.array([[camera.fx_px, 0.0, cx], [0.0, camera.fy_px, cy], [0.0, 0.0, 1.0]])
+
+
+ASPECT_TOLERANCE = 0.01   # relative: 640x480 against 320x240 matches, 640x360 does not
+
+
+def scaled_camera(camera, width_px: int, height_px: int):
+    """The camera's intrinsics for frames of another size with the same aspect ratio (the sensor binned or the
+    stream scaled): focal lengths and principal point scaled about pixel centres, distortion unchanged (it acts on
+    normalised coordinates). None when the aspect ratio differs: the calibration cannot apply."""
+    sx, sy = width_px / camera.width_px, height_px / camera.height_px
+    if abs(sx - sy) > ASPECT_TOLERANCE * max(sx, sy):
+        return None
+    cx, cy = camera.principal_point_px
+    return dataclasses.replace(camera, width_px=width_px, height_px=height_px, fx_px=camera.fx_px * sx,
+                               fy_px=camera.fy_px * sy, cx_px=(cx + 0.5) * sx - 0.5, cy_px=(cy + 0.5) * sy - 0.5)
 
 
 def normalized_points(points_px: np.ndarray, camera) -> np.ndarray:

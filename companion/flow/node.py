@@ -19,7 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 import cv2
 import numpy as np
 
-from companion.flow.velocity import FlowEstimator, FrameMotion
+from companion.flow.velocity import FlowEstimator, FrameMotion, FrameSizeError
 from companion.messages import AttitudeSample, FlowSample
 
 log = logging.getLogger("companion.flow")
@@ -101,6 +101,7 @@ class FlowNode:
         is processed (the lockstep waits for the worker)."""
         cv2.setNumThreads(1)   # OpenCV's own threads cost 28 % more CPU per frame and compete with the loop
         self.estimator = FlowEstimator(profile.camera, profile.flow)
+        self.recorder = None            # companion.flow.recording.FrameRecorder: every frame processed, to disk
         self.source, self.history, self.height_m, self.on_sample = source, history, height_m, on_sample
         self.clock, self.drop_when_busy = clock, drop_when_busy
         self.processing = False        # a frame taken from the mailbox and not finished
@@ -108,7 +109,6 @@ class FlowNode:
         self.idle = asyncio.Event()     # set while nothing can progress without new input
         self.idle.set()
         self.frames_in = self.frames_dropped = self.frames_processed = self.frames_rejected = 0
-        self.frame_size_px = (profile.camera.width_px, profile.camera.height_px)
         self.last_sample: FlowSample | None = None
         self.last_motion: FrameMotion | None = None
         self.last_good_s: float | None = None
@@ -118,6 +118,7 @@ class FlowNode:
         self.last_frame_time_s: float | None = None
         self._mailbox: asyncio.Queue = asyncio.Queue(maxsize=1)
         self._previous: tuple[float, float, float, float] | None = None  # stamp, roll, pitch, height
+        self._restarted = False         # the tracks were restarted (a rejected frame) since the last frame processed
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flow")
 
     async def run(self) -> None:
@@ -127,6 +128,8 @@ class FlowNode:
                 tg.create_task(self._process())
         finally:
             self._worker.shutdown(wait=False, cancel_futures=True)
+            if self.recorder is not None:
+                self.recorder.close()
 
     @property
     def busy(self) -> bool:
@@ -183,8 +186,9 @@ class FlowNode:
         self.frames_rejected += 1
         if self.frames_rejected == 1 or self.frames_rejected % 100 == 0:
             log.warning("camera frame %s rejected (%d so far): %s", frame.seq, self.frames_rejected, why)
-        self.estimator.tracker.reset()
+        self.estimator.reset()
         self._previous = None
+        self._restarted = True
 
     async def _process_frame(self, frame) -> None:
         loop = asyncio.get_running_loop()
@@ -194,11 +198,6 @@ class FlowNode:
             return
         if not isinstance(image, np.ndarray) or image.ndim != 2 or image.dtype != np.uint8:
             self._reject(frame, "not an 8-bit grey image")
-            return
-        if (image.shape[1], image.shape[0]) != self.frame_size_px:
-            self._reject(frame, f"{image.shape[1]}x{image.shape[0]} pixels, the profile's camera is "
-                                f"{self.frame_size_px[0]}x{self.frame_size_px[1]} (camera.width_px, camera.height_px): "
-                                "its intrinsics do not apply")
             return
         offset = self.history.vehicle_offset_s()
         if frame.companion_clock:  # a camera read by the companion: its stamp is the companion's clock
@@ -221,8 +220,14 @@ class FlowNode:
         self.last_motion, self.last_frame_time_s = motion, t
         # Intervals on the vehicle's clock (capture times); only the result moves to the companion's clock
         # (its offset jitters with the link's latency, which must not enter the frame interval).
+        if self.recorder is not None:
+            self.recorder.write(t, frame.image, restarted=self._restarted)
+        self._restarted = False
         try:
             sample = await loop.run_in_executor(self._worker, self.estimator.process, frame.image, t, motion)
+        except FrameSizeError as exc:
+            self._reject(frame, str(exc))
+            return
         except (cv2.error, ValueError, ArithmeticError) as exc:
             self._reject(frame, f"the flow failed on it: {exc}")
             return

@@ -10,15 +10,18 @@ original Pelican code used the same kind of robust median).
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from companion.flow.geometry import ground_displacements, normalized_points
+from companion.flow.geometry import ground_displacements, normalized_points, scaled_camera
 from companion.flow.tracker import FeatureTracker
 from companion.messages import FlowSample
+
+log = logging.getLogger("companion.flow")
 
 OUTLIER_K = 3.0
 MIN_SPREAD_M_S = 0.005          # floor of the per-feature spread (noise-free renders)
@@ -50,13 +53,42 @@ def _no_flow(stamp_s: float, features: int) -> FlowSample:
                       inliers=0, features=features)
 
 
+class FrameSizeError(ValueError):
+    """A frame whose aspect ratio is not the calibration's: no scaling of the intrinsics applies."""
+
+
 class FlowEstimator:
     def __init__(self, camera, settings):
+        self.calibration = camera          # the profile's intrinsics, at their own frame size
         self.camera, self.settings = camera, settings
         self.tracker = FeatureTracker(settings)
         self._previous_stamp_s: float | None = None
+        self.resized = 0                   # how often the frame size changed (the intrinsics rescaled)
+
+    def _fit_size(self, width_px: int, height_px: int) -> None:
+        """Frames of another size than the last: the calibration's intrinsics scaled to them when the aspect ratio
+        is the same (a binned sensor, a scaled stream; logged), the tracks restarted; FrameSizeError otherwise."""
+        camera = scaled_camera(self.calibration, width_px, height_px)
+        if camera is None:
+            raise FrameSizeError(f"{width_px}x{height_px} pixels, the calibration is {self.calibration.width_px}x"
+                                 f"{self.calibration.height_px} (camera.width_px, camera.height_px): another aspect "
+                                 "ratio, its intrinsics do not apply")
+        self.resized += 1
+        if self.resized == 1 or self.resized % 100 == 0:
+            log.warning("camera frames of %dx%d pixels, the calibration's are %dx%d: intrinsics scaled by %.3g (%d "
+                        "size changes so far)", width_px, height_px, self.calibration.width_px,
+                        self.calibration.height_px, width_px / self.calibration.width_px, self.resized)
+        self.camera = camera
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart the tracks: the next frame gives no sample (nothing to compare it with)."""
+        self.tracker.reset()
+        self._previous_stamp_s = None
 
     def process(self, gray: np.ndarray, stamp_s: float, motion: FrameMotion) -> FlowSample | None:
+        if gray.shape[1] != self.camera.width_px or gray.shape[0] != self.camera.height_px:
+            self._fit_size(gray.shape[1], gray.shape[0])
         tracks = self.tracker.track(gray)
         previous, self._previous_stamp_s = self._previous_stamp_s, stamp_s
         if tracks is None or previous is None:

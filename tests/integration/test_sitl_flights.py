@@ -163,12 +163,13 @@ def test_flight_on_camera_optical_flow_only(tmp_path):
 @pytest.fixture(scope="module")
 def corridor_flow_flights(tmp_path_factory):
     """``companion demo`` on the camera's flow along the corridor over the textureless patch, twice with the same
-    seed: the flights of the two tests below."""
+    seed: the flights of the three tests below. The second records its frames (--record-frames), which must not
+    change the flight."""
     logs = []
     for k in (1, 2):
         log = tmp_path_factory.mktemp(f"corridor{k}")
         proc = cli("demo", "--mission", "corridor", "--scenario", "textureless-patch", "--odometry", "flow",
-                   "--log-dir", str(log))
+                   "--log-dir", str(log), *(["--record-frames"] if k == 2 else []))
         out, _ = proc.communicate(timeout=300)
         logs.append((log, proc.returncode, out))
     return logs
@@ -187,6 +188,26 @@ def test_lockstep_flights_with_the_same_seed_are_identical(corridor_flow_flights
     assert len(first) == len(second) > 1000
     worst = max(max(abs(a - b) for a, b in zip(p, q)) for p, q in zip(first, second))
     assert worst < 1e-3, f"runs differ by up to {worst:.4f} m"
+
+
+def test_companion_flow_reproduces_the_flights_samples_from_its_recorded_frames(corridor_flow_flights):
+    # Issue 14: `companion flow` on a recorded SITL sequence reproduces the in-flight flow samples of that flight
+    # (the same estimator on the same frames with the same attitude, gyro and heights, read back from flow.csv).
+    log, returncode, out = corridor_flow_flights[1]
+    assert returncode == 0, out
+    frames = list((log / "frames").glob("*.png"))
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "flow", str(log), "--no-plot"], capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    stats = json.loads((log / "flow_replay.json").read_text())
+    with open(log / "flow.csv") as f:
+        flown = list(csv.DictReader(f))
+    assert stats["frames"] == len(frames) > 500 and stats["samples"] == len(flown)
+    assert stats["flight"]["compared"] == len(flown)
+    assert stats["flight"]["max_difference_m_s"] <= 1e-4, proc.stdout   # flow.csv holds velocities to 1e-4 m/s
+    # against ground truth, the samples the flight trusted (quality >= flow.low_quality_norm) stay within the
+    # envelope's accuracy on average (issue 4: RMS <= 0.05 m/s at cruise; this includes the manoeuvres)
+    assert stats["error_trusted"]["p50_m_s"] <= 0.05, proc.stdout
 
 
 def test_textureless_patch_slows_recovers_and_stays_in_the_corridor(corridor_flow_flights):

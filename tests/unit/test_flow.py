@@ -237,7 +237,7 @@ def test_motion_blur_smears_the_image():
 
 
 def test_a_bad_frame_is_rejected_and_the_flow_goes_on():
-    """A frame of another size, a colour or float image, or one OpenCV fails on: counted, logged, skipped; the
+    """A frame of another aspect ratio, a colour or float image, or one OpenCV fails on: counted, logged, skipped; the
     node keeps running and the frames after it give samples again (issue 12: one bad frame once ended the
     flight's whole TaskGroup)."""
     import asyncio
@@ -249,7 +249,7 @@ def test_a_bad_frame_is_rejected_and_the_flow_goes_on():
 
     good = _motion_frames(n=12)
     frames = ([Frame(k, k * DT, good[k]) for k in range(4)]
-              + [Frame(4, 4 * DT, np.zeros((120, 160), np.uint8)),           # another size
+              + [Frame(4, 4 * DT, np.zeros((90, 160), np.uint8)),            # another aspect ratio
                  Frame(5, 5 * DT, good[5].astype(np.float32)),                # not 8-bit
                  Frame(6, 6 * DT, np.dstack([good[6]] * 3))]                  # colour
               + [Frame(k, k * DT, good[k]) for k in range(7, 12)])
