@@ -8,6 +8,8 @@
       flight.tlog   every MAVLink packet in and out (MAVProxy / QGroundControl / pymavlink read it)
       truth.csv     simulated flights only: the SITL's ground truth (sitl/server.py TRUTH_COLUMNS)
       summary.json  the report's metrics (written by ``companion report``)
+      frames/       with --record-frames: every camera frame the flow processed, PNG + timestamps.csv
+      flow_replay.* ``companion flow LOGDIR``: the flow replayed offline (CSV, JSON, PNG)
 
 Times: ``t_s`` is the companion's clock; ``vehicle_t_s`` the vehicle's boot time at the same
 instant (from the last ATTITUDE), so the companion's rows align with the autopilot's own logs and

@@ -95,14 +95,16 @@ class AttitudeHistory:
 
 
 class FlowNode:
-    def __init__(self, profile, source, history: AttitudeHistory, height_m, on_sample, clock, drop_when_busy=True):
-        """``height_m()`` gives the current height above the ground; ``on_sample(FlowSample, frame)`` consumes
-        results. ``drop_when_busy``: keep only the newest waiting frame (real time); in lockstep every frame
+    def __init__(self, profile, source, history: AttitudeHistory, height_m, on_sample, clock, drop_when_busy=True,
+                 climb_m_s=None):
+        """``height_m()`` gives the current height above the ground, ``climb_m_s()`` (optional) the estimated
+        climb rate; ``on_sample(FlowSample, frame)`` consumes results. ``drop_when_busy``: keep only the newest waiting frame (real time); in lockstep every frame
         is processed (the lockstep waits for the worker)."""
         cv2.setNumThreads(1)   # OpenCV's own threads cost 28 % more CPU per frame and compete with the loop
         self.estimator = FlowEstimator(profile.camera, profile.flow)
         self.recorder = None            # companion.flow.recording.FrameRecorder: every frame processed, to disk
         self.source, self.history, self.height_m, self.on_sample = source, history, height_m, on_sample
+        self.climb_m_s = climb_m_s
         self.clock, self.drop_when_busy = clock, drop_when_busy
         self.processing = False        # a frame taken from the mailbox and not finished
         self.awaiting_attitude = False  # ... but waiting for the attitude that covers it (an input, not work)
@@ -136,6 +138,11 @@ class FlowNode:
         """Work in hand that needs no new input: a frame computing or ready to compute. A frame waiting for
         its attitude is not: in lockstep that attitude comes with a later step (a deadlock otherwise)."""
         return not self.awaiting_attitude and (self.processing or not self._mailbox.empty())
+
+    @property
+    def can_take_frame(self) -> bool:
+        """A frame given now would be taken (the mailbox has room), not held until this node takes the next one."""
+        return not self._mailbox.full()
 
     async def wait_idle(self) -> None:
         await self.idle.wait()
@@ -215,6 +222,13 @@ class FlowNode:
             motion = FrameMotion(attitude[0], attitude[1], (0.0, 0.0, 0.0), height, height)
         else:
             t0, roll0, pitch0, h0 = self._previous
+            climb = self.climb_m_s() if self.climb_m_s is not None else None
+            if climb is not None:
+                # The height change over the interval from the estimated climb rate, not as the difference of two
+                # height estimates: their jitter (a rangefinder update between the frames moves the estimate by
+                # up to 4 cm) reads as expansion of the image, spreading the features' velocities and biasing
+                # their mean (a SITL flight's samples: p50 error 0.038 -> 0.025 m/s, `companion flow`).
+                h0 = height - climb * (t - t0)
             motion = FrameMotion(roll0, pitch0, self.history.mean_rates(t0, t), h0, height)
         self._previous = (t, attitude[0], attitude[1], height)
         self.last_motion, self.last_frame_time_s = motion, t

@@ -13,15 +13,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-TEXTURE_BLOCK_PX = 7   # the Shi-Tomasi block of the texture measure
-
 
 @dataclass(frozen=True, slots=True)
 class Tracks:
     previous_px: np.ndarray   # (N, 2)
     current_px: np.ndarray    # (N, 2)
     attempted: int            # features that were tracked from the previous frame
-    texture: float            # median Shi-Tomasi response at the tracked features in this frame (0 = none)
 
 
 class FeatureTracker:
@@ -43,30 +40,6 @@ class FeatureTracker:
             return None
         return points.astype(np.float32)
 
-    @staticmethod
-    def texture_at(gray: np.ndarray, points_px: np.ndarray) -> float:
-        """Median Shi-Tomasi response at the points; 0 without points. The value of ``cv2.cornerMinEigenVal(gray,
-        TEXTURE_BLOCK_PX)`` at each point (its Sobel 3x3 derivatives, scaled as it scales them, summed over the
-        block with the same reflected border), computed at the points only: a fifth of the image-wide call's time."""
-        if len(points_px) == 0:
-            return 0.0
-        h, w = gray.shape[:2]
-        scale = 1.0 / (4 * TEXTURE_BLOCK_PX * 255.0)   # OpenCV's for an 8-bit image and a 3x3 aperture
-        r = TEXTURE_BLOCK_PX // 2
-        dx = cv2.copyMakeBorder(cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3, scale=scale), r, r, r, r,
-                                cv2.BORDER_REFLECT_101)
-        dy = cv2.copyMakeBorder(cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3, scale=scale), r, r, r, r,
-                                cv2.BORDER_REFLECT_101)
-        xy = np.clip(np.rint(points_px).astype(np.intp), 0, [w - 1, h - 1])
-        offsets = np.arange(TEXTURE_BLOCK_PX)
-        rows = (xy[:, 1, None] + offsets)[:, :, None]   # the block around each point, in the padded images
-        cols = (xy[:, 0, None] + offsets)[:, None, :]
-        gx, gy = dx[rows, cols].astype(np.float64), dy[rows, cols].astype(np.float64)
-        a = 0.5 * (gx * gx).sum(axis=(1, 2))
-        b = (gx * gy).sum(axis=(1, 2))
-        c = 0.5 * (gy * gy).sum(axis=(1, 2))
-        return float(np.median((a + c) - np.sqrt((a - c) ** 2 + b ** 2)))
-
     def track(self, gray: np.ndarray) -> Tracks | None:
         """Match features from the previous frame into ``gray``; None for the first frame."""
         result = None
@@ -80,8 +53,7 @@ class FeatureTracker:
             inside = (p1[:, 0, 0] >= 0) & (p1[:, 0, 0] < w) & (p1[:, 0, 1] >= 0) & (p1[:, 0, 1] < h)
             good &= inside
             current = p1[good].reshape(-1, 2).astype(np.float64)
-            result = Tracks(p0[good].reshape(-1, 2).astype(np.float64), current, len(p0),
-                            self.texture_at(gray, current))
+            result = Tracks(p0[good].reshape(-1, 2).astype(np.float64), current, len(p0))
             self._points = p1[good].reshape(-1, 1, 2)
         if self._points is None or len(self._points) < self.s.min_features:
             self._points = self._detect(gray)

@@ -14,7 +14,6 @@ import logging
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from companion.flow.geometry import ground_displacements, normalized_points, scaled_camera
@@ -25,9 +24,11 @@ log = logging.getLogger("companion.flow")
 
 OUTLIER_K = 3.0
 MIN_SPREAD_M_S = 0.005          # floor of the per-feature spread (noise-free renders)
-DARK_MEAN = 20.0                # grey level below which the image counts as dark
-SHARP_LAPLACIAN_VAR = 30.0      # variance of the Laplacian of a sharp textured frame
-TEXTURE_RESPONSE = 1e-3         # Shi-Tomasi response of good texture (cornerMinEigenVal, 7 px block)
+# The features' disagreement (px per frame) at which the quality halves. benchmarks/flow_quality.py: accurate
+# samples disagree by 0.01-0.05 px (plain, blurred, rotating floors) and 0.2-0.35 px (dark ones); noise-only
+# tracks on a textureless floor by 0.9-1.3 px, dark and blurred floors that fail by 1.3-2.3 px, a periodic
+# floor aliased beyond the tracker's reach by 6-18 px.
+SPREAD_HALF_QUALITY_PX = 0.6
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,14 +38,6 @@ class FrameMotion:
     rates_rad_s: tuple[float, float, float]  # mean body rates over the interval
     height0_m: float              # above the ground at the previous frame
     height1_m: float              # at this frame
-
-
-def image_quality(gray: np.ndarray) -> tuple[float, float]:
-    """(brightness factor, sharpness factor), each 0..1."""
-    mean = float(np.mean(gray))
-    brightness = min(1.0, mean / (2 * DARK_MEAN)) if mean < 2 * DARK_MEAN else 1.0
-    sharp = float(cv2.Laplacian(gray, cv2.CV_32F).var())
-    return brightness, min(1.0, sharp / SHARP_LAPLACIAN_VAR)
 
 
 def _no_flow(stamp_s: float, features: int) -> FlowSample:
@@ -112,9 +105,12 @@ class FlowEstimator:
         estimate = np.mean(v[inlier], axis=0)
         spread = max(float(np.std(v[inlier] - estimate)), MIN_SPREAD_M_S)
         n_in = int(inlier.sum())
-        brightness, sharpness = image_quality(gray)
-        quality = (min(1.0, n_in / self.settings.min_features) * (n_in / len(v)) * brightness * sharpness
-                   * min(1.0, tracks.texture / TEXTURE_RESPONSE))
+        # Quality from what predicts the error: how many features agree, and how well. The features' disagreement
+        # in pixels per frame (their velocities' spread, seen in the image) is the tracker's own error; it does
+        # not depend on brightness or contrast as such (a dark floor tracked well agrees to 0.2-0.35 px).
+        spread_px = spread * dt * self.camera.fx_px / max(0.5 * (motion.height0_m + motion.height1_m), 1e-3)
+        agreement = 1.0 / (1.0 + (spread_px / SPREAD_HALF_QUALITY_PX) ** 4)
+        quality = min(1.0, n_in / self.settings.min_features) * (n_in / len(v)) * agreement
         return FlowSample(stamp_s=mid, forward_m_s=float(estimate[0]), right_m_s=float(estimate[1]),
                           std_m_s=spread / math.sqrt(n_in), quality_norm=float(max(0.0, min(1.0, quality))),
                           inliers=n_in, features=tracks.attempted)

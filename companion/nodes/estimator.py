@@ -17,6 +17,7 @@ from collections import deque
 import numpy as np
 
 from companion.estimation.fusion import POSITION, VELOCITY, SampleFusion
+from companion.estimation.state import VD
 from companion.flow.node import AttitudeHistory, FlowNode
 from companion.messages import AttitudeSample, BodyVelocitySample, FlowSample, StateEstimate
 from companion.monitor import missing_sources
@@ -70,7 +71,8 @@ class EstimatorNode:
         self.lockstep = lockstep
         self.history = AttitudeHistory()
         self.flow_node = (FlowNode(profile, frame_source, self.history, self.height_m, self.fuse_flow, clock,
-                                   drop_when_busy=lockstep is None) if odometry == "flow" else None)
+                                   drop_when_busy=lockstep is None, climb_m_s=self.climb_m_s)
+                          if odometry == "flow" else None)
         self.fusion = SampleFusion(profile, odometry)
         self.measured = asyncio.Event()   # a horizontal velocity or position was fused: a control cycle runs
         self.last_measurement: Measurement | None = None
@@ -143,6 +145,12 @@ class EstimatorNode:
             return None
         return max(-float(self.estimator.x[2]), MIN_HEIGHT_M)
 
+    def climb_m_s(self) -> float | None:
+        """The estimated climb rate (up positive; None before the first attitude)."""
+        if self.estimator is None:
+            return None
+        return -float(self.estimator.x[VD])
+
     def missing_sources(self) -> list[str]:
         """What the flight needs and the EKF is not getting (companion.monitor); empty when all is there."""
         return missing_sources(self.fusion, self.odometry, self.clock.now_s(), self.driver.why_missing)
@@ -160,8 +168,14 @@ class EstimatorNode:
     def busy(self) -> bool:
         link = getattr(self.driver, "link", None)
         frames = self.lockstep.frames if self.lockstep is not None else None
+        # Held frames are work only while the flow node can take one: with its one-slot mailbox full and its frame
+        # waiting for the attitude that covers it (an input of a later step), nothing can progress before the
+        # next step, and counting them spun the event loop for ever (an ArduPilot SITL's first frames come
+        # before its first ATTITUDE).
+        frames_movable = frames is not None and frames.pending > 0 and (self.flow_node is None
+                                                                       or self.flow_node.can_take_frame)
         return (not self.driver.telemetry.empty() or (link is not None and not link.messages.empty())
-                or (self.flow_node is not None and self.flow_node.busy) or (frames is not None and frames.pending > 0))
+                or (self.flow_node is not None and self.flow_node.busy) or frames_movable)
 
     async def wait_idle(self) -> None:
         """While the flow worker thread computes, wait for it instead of spinning the event loop."""

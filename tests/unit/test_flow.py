@@ -88,7 +88,10 @@ def test_derotation_pure_rotation_gives_no_translation(gravel, axis):
     assert rms(fly(gravel, no_gyro, frames=60), 0.0) > (0.02 if axis == "yaw" else 0.3)
 
 
-def test_quality_falls_on_a_textureless_floor_in_the_dark_and_with_blur(gravel):
+def test_quality_follows_the_error_not_the_brightness(gravel):
+    # Issue 14: accurate estimates on dark or blurred floors were flagged low quality (which in flight caps the
+    # speed at flow.low_quality_speed_m_s); the quality now comes from how many features agree and how well.
+    # A textureless floor (tracks of sensor noise only) stays low.
     def hover(t):
         return np.array([0.5 * t, 0.0, -2.0]), 0.0, 0.0, 0.0, (0.0, 0.0, 0.0)
 
@@ -98,9 +101,10 @@ def test_quality_falls_on_a_textureless_floor_in_the_dark_and_with_blur(gravel):
     dark = fly(gravel, hover, frames=15, post=lambda img: (img * 0.08).astype(np.uint8))
     blurred = fly(gravel, hover, frames=15, post=lambda img: cv2.GaussianBlur(img, (0, 0), 4.0))
     assert good > 0.8
-    assert np.mean([s.quality_norm for s in blank]) < 0.2
-    assert np.mean([s.quality_norm for s in dark]) < 0.5 * good
-    assert np.mean([s.quality_norm for s in blurred]) < 0.5 * good
+    assert np.mean([s.quality_norm for s in blank]) < PROFILE.flow.low_quality_norm
+    for samples in (dark, blurred):
+        assert rms(samples, 0.5) <= RMS_LIMIT_M_S
+        assert min(s.quality_norm for s in samples) >= PROFILE.flow.low_quality_norm
 
 
 def test_ground_displacement_geometry_exact_case():
@@ -276,24 +280,6 @@ def test_a_bad_frame_is_rejected_and_the_flow_goes_on():
     node, samples = asyncio.run(scenario())
     assert node.frames_rejected == 3 and node.frames_processed == len(frames) - 3
     assert samples[:3] == [1, 2, 3] and samples[3:] == [8, 9, 10, 11]  # frame 7 restarts the tracks
-
-
-def test_the_texture_measure_is_opencvs_shi_tomasi_response_at_the_points():
-    # FeatureTracker.texture_at computes cv2.cornerMinEigenVal(gray, 7) at the points only; at every point,
-    # corners and edges (the reflected border) included, it is the same value to float32 rounding.
-    from companion.flow.tracker import TEXTURE_BLOCK_PX, FeatureTracker
-    camera = GroundCamera(PROFILE.camera, "gravel", seed=3, noise_std=2.0, rng=np.random.default_rng(3))
-    gray = camera.render(np.array([0.4, -0.2, -2.0]), 0.05, -0.03, 0.4)
-    h, w = gray.shape
-    rng = np.random.default_rng(0)
-    points = np.vstack([rng.uniform(0, [w - 1, h - 1], (60, 2)), [[0, 0], [w - 1, h - 1], [1.4, h - 2], [w - 2, 2.6]]])
-    whole = cv2.cornerMinEigenVal(gray, TEXTURE_BLOCK_PX)
-    for p in points:
-        x, y = np.clip(np.rint(p).astype(int), 0, [w - 1, h - 1])
-        assert FeatureTracker.texture_at(gray, p[None]) == pytest.approx(float(whole[y, x]), rel=1e-5, abs=1e-9)
-    xy = np.clip(np.rint(points).astype(int), 0, [w - 1, h - 1])
-    assert FeatureTracker.texture_at(gray, points) == pytest.approx(float(np.median(whole[xy[:, 1], xy[:, 0]])), rel=1e-5)
-    assert FeatureTracker.texture_at(gray, np.empty((0, 2))) == 0.0
 
 
 def test_each_pixel_shows_the_floor_where_its_lens_ray_meets_the_ground():

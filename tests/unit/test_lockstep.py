@@ -31,3 +31,51 @@ def test_held_inputs_are_released_in_arrival_order_up_to_the_count():
     assert delivered == ["a", "b"]
     held.release(10)     # more than arrived: everything that did
     assert delivered == list("abcde") and held.released == 5
+
+
+def test_frames_waiting_for_their_attitude_let_the_step_settle():
+    """An ArduPilot SITL sends its first camera frames before its first ATTITUDE: the flow node's frame waits for
+    an attitude that only a later step brings, its one-slot mailbox is full and more frames are held behind it.
+    Nothing can progress within the step, so it must settle (it spun the event loop for ever: a livelock of
+    every ardrone2 flight on the camera in lockstep)."""
+    import asyncio
+
+    import numpy as np
+
+    from companion.clock import SimClock
+    from companion.flow.frames import Frame
+    from companion.lockstep import HeldFrames, LockstepClient
+    from companion.nodes.estimator import EstimatorNode
+    from profiles import load_profile
+
+    class Camera:
+        async def frames(self):
+            for k in range(4):
+                yield Frame(k, 0.03 * k, np.zeros((240, 320), np.uint8))
+            await asyncio.Event().wait()
+
+    class Autopilot:   # no telemetry yet: what an ArduCopter has sent when its first frames arrive
+        telemetry = asyncio.Queue()
+
+        @staticmethod
+        def why_missing(_quantity):
+            return None
+
+    async def scenario():
+        clock, frames = SimClock(), HeldFrames(Camera())
+        client = LockstepClient("tcp:127.0.0.1:9", clock, None, lambda: 0, None, frames)
+        node = EstimatorNode(load_profile("ardrone2"), Autopilot(), clock, "flow", frames, lockstep=client)
+        client.busy, client.wait_idle = node.busy, node.wait_idle   # as companion.app wires them
+        tasks = [asyncio.create_task(frames.pump()), asyncio.create_task(node.flow_node.run())]
+        for _ in range(20):
+            await asyncio.sleep(0)
+        frames.held.release(4)
+        try:
+            await asyncio.wait_for(client.settle(), timeout=2.0)
+            return frames.pending, node.flow_node.awaiting_attitude
+        finally:
+            for task in tasks:
+                task.cancel()
+
+    pending, awaiting = asyncio.run(scenario())
+    assert awaiting and pending >= 1   # the situation of the livelock, and settle returned
