@@ -157,6 +157,12 @@ rows:
     odometry: flow
     faults: [{kind: camera_resized, start_s: 20, duration_s: 2}]
     expect: completed       # half size, the same aspect ratio: intrinsics scaled, tracks restarted at each change
+  - name: camera unreadable frames, then frames of half size
+    odometry: flow
+    faults: [{kind: camera_unreadable, start_s: 20, duration_s: 0.5}, {kind: camera_resized, start_s: 24, duration_s: 2}]
+    expect: completed       # issue 14: each unreadable frame rejected; the half-size ones measured, intrinsics scaled
+    logs: "intrinsics scaled by 0.5"
+    test: true
   - name: textureless floor for 20 s
     odometry: flow
     faults: [{kind: textureless, start_s: 20, duration_s: 20}]
