@@ -355,10 +355,10 @@ class DirectorySource:
 
     def __init__(self, directory: str | Path, clock, rate_hz: float):
         self.sequence = ImageSequence(directory, rate_hz)
-        self.directory, self.clock = Path(directory), clock
-        self.files = self.sequence.files
+        self.clock = clock
         self.unreadable = 0
-        log.info("%s: %d frames, capture times from %s", self.directory, len(self.files), self.sequence.origin)
+        log.info("%s: %d frames, capture times from %s", self.sequence.directory, len(self.sequence),
+                 self.sequence.origin)
 
     async def frames(self):
         loop = asyncio.get_running_loop()

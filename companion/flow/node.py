@@ -98,11 +98,11 @@ class FlowNode:
     def __init__(self, profile, source, history: AttitudeHistory, height_m, on_sample, clock, drop_when_busy=True,
                  climb_m_s=None):
         """``height_m()`` gives the current height above the ground, ``climb_m_s()`` (optional) the estimated
-        climb rate; ``on_sample(FlowSample, frame)`` consumes results. ``drop_when_busy``: keep only the newest waiting frame (real time); in lockstep every frame
-        is processed (the lockstep waits for the worker)."""
+        climb rate; ``on_sample(FlowSample, frame)`` consumes results. ``drop_when_busy``: keep only the newest
+        waiting frame (real time); in lockstep every frame is processed (the lockstep waits for the worker)."""
         cv2.setNumThreads(1)   # OpenCV's own threads cost 28 % more CPU per frame and compete with the loop
         self.estimator = FlowEstimator(profile.camera, profile.flow)
-        self.recorder = None            # companion.flow.recording.FrameRecorder: every frame processed, to disk
+        self.recorder = None            # companion.flow.frames.FrameRecorder: every frame processed, to disk
         self.source, self.history, self.height_m, self.on_sample = source, history, height_m, on_sample
         self.climb_m_s = climb_m_s
         self.clock, self.drop_when_busy = clock, drop_when_busy

@@ -40,6 +40,15 @@ class ReplayError(Exception):
     """An input of the replay that cannot be used: the message names the file, line and column."""
 
 
+def _header(path: Path) -> list[str]:
+    """A CSV file's column names (ReplayError if it cannot be read)."""
+    try:
+        with open(path, newline="", errors="replace") as f:
+            return [h.strip() for h in next(csv.reader(f), [])]
+    except OSError as exc:
+        raise ReplayError(f"{path}: cannot read: {exc.strerror or exc}") from None
+
+
 def _columns(path: Path, required) -> dict[str, np.ndarray]:
     """Numeric columns of a CSV (empty cells: NaN); ReplayError naming the file and line."""
     try:
@@ -193,9 +202,7 @@ class Truth:
 
     def __init__(self, path: Path):
         path = Path(path)
-        with open(path, newline="", errors="replace") as f:
-            header = next(csv.reader(f), [])
-        if {"forward_m_s", "right_m_s"} <= set(header):
+        if {"forward_m_s", "right_m_s"} <= set(_header(path)):
             c = _columns(path, ("t_s", "forward_m_s", "right_m_s"))
             self.t, self.forward, self.right = c["t_s"], c["forward_m_s"], c["right_m_s"]
         else:
@@ -323,9 +330,7 @@ def open_motion(path: Path):
         raise ReplayError(f"{path}: no such file")
     if path.suffix.lower() in (".tlog", ".mavlink"):
         return MotionTrack.from_tlog(path)
-    with open(path, newline="", errors="replace") as f:
-        header = next(csv.reader(f), [])
-    if "frame_vehicle_t_s" in header:
+    if "frame_vehicle_t_s" in _header(path):
         return LoggedMotion(path)
     return MotionTrack.from_csv(path)
 
