@@ -154,11 +154,11 @@ def _report_runs(log_dir: Path, run: int | None, plots_dir: Path | None, plots: 
             print("plots: " + ", ".join(str(p) for p in plot_report(report, arrays, out)))
 
 
-def _print_outcome(outcome, log_dir: Path) -> int:
+def _print_outcome(outcome, log_dir: Path, plots: bool = True) -> int:
     print(f"\nflight {'COMPLETED' if outcome.completed else 'NOT completed'}: {outcome.message} "
           f"(log: {log_dir})")
     try:
-        _report_runs(log_dir, None, None)
+        _report_runs(log_dir, None, None, plots)
     except ValueError as exc:
         print(f"no report: {exc}", file=sys.stderr)
         return 1
@@ -202,7 +202,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                             wait_for_start=args.wait_for_start, then=args.then,
                             local_int_scale=float(args.local_int_scale), gcs_timeout_s=args.gcs_timeout or None,
                             record_frames=args.record_frames)
-    return _print_outcome(outcome, log_dir)
+    return _print_outcome(outcome, log_dir, not args.no_plots)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -217,7 +217,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                                     local_int_scale=float(args.local_int_scale),
                                     gcs_timeout_s=args.gcs_timeout or None, arm_timeout_s=args.arm_timeout,
                                     lockstep=args.lockstep, record_frames=args.record_frames)
-    code = _print_outcome(outcome, log_dir)
+    code = _print_outcome(outcome, log_dir, not args.no_plots)
     print(f"wall-clock time {wall_s:.1f} s")
     return code
 
@@ -509,6 +509,9 @@ def _add_flight_arguments(p: argparse.ArgumentParser, default_profile: str, defa
                    help="with --odometry flow: write every camera frame the flow processes into LOGDIR/frames "
                         "(lossless PNG, with timestamps.csv), so 'companion flow LOGDIR' can replay it offline "
                         "(about 60 kB a frame at 320x240: 1.8 MB/s at 30 fps)")
+    p.add_argument("--no-plots", action="store_true",
+                   help="after the flight, print the report and write summary.json but no PNG plots (about 2 s "
+                        "less on 2 cores; 'companion report LOGDIR' draws them later)")
 
 
 def _add_service_arguments(p: argparse.ArgumentParser) -> None:
@@ -729,7 +732,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="frame rate for images with no capture times (and videos whose container has none)")
     flow.add_argument("--out", metavar="CSV", help="per-frame output (default LOGDIR/flow_replay.csv or "
                                                    "./flow_replay.csv); statistics and plot beside it (.json, .png)")
-    flow.add_argument("--no-plot", action="store_true", help="no PNG")
+    flow.add_argument("--no-plots", "--no-plot", dest="no_plot", action="store_true", help="no PNG")
     flow.set_defaults(func=_cmd_flow)
 
     report = sub.add_parser("report", help="Table 1 metrics and plots of a flight log directory",

@@ -78,6 +78,44 @@ def decode_done(data: bytes) -> tuple[float, int]:
     return t_us / 1e6, sent
 
 
+class Tally:
+    """A count that a task can wait on until it reaches a target: woken by the ``add`` that gets it there, so
+    neither side of the lockstep spins (a spinning process takes the core from the one it waits for)."""
+
+    def __init__(self) -> None:
+        self.value = 0
+        self._waiters: list[tuple[int, asyncio.Future]] = []
+
+    def add(self, n: int = 1) -> None:
+        self.value += n
+        if self._waiters:
+            waiting = []
+            for target, future in self._waiters:
+                if target <= self.value:
+                    if not future.done():
+                        future.set_result(None)
+                else:
+                    waiting.append((target, future))
+            self._waiters = waiting
+
+    async def reached(self, target: int, timeout_s: float) -> bool:
+        """Wait until the count is at least ``target``; False when ``timeout_s`` wall seconds pass first."""
+        if self.value >= target:
+            return True
+        future = asyncio.get_running_loop().create_future()
+        entry = (target, future)
+        self._waiters.append(entry)
+        try:
+            async with asyncio.timeout(timeout_s):
+                await future
+        except TimeoutError:
+            return False
+        finally:
+            if entry in self._waiters:
+                self._waiters.remove(entry)
+        return True
+
+
 class Held:
     """Inputs held back until the lockstep releases them: ``put`` as they arrive, ``release(n)`` makes the
     first ``n`` received (in arrival order) available to ``deliver``."""
@@ -85,12 +123,16 @@ class Held:
     def __init__(self, deliver):
         self.deliver = deliver
         self._held: deque = deque()
-        self.received = 0
+        self.arrived = Tally()
         self.released = 0
+
+    @property
+    def received(self) -> int:
+        return self.arrived.value
 
     def put(self, item) -> None:
         self._held.append(item)
-        self.received += 1
+        self.arrived.add()
 
     def release(self, upto: int) -> None:
         while self.released < upto and self._held:
@@ -174,13 +216,12 @@ class LockstepClient:
 
     async def _arrived(self, step: Step) -> None:
         """Until the MAVLink frames and camera frames the step announces have all been received."""
-        deadline = time.monotonic() + ARRIVAL_TIMEOUT_S
-        while self.link_held.received < step.mavlink_sent or (
-                self.frames is not None and self.frames.held.received < step.frames_sent):
-            if time.monotonic() > deadline:
-                raise LockstepError(f"step {step.t_s:.2f} s: {step.mavlink_sent - self.link_held.received} MAVLink "
-                                    "messages or camera frames announced but never received")
-            await asyncio.sleep(0 if self.link_held.received >= step.mavlink_sent - 2 else 0.0001)
+        if not await self.link_held.arrived.reached(step.mavlink_sent, ARRIVAL_TIMEOUT_S):
+            raise LockstepError(f"step {step.t_s:.2f} s: {step.mavlink_sent - self.link_held.received} MAVLink "
+                                "messages announced but never received")
+        if self.frames is not None and not await self.frames.held.arrived.reached(step.frames_sent, ARRIVAL_TIMEOUT_S):
+            raise LockstepError(f"step {step.t_s:.2f} s: {step.frames_sent - self.frames.held.received} camera "
+                                "frames announced but never received")
 
     async def run(self) -> None:
         reader, writer = await self._connect()

@@ -319,7 +319,7 @@ def _fly_paced(row: Row, profile: str, scenario: Path, log_dir: Path, timeout_s:
     import time
     cmd = [sys.executable, "-m", "companion.cli", "demo", "--profile", profile, "--mission", row.mission,
            "--scenario", str(scenario), "--odometry", row.odometry, "--laps", "1", "--no-lockstep",
-           "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir), *row.demo_args]
+           "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir), "--no-plots", *row.demo_args]
     if row.ground is not None:
         from companion.flight import free_port
         gcs_port = free_port()
@@ -380,7 +380,8 @@ def _kill_and_restart(row: Row, profile: str, proc, log_dir: Path) -> None:
     time.sleep(2.0 / PACED_SPEEDUP)   # the setpoints stop: PX4 falls back after COM_OF_LOSS_T (1 s)
     connection = json.loads((log_dir / "meta.json").read_text())["connection"]
     cmd = [sys.executable, "-m", "companion.cli", "run", "--profile", profile, "--connect", connection,
-           "--mission", row.mission, "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir / "restart")]
+           "--mission", row.mission, "--speedup", f"{PACED_SPEEDUP:g}", "--log-dir", str(log_dir / "restart"),
+           "--no-plots"]
     with open(log_dir / "restart.out", "w") as out:
         subprocess.run(cmd, stdout=out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
                        timeout=120)

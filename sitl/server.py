@@ -31,7 +31,7 @@ import numpy as np
 
 from companion.clock import RealClock
 from companion.flow.frames import HEADER, MAGIC, encode_frame
-from companion.lockstep import ARRIVAL_TIMEOUT_S, DONE, LockstepError, decode_done, encode_step
+from companion.lockstep import ARRIVAL_TIMEOUT_S, DONE, LockstepError, Tally, decode_done, encode_step
 from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, FlightMode, custom_from_set_mode_params,
                                          euler_to_quaternion, mavlink, mode_from_custom, mode_to_custom, statustexts)
 from drivers.mavlink.link import MavlinkLink, parse_connection
@@ -164,7 +164,7 @@ class Sitl:
         self._boot_texts_sent = 0
         self.camera_connection = camera_connection
         self.lockstep_connection = lockstep_connection
-        self.handled = [0] * len(connections)   # messages handled per link (lockstep waits on the first)
+        self.handled = [Tally() for _ in connections]   # messages handled per link (lockstep waits on the first)
         self.frames_written = 0
         self.camera: GroundCamera | None = None
         self._camera_clients: list[asyncio.StreamWriter] = []
@@ -265,12 +265,9 @@ class Sitl:
         except (asyncio.IncompleteReadError, ConnectionError):
             log.info("lockstep: the companion closed the channel at t=%.2f s", self.t_s)
             return False
-        deadline = time.monotonic() + ARRIVAL_TIMEOUT_S
-        while self.handled[0] < companion_sent:
-            if time.monotonic() > deadline:
-                raise LockstepError(f"t={self.t_s:.2f} s: {companion_sent - self.handled[0]} messages of the "
-                                    "companion announced but never received")
-            await asyncio.sleep(0)
+        if not await self.handled[0].reached(companion_sent, ARRIVAL_TIMEOUT_S):
+            raise LockstepError(f"t={self.t_s:.2f} s: {companion_sent - self.handled[0].value} messages of the "
+                                "companion announced but never received")
         return True
 
     async def _run_lockstep(self, duration_s: float | None, writer) -> None:
@@ -346,7 +343,7 @@ class Sitl:
                     self.handle(msg, link)
             except Exception:  # a bad message must never stop the vehicle
                 log.exception("error handling %s", msg.get_type())
-            self.handled[index] += 1
+            self.handled[index].add()
 
     # ---- the down-facing camera -----------------------------------------------------------------
     async def _open_camera(self) -> None:

@@ -6,15 +6,46 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Property tests draw the same examples on every run and machine (derandomize: examples from a fixed seed,
+# no example database carried between runs), so a failure is the code's, reproducible by anyone.
+# HYPOTHESIS_PROFILE=explore runs them with fresh random examples, to search wider by hand.
+settings.register_profile("deterministic", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False, database=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 REPO = Path(__file__).resolve().parents[1]
 
 # Flights started by tests keep their state (uploads, parameters) away from the user's own
-# ~/.local/state/companion (tests that need a state directory pass --state-dir explicitly).
+# ~/.local/state/companion (tests that need a state directory pass --state-dir explicitly), and each
+# pytest-xdist worker has its own, so flights running side by side never share one.
 if "COMPANION_TEST_STATE" not in os.environ:
     import tempfile
     os.environ["COMPANION_TEST_STATE"] = tempfile.mkdtemp(prefix="companion-test-state-")
-    os.environ["XDG_STATE_HOME"] = os.environ["COMPANION_TEST_STATE"]
+os.environ["XDG_STATE_HOME"] = os.path.join(os.environ["COMPANION_TEST_STATE"],
+                                            os.environ.get("PYTEST_XDIST_WORKER", "main"))
+os.makedirs(os.environ["XDG_STATE_HOME"], exist_ok=True)
+
+
+def pytest_xdist_auto_num_workers(config) -> int:
+    """``-n auto`` (pyproject's addopts): two workers per core. Half of a flight test's time is waiting on
+    the wall clock (paced flights, ground-station commands, timeouts), and lockstep flights only slow down
+    on a loaded machine, never fly differently (docs/results.md: the suite's time, serial and parallel)."""
+    return 2 * (os.cpu_count() or 1)
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Tests that share a module-scoped fixture (a flight flown once for several tests, a companion that
+    several tests talk to in turn) run on one worker (``--dist loadgroup``), so the fixture is set up once
+    and tests that build on each other's state find it."""
+    for item in items:
+        definitions = getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {})
+        for name in item.fixturenames:
+            defs = definitions.get(name) or ()
+            if defs and defs[-1].scope == "module":
+                item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}::{name}"))
+                break
 
 
 @pytest.fixture(scope="session")

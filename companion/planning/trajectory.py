@@ -308,10 +308,11 @@ def _plan_slice(points: np.ndarray, indices: np.ndarray, lo: int, hi: int, perio
     v_out = np.where(has_out, segment_speed_limits_m_s(r_out, config.v_at_max_m_s, config.v_at_z_max_m_s), np.inf)
 
     interior = has_in & has_out
-    cosine = np.clip(np.sum(r_in * r_out, axis=1), -1.0, 1.0)
-    alpha = np.where(interior, math.pi - np.arccos(cosine), math.pi)
     cross = np.cross(r_in, r_out)
     cross_norm = np.linalg.norm(cross, axis=1)
+    # pi - acos(r_in . r_out), as the angle between -r_in and r_out: atan2 keeps full precision near a reversal
+    # and a straight line, where acos loses half the digits (1.5e-8 rad from one ulp of the cosine)
+    alpha = np.where(interior, np.arctan2(cross_norm, -np.sum(r_in * r_out, axis=1)), math.pi)
     normal = np.where((interior & (cross_norm > 1e-12))[:, None],
                       cross / np.where(cross_norm > 1e-12, cross_norm, 1.0)[:, None], 0.0)
     half_sine = np.sin(alpha / 2.0)

@@ -139,7 +139,7 @@ def test_report_covers_each_mission_run_of_a_flight(tmp_path):
     # check the report's layout: one summary and plot set per run, in LOGDIR/run-N.
     import json
     log = tmp_path / "log"
-    result = run("demo", "--mission", "corridor", "--log-dir", str(log))
+    result = run("demo", "--mission", "corridor", "--log-dir", str(log), "--no-plots")
     assert result.returncode == 0, result.stdout + result.stderr
     import csv
     with open(log / "flight.csv", newline="") as f:

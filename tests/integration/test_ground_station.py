@@ -66,7 +66,7 @@ class Companion:
         self.proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect",
                                       f"mavlink:udpin:127.0.0.1:{self.port}", "--gcs", f"udpin:127.0.0.1:{self.gcs_port}",
                                       "--state-dir", str(self.state), "--speedup", self.speedup, "--log-dir",
-                                      str(self.log_dir), *self.run_args,
+                                      str(self.log_dir), "--no-plots", *self.run_args,
                                       *(["--lockstep", f"tcp:{self.lockstep}"] if self.lockstep else [])], env=ENV,
                                      stdout=open(self.root / "companion.out", "w"), stderr=subprocess.STDOUT)
         if self.ready:

@@ -61,8 +61,9 @@ def flight_phase(log_dir: Path) -> str:
 @pytest.mark.parametrize("mission", ["square", "hexagon", "octagon"])
 def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
     # The Table 1 setting (ardrone2 profile, moderate wind), one lap each to keep CI short.
+    # the plots are drawn (and checked) once; --no-plots saves ~2 s a flight
     proc = cli("demo", "--mission", mission, "--profile", "ardrone2", "--scenario", "wind-moderate", "--laps", "1",
-               "--log-dir", str(tmp_path))
+               "--log-dir", str(tmp_path), *([] if mission == "square" else ["--no-plots"]))
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
     assert "flight COMPLETED" in out and "vs ground truth" in out
@@ -81,8 +82,10 @@ def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
     assert summary["drift_pct"] < 3.0, out
     end = last_truth_row(tmp_path / "truth.csv")
     assert end["landed"] == "1" and end["armed"] == "0"
-    for name in ("trajectory_3d.png", "top_view.png", "time_series.png", "timing.png", "flight.tlog", "events.log"):
+    for name in ("trajectory_3d.png", "top_view.png", "time_series.png", "timing.png", "integrity.png")[
+            :5 if mission == "square" else 0] + ("flight.tlog", "events.log"):
         assert (tmp_path / name).stat().st_size > 0, name
+    assert mission == "square" or not list(tmp_path.glob("*.png"))   # --no-plots: the report, no figures
     # the loop's timing from flight.csv: every cycle's lateness and duration, the cycles a measurement triggered
     assert "control cycle lateness" in out and "capture to command" in out
     timing = summary["timing"]
@@ -116,7 +119,7 @@ def test_an_out_and_back_is_measured_leg_by_leg_and_keeps_its_speed_limit(tmp_pa
     # issue 13: the report took each sample's direction from the globally nearest path point, so the return leg
     # over the outbound one counted as negative speed (a 40 m corridor: v_mean 0.00)
     proc = cli("demo", "--mission", str(REPO / "tests" / "data" / "routes" / "out-and-back.yaml"),
-               "--log-dir", str(tmp_path))
+               "--log-dir", str(tmp_path), "--no-plots")
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 0, out
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -137,7 +140,7 @@ def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):
     # 25 % payload: the profile's hover thrust (0.5) is wrong by 25 %; the thrust stage's integrator finds it.
     # paced on the wall clock (--no-lockstep), so demo's real-time path stays tested
     proc = cli("demo", "--scenario", "payload", "--laps", "1", "--no-lockstep", "--speedup", SPEEDUP,
-               "--log-dir", str(tmp_path))
+               "--log-dir", str(tmp_path), "--no-plots")
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -148,7 +151,7 @@ def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):
 def test_flight_on_camera_optical_flow_only(tmp_path):
     # The SITL renders the down-facing camera and streams it over TCP; the companion ignores the vehicle's
     # ODOMETRY and fuses its own optical flow. Issue 4's target: drift <= 3 % of the distance travelled.
-    proc = cli("demo", "--odometry", "flow", "--laps", "1", "--log-dir", str(tmp_path))
+    proc = cli("demo", "--odometry", "flow", "--laps", "1", "--log-dir", str(tmp_path), "--no-plots")
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -169,7 +172,7 @@ def corridor_flow_flights(tmp_path_factory):
     for k in (1, 2):
         log = tmp_path_factory.mktemp(f"corridor{k}")
         proc = cli("demo", "--mission", "corridor", "--scenario", "textureless-patch", "--odometry", "flow",
-                   "--log-dir", str(log), *(["--record-frames"] if k == 2 else []))
+                   "--log-dir", str(log), "--no-plots", *(["--record-frames"] if k == 2 else []))
         out, _ = proc.communicate(timeout=300)
         logs.append((log, proc.returncode, out))
     return logs
@@ -246,7 +249,8 @@ def start_sitl(tmp_path: Path, port: int, *extra: str, lockstep: int | None = No
 def start_run_in_trajectory(log_dir: Path, port: int, *extra: str, lockstep: int | None = None) -> subprocess.Popen:
     """``companion run`` on the square, returned once it is flying the trajectory."""
     run = cli("run", "--profile", "sitl-quad", "--connect", f"mavlink:udpin:127.0.0.1:{port}",
-              "--mission", "square", "--speedup", SPEEDUP, "--log-dir", str(log_dir), *lockstep_args(lockstep)[1],
+              "--mission", "square", "--speedup", SPEEDUP, "--log-dir", str(log_dir), "--no-plots",
+              *lockstep_args(lockstep)[1],
               *extra)
     wait_for(lambda: flight_phase(log_dir) == "trajectory", 60, "trajectory mode")
     return run
@@ -351,7 +355,8 @@ def test_companion_crash_meets_px4s_own_failsafe_position_mode_by_default(tmp_pa
         # The companion restarted (as its service would be) finds the vehicle in the air and never takes it over:
         # no mode change, no arming, no command; the autopilot keeps it (issue 12).
         again = cli("run", "--profile", "sitl-quad", "--connect", f"mavlink:udpin:127.0.0.1:{free_port}",
-                    "--mission", "square", "--speedup", LOCKSTEP_SPEEDUP, "--log-dir", str(tmp_path / "again"))
+                    "--mission", "square", "--speedup", LOCKSTEP_SPEEDUP, "--log-dir", str(tmp_path / "again"),
+                    "--no-plots")
         out_again, _ = again.communicate(timeout=60)
         assert again.returncode == 1, out_again
         assert "refusing to take off: the autopilot says the vehicle is in the air" in out_again, out_again

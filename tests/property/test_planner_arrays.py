@@ -46,10 +46,9 @@ def _plan_one_by_one(waypoints, periodic, config):
         v_out = segment_speed_limit_m_s(r_out, config.v_at_max_m_s, config.v_at_z_max_m_s) if has_out else math.inf
 
         if has_in and has_out:
-            cosine = float(np.clip(np.dot(r_in, r_out), -1.0, 1.0))
-            alpha = math.pi - math.acos(cosine)
             cross = np.cross(r_in, r_out)
             cross_norm = float(np.linalg.norm(cross))
+            alpha = math.atan2(cross_norm, -float(np.dot(r_in, r_out)))   # pi - acos(r_in . r_out), well conditioned
             normal = cross / cross_norm if cross_norm > 1e-12 else np.zeros(3)
             radius = turn_radius_m(alpha, config.r_conf_m)
             if radius < config.turn_radius_min_m:

@@ -1,8 +1,10 @@
-"""The lockstep protocol's pure parts: the wire format and the held inputs."""
+"""The lockstep protocol's pure parts: the wire format, the held inputs and the counts either side waits on."""
+
+import asyncio
 
 import pytest
 
-from companion.lockstep import (Held, LockstepError, decode_done, decode_step, encode_done, encode_step, STEP,
+from companion.lockstep import (Held, LockstepError, Tally, decode_done, decode_step, encode_done, encode_step, STEP,
                                 DONE)
 
 
@@ -31,6 +33,25 @@ def test_held_inputs_are_released_in_arrival_order_up_to_the_count():
     assert delivered == ["a", "b"]
     held.release(10)     # more than arrived: everything that did
     assert delivered == list("abcde") and held.released == 5
+
+
+def test_a_tally_wakes_each_waiter_when_its_target_is_reached_and_times_out_otherwise():
+    async def scenario():
+        tally = Tally()
+        assert await tally.reached(0, 0.01)                      # already there: no wait
+        low = asyncio.create_task(tally.reached(2, 5.0))
+        high = asyncio.create_task(tally.reached(3, 5.0))
+        await asyncio.sleep(0)
+        tally.add()
+        await asyncio.sleep(0)
+        assert not low.done() and not high.done()                # 1 of 2 and of 3: both still wait
+        tally.add()
+        assert await low and not high.done()                     # 2: only the first wakes
+        tally.add(5)
+        assert await high and tally.value == 7
+        assert not await tally.reached(8, 0.01)                  # never reached: False after the timeout
+        assert tally._waiters == []                              # and no waiter left behind
+    asyncio.run(scenario())
 
 
 def test_frames_waiting_for_their_attitude_let_the_step_settle():
