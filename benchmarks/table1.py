@@ -1,6 +1,7 @@
 """The paper's Table 1 experiment in the SITL: square, hexagon and octagon, 3 laps, ardrone2 profile, wind.
 
     python benchmarks/table1.py [--speedup 5] [--laps 3] [--missions square hexagon octagon] [--odometry flow]
+                                [--vehicle ardrone2]
 
 Each polygon is flown by ``companion demo`` machinery: the SITL as its own process (profile
 ``ardrone2``: the AR.Drone 2.0's envelope, climb-rate commands with ArduPilot GUIDED_NOGPS
@@ -9,7 +10,9 @@ MAVLink on UDP loopback. For each flight: the Table 1 columns against the estima
 and against ground truth, the final estimate drift, the flown time against the time-optimal speed
 profile on the same path and limits, and the SITL's real-time factor with the companion in the loop.
 With ``--odometry flow`` the companion ignores the vehicle's odometry and flies on the optical flow of
-the SITL's rendered down-facing camera (benchmarks/out/table1-flow.json).
+the SITL's rendered down-facing camera (benchmarks/out/table1-flow.json). With ``--vehicle ardrone2`` the SITL
+is the simulated AR.Drone 2.0 on its own protocol (AT commands, navdata) and the companion flies it through the
+AR.Drone driver, on the drone's odometry (benchmarks/out/table1-ardrone.json).
 Writes benchmarks/out/table1.json; docs/results.md summarises it.
 """
 
@@ -38,17 +41,21 @@ def main() -> int:
     parser.add_argument("--missions", nargs="+", default=["square", "hexagon", "octagon"])
     parser.add_argument("--odometry", choices=["vehicle", "vehicle-position", "flow"], default="vehicle",
                         help="fly on the vehicle's odometry (default) or on the rendered camera's optical flow")
+    parser.add_argument("--vehicle", choices=["mavlink", "ardrone2"], default="mavlink",
+                        help="ardrone2: the simulated AR.Drone 2.0 over its own protocol, through the AR.Drone driver "
+                             "(benchmarks/out/table1-ardrone.json)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     results = {}
     for mission in args.missions:
-        name = "table1" if args.odometry == "vehicle" else "table1-flow"
+        name = ("table1" if args.odometry == "vehicle" else "table1-flow") + (
+            "-ardrone" if args.vehicle == "ardrone2" else "")
         log_dir = OUT_DIR / name / mission
         fresh_dir(log_dir)
         print(f"flying {mission} ({args.laps} laps, {args.profile}, {args.scenario}, speedup {args.speedup or 'unbounded'}) ...",
               flush=True)
         outcome, log_dir, wall_s = demo(args.profile, mission, args.scenario, args.speedup, log_dir, args.laps,
-                                        odometry=args.odometry)
+                                        odometry=args.odometry, vehicle=args.vehicle)
         report, arrays = analyse(log_dir)
         write_summary(report, log_dir)
         plot_report(report, arrays, log_dir)
@@ -59,6 +66,7 @@ def main() -> int:
         results[mission] = {"completed": outcome.completed, "report": asdict(report), "paper": PAPER_TABLE1[mission],
                             "sitl": stats, "wall_s": wall_s, "log_dir": str(log_dir)}
     path = write_result(name, {"profile": args.profile, "scenario": args.scenario, "laps": args.laps,
+                               "vehicle": args.vehicle,
                                "speedup": args.speedup, "odometry": args.odometry, "results": results})
     print(f"\n{'':9}{'d_mean est/true/paper':>24}{'d_max est/true/paper':>24}{'v_mean est/true/paper':>24}"
           f"{'v_max true':>11}{'t[s]':>7}{'t/t_min':>8}")

@@ -117,6 +117,9 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     connections = args.connect or ["udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550"]
     for c in connections:
         _check_connection(c)
+    if any(c.startswith("ardrone:") for c in connections) and (len(connections) > 1 or args.camera):
+        raise ConfigError("--connect", [Problem("", "the simulated AR.Drone (ardrone:...) takes one --connect and "
+                                                    "no --camera yet")])
     for extra in (args.camera, args.lockstep):
         if extra:
             _check_connection(extra)
@@ -126,9 +129,13 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
 
 
 def _check_connection(connection: str) -> None:
+    from drivers.ardrone.driver import parse_ardrone_connection
     from drivers.mavlink.link import parse_connection
     try:
-        parse_connection(connection)
+        if connection.startswith("ardrone:"):
+            parse_ardrone_connection(connection)
+        else:
+            parse_connection(connection)
     except ValueError as exc:
         raise ConfigError("--connect", [Problem("", str(exc))]) from None
 
@@ -178,9 +185,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for link in args.gcs or []:
         _check_connection(link)
     connection = args.connect or profile.driver_uri
-    if not connection.startswith("mavlink:") and args.connect is None:
-        raise ConfigError("--connect", [Problem("", f"profile {profile.name} has driver_uri {connection!r}; "
-                                                    "this build drives MAVLink autopilots: pass --connect mavlink:...")])
+    if not connection.startswith(("mavlink:", "ardrone:")):
+        raise ConfigError("--connect", [Problem("", f"{connection!r}: this build drives MAVLink autopilots "
+                                                    "(mavlink:...) and the AR.Drone 2.0 (ardrone:HOST); the Pelican "
+                                                    "driver is not written yet")])
     _check_connection(connection)
     log_dir = Path(args.log_dir) if args.log_dir else default_log_dir(
         (mission.name or Path(args.mission).stem) if mission else "stored-mission")
@@ -216,7 +224,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                                     state_dir=Path(args.state_dir) if args.state_dir else None,
                                     local_int_scale=float(args.local_int_scale),
                                     gcs_timeout_s=args.gcs_timeout or None, arm_timeout_s=args.arm_timeout,
-                                    lockstep=args.lockstep, record_frames=args.record_frames)
+                                    lockstep=args.lockstep, record_frames=args.record_frames,
+                                    vehicle=args.vehicle)
     code = _print_outcome(outcome, log_dir, not args.no_plots)
     print(f"wall-clock time {wall_s:.1f} s")
     return code
@@ -596,7 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--scenario", default="calm", help="scenario name (calm, wind-moderate) or YAML file")
     sitl.add_argument("--connect", action="append", metavar="CONNECTION",
                       help="a MAVLink link (udpin:/udpout:/tcpin:/tcp:HOST:PORT or a serial device); repeatable; "
-                           "default udpout:127.0.0.1:14540 and udpout:127.0.0.1:14550")
+                           "default udpout:127.0.0.1:14540 and udpout:127.0.0.1:14550. ardrone:HOST:AT_PORT:NAVDATA_PORT "
+                           "serves a simulated AR.Drone 2.0 on its own protocol instead (UDP AT commands and navdata, "
+                           "docs/sitl.md), e.g. ardrone:127.0.0.1:5556:5554")
     sitl.add_argument("--speedup", type=_positive(float),
                       help="simulated seconds per wall second (default 1); with --lockstep, the most it may go "
                            "(default: as fast as both processes can go)")
@@ -652,6 +663,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenario", default="calm", help="SITL scenario (default calm)")
     demo.add_argument("--autopilot", choices=["px4", "ardupilot"],
                       help="simulate this autopilot instead of the profile's sim.autopilot (the driver adapts)")
+    demo.add_argument("--vehicle", choices=["mavlink", "ardrone2"], default="mavlink",
+                      help="mavlink: the SITL behind a MAVLink autopilot (default); ardrone2: the simulated AR.Drone "
+                           "2.0 speaking its own protocol (AT commands, navdata), flown through the AR.Drone driver "
+                           "(in lockstep too, unless --no-lockstep)")
     demo.add_argument("--no-lockstep", dest="lockstep", action="store_false",
                       help="pace both processes at --speedup on the wall clock instead of stepping them in lockstep "
                            "(the default: as fast as they can go, the same flight for the same seed)")

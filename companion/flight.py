@@ -90,7 +90,12 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
         from companion.config import ConfigError, Problem
         raise ConfigError("--record-frames", [Problem("", f"records the camera's frames: it needs --odometry flow "
                                                           f"(this flight's odometry is {odometry!r})")])
-    parse_connection(connection)  # a bad connection string fails before anything starts
+    ardrone = connection.startswith("ardrone:")
+    if ardrone:
+        from drivers.ardrone.driver import parse_ardrone_connection
+        parse_ardrone_connection(connection)
+    else:
+        parse_connection(connection)  # a bad connection string fails before anything starts
     for link in gcs or []:
         parse_connection(link)
     store = StateStore(state_dir) if state_dir is not None else None
@@ -127,13 +132,19 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
 
     async def main():
         clock = SimClock() if lockstep else RealClock(speedup)
-        driver = MavlinkDriver(connection, clock, tlog_path=flight_log.tlog_path, arm_timeout_s=arm_timeout_s,
-                               attitude_hz=100.0 if odometry == "flow" else 50.0)
+        if ardrone:
+            from drivers.ardrone.driver import ArdroneDriver, limits_from_profile
+            driver = ArdroneDriver(connection, clock, limits_from_profile(profile))
+        else:
+            driver = MavlinkDriver(connection, clock, tlog_path=flight_log.tlog_path, arm_timeout_s=arm_timeout_s,
+                                   attitude_hz=100.0 if odometry == "flow" else 50.0)
         source = open_frame_source(camera, clock, profile.camera.rate_hz) if camera else None
         client = None
         if lockstep:
             source = HeldFrames(source) if source is not None else None
-            client = LockstepClient(lockstep, clock, driver.link.hold(), lambda: driver.link.sent, None, source)
+            sent = (lambda: driver.sent_datagrams) if ardrone else (lambda: driver.link.sent)
+            held_link = driver.hold() if ardrone else driver.link.hold()
+            client = LockstepClient(lockstep, clock, held_link, sent, None, source)
         links = [MavlinkLink(c, 1, 191, TlogWriter(Path(log_dir) / f"gcs{i}.tlog")) for i, c in enumerate(gcs or [])]
         try:
             await driver.open()   # listening before the SITL's first step (in lockstep nothing may be lost)
@@ -146,8 +157,10 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
             if record_frames and app.estimator.flow_node is not None:
                 from companion.flow.frames import FrameRecorder
                 app.estimator.flow_node.recorder = FrameRecorder(Path(log_dir) / "frames")
-            ground = GroundStationLink(app, 1, links, driver.link, int_scale=local_int_scale)
-            driver.on_foreign_message = lambda msg: ground.feed(msg, driver.link)
+            vehicle_link = None if ardrone else driver.link   # ground stations also reach us via a MAVLink autopilot
+            ground = GroundStationLink(app, 1, links, vehicle_link, int_scale=local_int_scale)
+            if vehicle_link is not None:
+                driver.on_foreign_message = lambda msg: ground.feed(msg, driver.link)
             held["start"] = held_state(app)
             try:
                 return await app.run()
@@ -177,11 +190,25 @@ def run_sitl(profile, scenario, connections: list[str], speedup: float | None, t
     leaving); returns the achieved speedup. ``speedup``: paced, default 1; in lockstep the most it may go."""
     from sitl.server import Sitl
 
+    if connections and connections[0].startswith("ardrone:"):
+        return _run_ardrone_sitl(profile, scenario, connections[0], speedup, truth_path, duration_s, lockstep)
     sitl = Sitl(profile, scenario, connections, speedup, truth_path, camera_connection=camera,
                 lockstep_connection=lockstep)
+    wall = _run_until_signal(lambda: sitl.run(duration_s))
+    log.info("SITL stopped after %.1f s simulated in %.1f s (%.2fx real time)", sitl.t_s, wall, sitl.achieved_speedup)
+    if truth_path is not None:
+        Path(truth_path).with_name("sitl_stats.json").write_text(json.dumps(
+            {"simulated_s": sitl.t_s, "wall_s": wall, "requested_speedup": speedup,
+             "achieved_speedup": sitl.achieved_speedup, "setpoints_received": sitl.setpoints_received,
+             "rejected_setpoints": sitl.autopilot.rejected_setpoints, "frames_sent": sitl.frames_sent,
+             "frames_dropped": sitl.frames_dropped, "malformed_sent": sitl.malformed_sent}, indent=2))
+    return sitl.achieved_speedup
 
+
+def _run_until_signal(simulation) -> float:
+    """Run ``simulation()`` (a coroutine function) until it ends or SIGINT/SIGTERM; the wall seconds it took."""
     async def main():
-        task = asyncio.get_running_loop().create_task(sitl.run(duration_s))
+        task = asyncio.get_running_loop().create_task(simulation())
         for sig in (signal.SIGINT, signal.SIGTERM):
             asyncio.get_running_loop().add_signal_handler(sig, task.cancel)
         try:
@@ -191,15 +218,39 @@ def run_sitl(profile, scenario, connections: list[str], speedup: float | None, t
 
     wall0 = time.monotonic()
     asyncio.run(main())
-    wall = time.monotonic() - wall0
-    log.info("SITL stopped after %.1f s simulated in %.1f s (%.2fx real time)", sitl.t_s, wall, sitl.achieved_speedup)
+    return time.monotonic() - wall0
+
+
+def _run_ardrone_sitl(profile, scenario, connection: str, speedup: float | None, truth_path: Path | None,
+                      duration_s: float | None, lockstep: str | None = None) -> float:
+    """The simulated AR.Drone 2.0 (sitl/ardrone.py) on the ports ``ardrone:HOST:AT_PORT:NAVDATA_PORT`` names,
+    paced at ``speedup`` or in lockstep, with the scenario's mean wind, odometry noise and seed."""
+    from drivers.ardrone.driver import parse_ardrone_connection
+    from sitl.ardrone import SimulatedArdrone
+
+    host, at_port, navdata_port = parse_ardrone_connection(connection)
+    drone = SimulatedArdrone(profile, host, at_port, navdata_port, seed=scenario.seed, speedup=speedup or 1.0,
+                             velocity_noise_m_s=scenario.odometry.noise_m_s, wind_ned_m_s=scenario.wind.mean_ned_m_s,
+                             truth_path=truth_path)
+
+    async def flight():
+        await drone.start()
+        try:
+            await (drone.run_lockstep(lockstep, duration_s) if lockstep else drone.run(duration_s))
+        finally:
+            drone.close()
+
+    wall = _run_until_signal(flight)
+    achieved = drone.t_s / wall if wall > 0 else 0.0
+    log.info("simulated AR.Drone stopped after %.1f s simulated in %.1f s (%.2fx real time); %d commands run, "
+             "%d malformed, %d out of sequence", drone.t_s, wall, achieved, drone.commands_run, drone.problems,
+             drone.gate.ignored)
     if truth_path is not None:
         Path(truth_path).with_name("sitl_stats.json").write_text(json.dumps(
-            {"simulated_s": sitl.t_s, "wall_s": wall, "requested_speedup": speedup,
-             "achieved_speedup": sitl.achieved_speedup, "setpoints_received": sitl.setpoints_received,
-             "rejected_setpoints": sitl.autopilot.rejected_setpoints, "frames_sent": sitl.frames_sent,
-             "frames_dropped": sitl.frames_dropped, "malformed_sent": sitl.malformed_sent}, indent=2))
-    return sitl.achieved_speedup
+            {"simulated_s": drone.t_s, "wall_s": wall, "requested_speedup": speedup, "achieved_speedup": achieved,
+             "vehicle": "ardrone2", "commands_run": drone.commands_run, "malformed_commands": drone.problems,
+             "out_of_sequence_commands": drone.gate.ignored}, indent=2))
+    return achieved
 
 
 def start_sitl_process(profile_name: str, scenario: str, connection: str, speedup: float | None, truth_path: Path,
@@ -241,13 +292,23 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | N
          laps: int | None, autopilot: str | None = None, odometry: str | None = None, *, gcs: list[str] | None = None,
          then: str = "land", wait_for_start: bool = False, state_dir: Path | None = None,
          local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0, arm_timeout_s: float = 90.0,
-         lockstep: bool = True, record_frames: bool = False):
+         lockstep: bool = True, record_frames: bool = False, vehicle: str = "mavlink"):
     """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report.
     ``lockstep`` (the default): the two step together as fast as they can, or at most at ``speedup``, the
     same flight for the same seed whatever the machine's load; else both run paced at ``speedup`` (default 5).
     The state directory (uploads, parameters) defaults to LOGDIR/state, so a demo never changes the
-    user's stored mission."""
+    user's stored mission.
+
+    ``vehicle="ardrone2"``: the SITL is the simulated AR.Drone 2.0 (sitl/ardrone.py) and the companion flies it
+    through the AR.Drone driver over its own protocol (in lockstep too: the channel counts datagrams)."""
     profile, mission = load_flight_inputs(profile_name, mission_name, laps)
+    ardrone = vehicle == "ardrone2"
+    if ardrone:
+        if odometry == "flow":
+            from companion.config import ConfigError, Problem
+            raise ConfigError("--odometry", [Problem("", "the simulated AR.Drone does not stream its camera yet: "
+                                                         "fly it on its own odometry (--odometry vehicle)")])
+        odometry = "vehicle"
     if not lockstep and speedup is None:
         speedup = 5.0
     odometry = odometry or profile.estimation.odometry_source.value
@@ -257,14 +318,19 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | N
     port = free_port()
     camera_port = free_port(socket.SOCK_STREAM) if odometry == "flow" else None
     lockstep_port = free_port(socket.SOCK_STREAM) if lockstep else None
-    proc = start_sitl_process(profile_name, scenario, f"udpout:127.0.0.1:{port}", speedup, log_dir / "truth.csv",
+    served = companion_side = None
+    if ardrone:
+        served = companion_side = f"ardrone:127.0.0.1:{port}:{free_port()}"
+    proc = start_sitl_process(profile_name, scenario, served or f"udpout:127.0.0.1:{port}", speedup,
+                              log_dir / "truth.csv",
                               log_dir / "sitl.log", autopilot,
                               f"tcpin:127.0.0.1:{camera_port}" if camera_port else None,
                               f"tcpin:127.0.0.1:{lockstep_port}" if lockstep_port else None)
     wall0 = time.monotonic()
     try:
-        outcome = run_companion(profile, mission, f"udpin:127.0.0.1:{port}", log_dir, speedup or 1.0,
-                                meta_extra={"scenario": scenario, "simulated": True, "sitl_autopilot": autopilot},
+        outcome = run_companion(profile, mission, companion_side or f"udpin:127.0.0.1:{port}", log_dir,
+                                speedup or 1.0, meta_extra={"scenario": scenario, "simulated": True,
+                                                            "sitl_autopilot": autopilot, "sitl_vehicle": vehicle},
                                 lockstep=f"tcp:127.0.0.1:{lockstep_port}" if lockstep_port else None,
                                 odometry=odometry, camera=f"tcp:127.0.0.1:{camera_port}" if camera_port else None,
                                 gcs=gcs, state_dir=state_dir or log_dir / "state", wait_for_start=wait_for_start,

@@ -247,3 +247,47 @@ class LockstepClient:
                     self.wall_s = time.monotonic() - started
         finally:
             writer.close()
+
+
+class LockstepServer:
+    """The simulator's side of the channel, for a simulator that steps itself (sitl/ardrone.py; sitl/server.py
+    has the same loop with its camera and pacing): ``await accept()`` waits for the companion; then each step
+    ``await done(handled)`` (after the first) reads the companion's DONE for the step before and waits until
+    ``handled`` (a Tally) counts every message the companion says it sent by then, and ``announce`` sends
+    the next STEP."""
+
+    def __init__(self, connection: str):
+        from drivers.mavlink.link import parse_connection
+
+        endpoint = parse_connection(connection)
+        if endpoint.kind != "tcpin":
+            raise ValueError(f"--lockstep {connection!r}: the simulator serves the lockstep channel (tcpin:HOST:PORT)")
+        self.host, self.port = endpoint.host, endpoint.port
+        self._server = self._reader = self._writer = None
+
+    async def accept(self) -> None:
+        connected: asyncio.Queue = asyncio.Queue()
+        self._server = await asyncio.start_server(lambda r, w: connected.put_nowait((r, w)), self.host, self.port)
+        log.info("lockstep: waiting for the companion on tcp %s:%d", self.host, self.port)
+        self._reader, self._writer = await connected.get()
+
+    async def done(self, handled: Tally) -> bool:
+        """The companion's DONE, and every message it sent by then handled; False when it left."""
+        try:
+            t_s, sent = decode_done(await self._reader.readexactly(DONE.size))
+        except (asyncio.IncompleteReadError, ConnectionError):
+            log.info("lockstep: the companion closed the channel")
+            return False
+        if not await handled.reached(sent, ARRIVAL_TIMEOUT_S):
+            raise LockstepError(f"t={t_s:.2f} s: {sent - handled.value} messages of the companion announced but "
+                                "never received")
+        return True
+
+    def announce(self, t_s: float, sent: int, frames_sent: int = 0) -> None:
+        self._writer.write(encode_step(t_s, sent, frames_sent))
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        if self._server is not None:
+            self._server.close()

@@ -252,6 +252,39 @@ def parse_navdata(data: bytes) -> Navdata:
     return Navdata(State(state), sequence, vision, computed, options, offsets, demo, time_s, raw, pressure, kalman)
 
 
+# ---- encoding (the simulated drone's side) -------------------------------------------------------------
+def encode_packet(state: int, sequence: int, options: list[tuple[int, bytes]], vision_flag: int = 0) -> bytes:
+    """A packet as the drone sends it: header, the options (each with its tag and size), the checksum option."""
+    body = bytearray(HEADER.pack(MAGIC, state & 0xFFFFFFFF, sequence & 0xFFFFFFFF, vision_flag))
+    for tag, data in options:
+        body += OPTION.pack(tag, len(data) + OPTION.size) + data
+    return bytes(body) + struct.pack("<HHI", TAG_CHECKSUM, 8, checksum(body))
+
+
+def encode_demo(control_state: int, control_minor: int, battery_pct: int, pitch_rad: float, roll_rad: float,
+                yaw_rad: float, height_m: float, velocity_body_m_s: tuple[float, float, float]) -> bytes:
+    """The demo option's data (144 bytes), from SI values in body FRD: the inverse of ``Demo``."""
+    mdeg = 1e3 * 180.0 / math.pi
+    head = _DEMO.pack((control_state << 16) | control_minor, battery_pct, pitch_rad * mdeg, roll_rad * mdeg,
+                      yaw_rad * mdeg, round(height_m * 1e3), *(v * 1e3 for v in velocity_body_m_s))
+    return head + bytes(144 - len(head))   # num_frames and the deprecated detection fields: zero
+
+
+def encode_time(t_s: float) -> bytes:
+    seconds = int(t_s)
+    return struct.pack("<I", ((seconds & 0x7FF) << 21) | min(int((t_s - seconds) * 1e6), 0x1FFFFF))
+
+
+def encode_raw_measures(battery_mv: int, echo: bool, alt_temp_raw_mm: int) -> bytes:
+    """raw_measures with the ultrasound echo fields the driver reads (an echo: association, one echo)."""
+    return _RAW.pack(0, 0, 0, 0, 0, 0, 0, 0, battery_mv, 0, 0, 3758 if echo else 0, 0, 0, 0, 0,
+                     1 if echo else 0, 1 if echo else 0, 3539193 if echo else 0, alt_temp_raw_mm, 0)
+
+
+def encode_kalman_pressure(offset_pressure_pa: float, est_z_m: float, est_zdot_m_s: float) -> bytes:
+    return _KALMAN.pack(offset_pressure_pa, est_z_m, est_zdot_m_s, 0, 0, 0, 0, 0.0005, 0.68, 0.025, 0) + bytes(20)
+
+
 class NavdataReader:
     """Packets in arrival order to the ones to use: rejected packets and packets not newer than the last
     (duplicated or reordered by Wi-Fi) are counted and dropped. The drone restarts its sequence after a

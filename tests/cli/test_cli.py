@@ -66,8 +66,10 @@ def test_sitl_rejects_a_bad_scenario_with_file_key_and_line(tmp_path):
 def test_flight_commands_reject_bad_arguments_before_starting(tmp_path):
     bad_connection = run("run", "--mission", "square", "--connect", "mavlink:udpin:127.0.0.1:notaport")
     assert bad_connection.returncode == 2 and "port 'notaport' is not a number" in bad_connection.stderr
-    not_mavlink = run("run", "--mission", "square", "--profile", "ardrone2")
-    assert not_mavlink.returncode == 2 and "pass --connect mavlink:" in not_mavlink.stderr
+    no_driver = run("run", "--mission", "square", "--profile", "pelican")   # driver_uri pelican:...: not written yet
+    assert no_driver.returncode == 2 and "the Pelican driver is not written yet" in no_driver.stderr
+    bad_ardrone = run("run", "--mission", "square", "--connect", "ardrone:192.168.1.1:notaport")
+    assert bad_ardrone.returncode == 2 and "the ports must be numbers" in bad_ardrone.stderr
     laps = run("demo", "--mission", "pretest01-square", "--laps", "0")
     assert laps.returncode == 2 and "must be positive" in laps.stderr
     not_a_log = run("report", str(tmp_path))

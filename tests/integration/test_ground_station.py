@@ -411,6 +411,23 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
     assert row["landed"] == "1"
 
 
+def phase_duration_s(log_dir: Path, phase: str) -> float:
+    """Simulated seconds the flight has spent in ``phase`` so far (its rows in flight.csv, which the companion
+    flushes every second of flight)."""
+    path = log_dir / "flight.csv"
+    if not path.exists():
+        return 0.0
+    times = []
+    for line in path.read_text().splitlines()[1:]:
+        row = line.split(",")
+        if len(row) > 2 and row[2] == phase:
+            try:
+                times.append(float(row[0]))
+            except ValueError:   # the line being written
+                pass
+    return times[-1] - times[0] if times else 0.0
+
+
 def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
     """SET_POSITION_TARGET_LOCAL_NED in position mode and in speed mode (which stops when the targets stop),
     then MAV_CMD_DO_CHANGE_SPEED capping the next route; MISSION_ITEM_REACHED and MISSION_CURRENT on the way."""
@@ -485,12 +502,15 @@ def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
 
         position(2.0, -1.0, -2.5)                             # position mode
         wait_for(lambda: last_phase(log_dir) == "position", 5, "position mode")
-        time.sleep(12 / speedup)
+        # 8 s of flight in position mode (simulated time, from flight.csv: a loaded machine slows the lockstep
+        # below its 5x cap, so wall-clock sleeps would give it less time)
+        wait_for(lambda: phase_duration_s(log_dir, "position") >= 8.0, 60, "8 s in position mode")
         position(80.0, 0.0, -2.0)                             # outside the geofence: refused, it stays
         text = statustext("position target rejected")
         assert text.startswith("position target rejected: 80.0 m from the origin is outside the geofence"), text
-        t_end = time.monotonic() + 9 / speedup                # speed mode: 0.5 m/s east for 9 s of flight
-        while time.monotonic() < t_end:
+        t_end = time.monotonic() + 60                          # speed mode: 0.5 m/s east for 9 s of flight
+        while phase_duration_s(log_dir, "speed") < 9.0:
+            assert time.monotonic() < t_end and proc.poll() is None, ("9 s in speed mode", last_phase(log_dir))
             velocity(0.0, 0.5)
             time.sleep(0.05)
         assert last_phase(log_dir) == "speed"

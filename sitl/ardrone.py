@@ -1,0 +1,377 @@
+"""A simulated AR.Drone 2.0 that speaks its real protocol (issue 15; docs/protocols.md A.2, A.3, A.8): AT commands
+on one UDP port, navdata on another, both on loopback ports of the caller's choice (5556 and 5554 on the drone).
+
+Strict like the real one: a malformed AT command is skipped, a sequence number not above the last one run is
+ignored (1 resets), a datagram over 1024 characters is dropped. A client gets navdata after it sends any
+datagram to the navdata port; until ``general:navdata_demo`` is set it gets only 24-byte bootstrap packets,
+then demo packets (DEMO + VISION_DETECT) at ~15 Hz, or with ``navdata_demo`` FALSE every option the driver
+reads at 200 Hz. Each CONFIG sets the command-ACK state bit until ``AT*CTRL=..,5,0``. The watchdog: more than
+50 ms without a command sets state bit 30 until ``AT*COMWDG``; more than 2 s (``general:com_watchdog``) sets
+COM_LOST and the drone hovers on its own.
+
+Its flight: the shared point-mass physics (sitl/dynamics.py) with AR.Drone-like inner loops. PCMD's fractions
+scale ``control:euler_angle_max`` (tilt), ``control:control_vz_max`` (climb rate) and ``control:control_yaw``
+(yaw rate); PCMD with the progressive bit clear is the drone's own hover (it brakes on its own velocity
+estimate). REF bit 9 takes off (TRANS_TAKEOFF to about 0.8 m, then HOVERING) and lands when cleared; a rising
+bit 8 toggles the emergency state (motors cut). Heights come from the ultrasound up to 6 m and from the
+noisier pressure altitude above it, as the paper found; the velocity estimate carries the profile's odometry
+noise. The limits' defaults are the firmware's indoor ones (A.5).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.lockstep import LockstepServer, Tally
+from drivers.ardrone.at import REF_EMERGENCY, REF_TAKEOFF, SequenceGate, parse_datagram
+from drivers.ardrone.navdata import (ControlState, State, Tag, encode_demo, encode_kalman_pressure, encode_packet,
+                                     encode_raw_measures, encode_time)
+from sitl.dynamics import VehicleCommand, VehicleParams, VehicleState, step
+from sitl.server import TRUTH_COLUMNS
+
+log = logging.getLogger("sitl.ardrone")
+
+TICK_S = 0.005                   # 200 Hz: the full navdata rate, and the physics step
+DEMO_EVERY = 13                  # "200/15 fps": NAVDATA_SUBSAMPLING 13
+TAKEOFF_HEIGHT_M = 0.8
+TAKEOFF_CLIMB_M_S = 0.7
+LANDING_DESCENT_M_S = 0.5
+ULTRASOUND_MAX_M = 6.0
+HOVER_BRAKE_RAD_PER_M_S = 0.25   # the drone's own hover: tilt against its estimated velocity
+WATCHDOG_BIT_S = 0.05
+LOST_COM_MINOR = 8               # HOVERING minor state LOST_COM
+
+
+@dataclass
+class DroneConfig:
+    """The configuration keys the simulated drone acts on (SI, converted from the keys' units)."""
+    navdata_demo: bool | None = None      # None: never set (bootstrap)
+    euler_angle_max_rad: float = 0.2094   # control:euler_angle_max (indoor default 12 deg)
+    control_vz_max_m_s: float = 0.7      # control:control_vz_max, 700 mm/s
+    control_yaw_rad_s: float = 1.745     # control:control_yaw, 100 deg/s
+    altitude_max_m: float = 3.0          # control:altitude_max, 3000 mm
+    com_watchdog_s: float = 2.0          # general:com_watchdog
+    video_channel: int = 0
+
+    def apply(self, key: str, value: str) -> bool:
+        """Set ``key`` from its string value; False (ignored, as the drone does) when it is unknown or malformed."""
+        try:
+            if key == "general:navdata_demo":
+                if value not in ("TRUE", "FALSE"):
+                    return False
+                self.navdata_demo = value == "TRUE"
+            elif key == "control:euler_angle_max":
+                self.euler_angle_max_rad = min(max(float(value), 0.0), 0.52)
+            elif key == "control:control_vz_max":
+                self.control_vz_max_m_s = min(max(float(value), 200.0), 2000.0) / 1e3
+            elif key == "control:control_yaw":
+                self.control_yaw_rad_s = min(max(float(value), 0.7), 6.11)
+            elif key == "control:altitude_max":
+                self.altitude_max_m = int(value) / 1e3
+            elif key == "general:com_watchdog":
+                self.com_watchdog_s = float(int(value))
+            elif key == "video:video_channel":
+                self.video_channel = int(value)
+            else:
+                return key.count(":") == 1   # accepted and stored by the real drone; nothing to simulate
+        except ValueError:
+            return False
+        return True
+
+
+class _Protocol(asyncio.DatagramProtocol):
+    def __init__(self, on_datagram):
+        self.on_datagram = on_datagram
+        self.transport = None
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self.on_datagram(data, addr)
+
+
+class SimulatedArdrone:
+    """``await start()`` binds the two ports; ``await run(duration_s)`` flies (paced on the wall clock at
+    ``speedup``) until cancelled."""
+
+    def __init__(self, profile, host: str = "127.0.0.1", at_port: int = 5556, navdata_port: int = 5554,
+                 seed: int = 0, speedup: float = 1.0, velocity_noise_m_s: float = 0.02, height_noise_m: float = 0.01,
+                 pressure_noise_m: float = 0.15, wind_ned_m_s=(0.0, 0.0, 0.0), truth_path=None):
+        self.profile = profile
+        self.host, self.at_port, self.navdata_port = host, at_port, navdata_port
+        self.speedup = speedup
+        self.params = VehicleParams.from_sim(profile.sim, 0.0)
+        self.truth = VehicleState(position_ned_m=np.zeros(3), velocity_ned_m_s=np.zeros(3), landed=True)
+        self.rng = np.random.default_rng(seed)
+        self.velocity_noise_m_s, self.height_noise_m, self.pressure_noise_m = (velocity_noise_m_s, height_noise_m,
+                                                                                pressure_noise_m)
+        self.config = DroneConfig()
+        self.gate = SequenceGate()
+        self.control_state = ControlState.LANDED
+        self.minor = 0
+        self.emergency = False
+        self.ack = False
+        self.com_watchdog = False
+        self.com_lost = False
+        self.takeoff_bit = False
+        self._emergency_bit = False
+        self.pcmd: tuple[int, float, float, float, float] = (0, 0.0, 0.0, 0.0, 0.0)
+        self.t_s = 0.0
+        self.last_command_s: float | None = None
+        self.battery_pct = 100.0
+        self.client = None              # where navdata goes (the sender of the last datagram to the navdata port)
+        self.sequence = 0
+        self.commands_run = 0
+        self.problems = 0
+        self._ticks = 0
+        self._at = self._nav = None
+        self.wind = np.asarray(wind_ned_m_s, dtype=float)
+        self.received = Tally()          # datagrams received on both ports (the lockstep's count of the companion's)
+        self.navdata_sent = 0
+        self._inputs: deque | None = None   # in lockstep: datagrams wait here for the step they belong to
+        self._truth_file = open(truth_path, "w", newline="") if truth_path is not None else None
+        if self._truth_file is not None:
+            self._truth = csv.writer(self._truth_file)
+            self._truth.writerow(TRUTH_COLUMNS)
+
+    # ---- sockets ----------------------------------------------------------------------------------------
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._at, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self._on_at),
+                                                          local_addr=(self.host, self.at_port))
+        self._nav, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self._on_navdata_trigger),
+                                                           local_addr=(self.host, self.navdata_port))
+        self.at_port = self._at.get_extra_info("sockname")[1]
+        self.navdata_port = self._nav.get_extra_info("sockname")[1]
+        log.info("simulated AR.Drone 2.0: AT commands on udp %s:%d, navdata on udp %s:%d", self.host, self.at_port,
+                 self.host, self.navdata_port)
+
+    def close(self) -> None:
+        for transport in (self._at, self._nav):
+            if transport is not None:
+                transport.close()
+        if self._truth_file is not None:
+            self._truth_file.close()
+            self._truth_file = None
+
+    def _write_truth(self) -> None:
+        """truth.csv as the MAVLink SITL writes it (sitl/server.py TRUTH_COLUMNS), every 10 ms; t_s is the
+        drone's navdata time, the clock the companion's log aligns on."""
+        t = self.truth
+        self._truth.writerow([f"{self.t_s:.3f}", *(f"{v:.4f}" for v in t.position_ned_m),
+                              *(f"{v:.4f}" for v in t.velocity_ned_m_s), f"{t.roll_rad:.5f}", f"{t.pitch_rad:.5f}",
+                              f"{t.yaw_rad:.5f}", f"{self.wind[0]:.3f}", f"{self.wind[1]:.3f}", f"{t.thrust_norm:.4f}",
+                              int(not t.landed and not self.emergency), int(t.landed), self.control_state.name.lower(),
+                              f"{self.battery_pct:.2f}"])
+
+    def _input(self, handle, argument) -> None:
+        """A datagram on either port: handled now, or in lockstep at the next step boundary."""
+        self.received.add()
+        if self._inputs is not None:
+            self._inputs.append((handle, argument))
+        else:
+            handle(argument)
+
+    def _on_navdata_trigger(self, data: bytes, addr) -> None:
+        self._input(self._take_trigger, addr)
+
+    def _take_trigger(self, addr) -> None:
+        self.client = addr
+
+    def _on_at(self, data: bytes, addr) -> None:
+        self._input(self._handle_at, data)
+
+    def _handle_at(self, data: bytes) -> None:
+        commands, problems = parse_datagram(data)
+        self.problems += len(problems)
+        for command in commands:
+            if self.gate.accept(command):
+                self.last_command_s = self.t_s
+                self.commands_run += 1
+                self._run(command)
+
+    def _run(self, c) -> None:
+        try:
+            if c.name == "REF" and c.args:
+                bits = c.args[0]
+                self.takeoff_bit = bool(bits & REF_TAKEOFF)
+                emergency_bit = bool(bits & REF_EMERGENCY)
+                if emergency_bit and not self._emergency_bit:   # a rising bit 8 toggles
+                    self.emergency = not self.emergency
+                    if self.emergency:
+                        log.warning("emergency: motors cut")
+                        self.control_state = ControlState.LANDED if self.truth.landed else ControlState.DEFAULT
+                self._emergency_bit = emergency_bit
+            elif c.name in ("PCMD", "PCMD_MAG") and len(c.args) >= 5:
+                self.pcmd = (c.args[0], *(max(-1.0, min(1.0, c.float_arg(i))) for i in range(1, 5)))
+                if not all(math.isfinite(v) for v in self.pcmd[1:]):
+                    self.pcmd = (0, 0.0, 0.0, 0.0, 0.0)
+            elif c.name == "CONFIG" and len(c.args) == 2 and all(isinstance(a, str) for a in c.args):
+                if self.config.apply(*c.args):
+                    self.ack = True
+            elif c.name == "CTRL" and c.args[:1] == (5,):
+                self.ack = False
+            elif c.name == "COMWDG":
+                self.com_watchdog = False
+            elif c.name == "FTRIM":
+                pass   # accepted on the ground only; nothing to trim in the simulation
+        except (IndexError, ValueError) as exc:   # a command with the wrong arguments is ignored, as the drone does
+            self.problems += 1
+            log.debug("AT*%s ignored: %s", c.name, exc)
+
+    # ---- flight -----------------------------------------------------------------------------------------
+    @property
+    def height_m(self) -> float:
+        return -float(self.truth.position_ned_m[2])
+
+    def _body_velocity(self) -> np.ndarray:
+        yaw = self.truth.yaw_rad
+        c, s = math.cos(yaw), math.sin(yaw)
+        vn, ve = self.truth.velocity_ned_m_s[:2]
+        return np.array([c * vn + s * ve, -s * vn + c * ve])
+
+    def _command(self) -> VehicleCommand | None:
+        cfg = self.config
+        flying = self.control_state in (ControlState.FLYING, ControlState.HOVERING)
+        if self.emergency or self.control_state is ControlState.LANDED and not self.takeoff_bit:
+            return None
+        brake = -HOVER_BRAKE_RAD_PER_M_S * self._body_velocity()     # the drone's own hover
+        hover = VehicleCommand(roll_rad=float(brake[1]), pitch_rad=float(-brake[0]), yaw_rate_rad_s=0.0,
+                               velocity_down_m_s=0.0)
+        if self.control_state is ControlState.TAKING_OFF:
+            return VehicleCommand(roll_rad=hover.roll_rad, pitch_rad=hover.pitch_rad, yaw_rate_rad_s=0.0,
+                                  velocity_down_m_s=-TAKEOFF_CLIMB_M_S)
+        if self.control_state is ControlState.LANDING:
+            return VehicleCommand(roll_rad=hover.roll_rad, pitch_rad=hover.pitch_rad, yaw_rate_rad_s=0.0,
+                                  velocity_down_m_s=LANDING_DESCENT_M_S)
+        flag, roll, pitch, gaz, yaw = self.pcmd
+        if not flying or not flag & 1 or self.com_lost:
+            return hover
+        climb = gaz * cfg.control_vz_max_m_s
+        if self.height_m >= cfg.altitude_max_m and climb > 0.0:
+            climb = 0.0
+        return VehicleCommand(roll_rad=roll * cfg.euler_angle_max_rad, pitch_rad=pitch * cfg.euler_angle_max_rad,
+                              yaw_rate_rad_s=yaw * cfg.control_yaw_rad_s, velocity_down_m_s=-climb)
+
+    def _update_state(self) -> None:
+        since = None if self.last_command_s is None else self.t_s - self.last_command_s
+        if since is not None and since > WATCHDOG_BIT_S:
+            self.com_watchdog = True
+        self.com_lost = since is not None and since > self.config.com_watchdog_s
+        state = self.control_state
+        if self.emergency:
+            if self.truth.landed:
+                self.control_state = ControlState.LANDED
+            return
+        if state is ControlState.LANDED and self.takeoff_bit and not self.com_lost:
+            self.control_state = ControlState.TAKING_OFF
+        elif state is ControlState.TAKING_OFF and self.height_m >= TAKEOFF_HEIGHT_M:
+            self.control_state = ControlState.HOVERING
+        elif state in (ControlState.TAKING_OFF, ControlState.FLYING, ControlState.HOVERING) and not self.takeoff_bit:
+            self.control_state = ControlState.LANDING
+        elif state is ControlState.LANDING and self.truth.landed:
+            self.control_state = ControlState.LANDED
+        elif state in (ControlState.FLYING, ControlState.HOVERING):
+            moving = self.pcmd[0] & 1 and not self.com_lost
+            self.control_state = ControlState.FLYING if moving else ControlState.HOVERING
+        self.minor = LOST_COM_MINOR if self.com_lost and self.control_state is ControlState.HOVERING else 0
+
+    def tick(self) -> None:
+        """One 5 ms step: the drone's state machine, its inner loops, the physics, then navdata."""
+        self._update_state()
+        command = self._command()
+        if command is None:   # motors off: the vehicle falls or rests
+            command = VehicleCommand(roll_rad=0.0, pitch_rad=0.0, yaw_rate_rad_s=0.0, thrust_norm=0.0)
+        self.truth = step(self.truth, command, self.params, TICK_S, self.wind)
+        if not self.truth.landed:
+            self.battery_pct = max(self.battery_pct - TICK_S / 7.2, 0.0)   # ~12 min of flight
+        self.t_s += TICK_S
+        self._ticks += 1
+        if self._truth_file is not None and self._ticks % 2 == 0:
+            self._write_truth()
+        self._send_navdata()
+
+    def state_bits(self) -> State:
+        bits = State.ALTITUDE_CONTROL | State.CAMERA_READY | State.PIC_VERSION_OK | State.ATCODEC_THREAD | \
+            State.NAVDATA_THREAD | State.VIDEO_THREAD | State.ACQUISITION_THREAD
+        if not self.truth.landed and not self.emergency:
+            bits |= State.FLYING
+        if self.config.navdata_demo is None:
+            bits |= State.NAVDATA_BOOTSTRAP | State.NAVDATA_DEMO
+        elif self.config.navdata_demo:
+            bits |= State.NAVDATA_DEMO
+        for flag, on in ((State.COMMAND_ACK, self.ack), (State.COM_WATCHDOG, self.com_watchdog),
+                         (State.COM_LOST, self.com_lost), (State.EMERGENCY, self.emergency),
+                         (State.BATTERY_LOW, self.battery_pct < 20.0)):
+            if on:
+                bits |= flag
+        return bits
+
+    def _send_navdata(self) -> None:
+        if self.client is None or self._nav is None:
+            return
+        demo_mode = self.config.navdata_demo is not False
+        if demo_mode and self._ticks % DEMO_EVERY:
+            return
+        self.sequence += 1
+        options = []
+        if self.config.navdata_demo is not None:
+            velocity = self._body_velocity() + self.velocity_noise_m_s * self.rng.standard_normal(2)
+            below = self.height_m <= ULTRASOUND_MAX_M
+            height = self.height_m + (self.height_noise_m if below else self.pressure_noise_m) * \
+                self.rng.standard_normal()
+            t = self.truth
+            options.append((Tag.DEMO, encode_demo(int(self.control_state), self.minor, round(self.battery_pct),
+                                                  t.pitch_rad, t.roll_rad, math.remainder(t.yaw_rad, 2 * math.pi),
+                                                  max(height, 0.0) if below else 0.0,
+                                                  (float(velocity[0]), float(velocity[1]), 0.0))))
+            if demo_mode:
+                options.append((Tag.VISION_DETECT, bytes(324)))
+            else:
+                options += [(Tag.TIME, encode_time(self.t_s)),
+                            (Tag.RAW_MEASURES, encode_raw_measures(round(11000 + 16 * self.battery_pct), below,
+                                                                   round(max(height, 0.0) * 1e3) if below else 0)),
+                            (Tag.KALMAN_PRESSURE, encode_kalman_pressure(101325.0, float(height),
+                                                                         float(-t.velocity_ned_m_s[2])))]
+        packet = encode_packet(int(self.state_bits()), self.sequence, options)
+        self._nav.sendto(packet, self.client)
+        self.navdata_sent += 1
+
+    async def run_lockstep(self, connection: str, duration_s: float | None = None) -> None:
+        """Step in lockstep with one companion (companion/lockstep.py) instead of pacing: 10 ms steps (two
+        ticks), each announced with the navdata packets sent so far; the companion's datagrams (AT commands,
+        the navdata trigger) are taken at the step boundary after its DONE has counted them, so the same seed
+        gives the same flight whatever the machine's load. Ends when the companion leaves."""
+        server = LockstepServer(connection)
+        self._inputs = deque()
+        await server.accept()
+        waiting = False
+        try:
+            while duration_s is None or self.t_s < duration_s:
+                self.tick()
+                self.tick()
+                if waiting and not await server.done(self.received):
+                    break
+                while self._inputs:
+                    handle, data = self._inputs.popleft()
+                    handle(data)
+                server.announce(self.t_s, self.navdata_sent)
+                waiting = True
+        finally:
+            server.close()
+
+    async def run(self, duration_s: float | None = None) -> None:
+        loop = asyncio.get_running_loop()
+        start = loop.time()
+        while duration_s is None or self.t_s < duration_s:
+            self.tick()
+            delay = start + self.t_s / self.speedup - loop.time()
+            await asyncio.sleep(max(delay, 0.0))   # yields to the sockets even when late
