@@ -224,14 +224,13 @@ def _run_until_signal(simulation) -> float:
 def _run_ardrone_sitl(profile, scenario, connection: str, speedup: float | None, truth_path: Path | None,
                       duration_s: float | None, lockstep: str | None = None) -> float:
     """The simulated AR.Drone 2.0 (sitl/ardrone.py) on the ports ``ardrone:HOST:AT_PORT:NAVDATA_PORT`` names,
-    paced at ``speedup`` or in lockstep, with the scenario's mean wind, odometry noise and seed."""
+    paced at ``speedup`` or in lockstep, in the scenario's wind, odometry errors, Wi-Fi cuts and seed."""
     from drivers.ardrone.driver import parse_ardrone_connection
     from sitl.ardrone import SimulatedArdrone
 
     host, at_port, navdata_port = parse_ardrone_connection(connection)
-    drone = SimulatedArdrone(profile, host, at_port, navdata_port, seed=scenario.seed, speedup=speedup or 1.0,
-                             velocity_noise_m_s=scenario.odometry.noise_m_s, wind_ned_m_s=scenario.wind.mean_ned_m_s,
-                             truth_path=truth_path)
+    drone = SimulatedArdrone(profile, host, at_port, navdata_port, speedup=speedup or 1.0, truth_path=truth_path,
+                             scenario=scenario)
 
     async def flight():
         await drone.start()
@@ -249,7 +248,7 @@ def _run_ardrone_sitl(profile, scenario, connection: str, speedup: float | None,
         Path(truth_path).with_name("sitl_stats.json").write_text(json.dumps(
             {"simulated_s": drone.t_s, "wall_s": wall, "requested_speedup": speedup, "achieved_speedup": achieved,
              "vehicle": "ardrone2", "commands_run": drone.commands_run, "malformed_commands": drone.problems,
-             "out_of_sequence_commands": drone.gate.ignored}, indent=2))
+             "out_of_sequence_commands": drone.gate.ignored, "datagrams_lost": drone.datagrams_lost}, indent=2))
     return achieved
 
 

@@ -34,7 +34,8 @@ from drivers.ardrone.at import REF_EMERGENCY, REF_TAKEOFF, SequenceGate, parse_d
 from drivers.ardrone.navdata import (ControlState, State, Tag, encode_demo, encode_kalman_pressure, encode_packet,
                                      encode_raw_measures, encode_time)
 from sitl.dynamics import VehicleCommand, VehicleParams, VehicleState, step
-from sitl.server import TRUTH_COLUMNS
+from sitl.scenario import FaultKind
+from sitl.server import TRUTH_COLUMNS, ou_step
 
 log = logging.getLogger("sitl.ardrone")
 
@@ -104,7 +105,10 @@ class SimulatedArdrone:
 
     def __init__(self, profile, host: str = "127.0.0.1", at_port: int = 5556, navdata_port: int = 5554,
                  seed: int = 0, speedup: float = 1.0, velocity_noise_m_s: float = 0.02, height_noise_m: float = 0.01,
-                 pressure_noise_m: float = 0.15, wind_ned_m_s=(0.0, 0.0, 0.0), truth_path=None):
+                 pressure_noise_m: float = 0.15, wind_ned_m_s=(0.0, 0.0, 0.0), truth_path=None, scenario=None):
+        """``scenario`` (sitl/scenario.py), when given, sets the seed, the wind (mean and gusts), the odometry's
+        errors (noise, scale, bias, drift) and the faults the drone honours (``link_cut``: the Wi-Fi drops every
+        datagram both ways) over the keyword defaults."""
         self.profile = profile
         self.host, self.at_port, self.navdata_port = host, at_port, navdata_port
         self.speedup = speedup
@@ -133,7 +137,17 @@ class SimulatedArdrone:
         self.problems = 0
         self._ticks = 0
         self._at = self._nav = None
-        self.wind = np.asarray(wind_ned_m_s, dtype=float)
+        self.scenario = scenario
+        if scenario is not None:
+            seed, velocity_noise_m_s = scenario.seed, scenario.odometry.noise_m_s
+            wind_ned_m_s = scenario.wind.mean_ned_m_s
+            self.rng = np.random.default_rng(seed)
+            self.velocity_noise_m_s = velocity_noise_m_s
+        self.mean_wind = np.asarray(wind_ned_m_s, dtype=float)
+        self.wind = self.mean_wind.copy()
+        self.gust = np.zeros(2)
+        self.velocity_drift = np.zeros(2)
+        self.datagrams_lost = 0           # to the Wi-Fi cut (link_cut faults), both ways
         self.received = Tally()          # datagrams received on both ports (the lockstep's count of the companion's)
         self.navdata_sent = 0
         self._inputs: deque | None = None   # in lockstep: datagrams wait here for the step they belong to
@@ -173,12 +187,24 @@ class SimulatedArdrone:
                               f"{self.battery_pct:.2f}"])
 
     def _input(self, handle, argument) -> None:
-        """A datagram on either port: handled now, or in lockstep at the next step boundary."""
+        """A datagram on either port: handled now, or in lockstep at the next step boundary (unless the Wi-Fi
+        is cut then: counted for the lockstep, and lost)."""
         self.received.add()
         if self._inputs is not None:
             self._inputs.append((handle, argument))
         else:
+            self._deliver(handle, argument)
+
+    def _deliver(self, handle, argument) -> None:
+        if self.wifi_cut:
+            self.datagrams_lost += 1
+        else:
             handle(argument)
+
+    @property
+    def wifi_cut(self) -> bool:
+        return self.scenario is not None and self.scenario.faults and \
+            self.scenario.fault(FaultKind.LINK_CUT, self.t_s) is not None
 
     def _on_navdata_trigger(self, data: bytes, addr) -> None:
         self._input(self._take_trigger, addr)
@@ -238,6 +264,15 @@ class SimulatedArdrone:
         vn, ve = self.truth.velocity_ned_m_s[:2]
         return np.array([c * vn + s * ve, -s * vn + c * ve])
 
+    def _odometry(self) -> np.ndarray:
+        """The drone's velocity estimate (forward, right): the truth with the scenario's scale error, bias, drift
+        and white noise (as the MAVLink SITL's odometry, sitl/server.py)."""
+        velocity = self._body_velocity()
+        if self.scenario is not None:
+            od = self.scenario.odometry
+            velocity = velocity * (1.0 + od.scale_error_pct / 100.0) + np.array(od.bias_frd_m_s) + self.velocity_drift
+        return velocity + self.velocity_noise_m_s * self.rng.standard_normal(2)
+
     def _command(self) -> VehicleCommand | None:
         cfg = self.config
         flying = self.control_state in (ControlState.FLYING, ControlState.HOVERING)
@@ -284,8 +319,20 @@ class SimulatedArdrone:
             self.control_state = ControlState.FLYING if moving else ControlState.HOVERING
         self.minor = LOST_COM_MINOR if self.com_lost and self.control_state is ControlState.HOVERING else 0
 
+    def _weather(self) -> None:
+        """The scenario's gusts (Ornstein-Uhlenbeck, as sitl/server.py) and its odometry's slow drift."""
+        if self.scenario is None:
+            return
+        w, od = self.scenario.wind, self.scenario.odometry
+        if w.gust_std_m_s > 0.0:
+            self.gust = ou_step(self.gust, self.rng, TICK_S, w.gust_std_m_s, w.gust_tau_s)
+        self.wind = self.mean_wind + np.array([self.gust[0], self.gust[1], 0.0])
+        if od.drift_std_m_s > 0.0:
+            self.velocity_drift = ou_step(self.velocity_drift, self.rng, TICK_S, od.drift_std_m_s, od.drift_tau_s)
+
     def tick(self) -> None:
         """One 5 ms step: the drone's state machine, its inner loops, the physics, then navdata."""
+        self._weather()
         self._update_state()
         command = self._command()
         if command is None:   # motors off: the vehicle falls or rests
@@ -316,7 +363,7 @@ class SimulatedArdrone:
         return bits
 
     def _send_navdata(self) -> None:
-        if self.client is None or self._nav is None:
+        if self.client is None or self._nav is None or self.wifi_cut:
             return
         demo_mode = self.config.navdata_demo is not False
         if demo_mode and self._ticks % DEMO_EVERY:
@@ -324,7 +371,7 @@ class SimulatedArdrone:
         self.sequence += 1
         options = []
         if self.config.navdata_demo is not None:
-            velocity = self._body_velocity() + self.velocity_noise_m_s * self.rng.standard_normal(2)
+            velocity = self._odometry()
             below = self.height_m <= ULTRASOUND_MAX_M
             height = self.height_m + (self.height_noise_m if below else self.pressure_noise_m) * \
                 self.rng.standard_normal()
@@ -361,8 +408,7 @@ class SimulatedArdrone:
                 if waiting and not await server.done(self.received):
                     break
                 while self._inputs:
-                    handle, data = self._inputs.popleft()
-                    handle(data)
+                    self._deliver(*self._inputs.popleft())
                 server.announce(self.t_s, self.navdata_sent)
                 waiting = True
         finally:

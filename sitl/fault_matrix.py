@@ -55,6 +55,7 @@ class Row:
     logs: str | None = None       # a line of events.log must say this (what the companion did about the fault)
     demo_args: tuple[str, ...] = ()   # more `companion demo` options for the row (e.g. --then hover)
     profile_set: tuple[tuple[str, object], ...] = ()   # profile keys set for the row ({"integrity.on_...": "hold"})
+    vehicle: str = "mavlink"      # ardrone2: the simulated AR.Drone over its own protocol (demo --vehicle ardrone2)
 
     @property
     def paced(self) -> dict | None:
@@ -110,6 +111,10 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
             raise ValueError(f"{where} ({raw['name']}): kill needs at_s and held_s")
         if sum(x is not None for x in (stop, ground, starve, kill)) > 1:
             raise ValueError(f"{where} ({raw['name']}): a row has one of stop, ground, starve and kill")
+        if raw.get("vehicle", "mavlink") not in ("mavlink", "ardrone2"):
+            raise ValueError(f"{where} ({raw['name']}): vehicle must be mavlink or ardrone2")
+        if raw.get("vehicle") == "ardrone2" and (stop or ground or starve or kill):
+            raise ValueError(f"{where} ({raw['name']}): the AR.Drone rows are flown in lockstep (faults only)")
         if raw.get("expect") not in EXPECTS:
             raise ValueError(f"{where} ({raw['name']}): expect must be one of {', '.join(EXPECTS)}")
         if raw["expect"] == "land" and not (raw.get("within_s") and raw.get("says")):
@@ -123,7 +128,8 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
                         scenario=raw.get("scenario", "calm"), max_d_max_m=raw.get("max_d_max_m"),
                         max_vertical_m_s=raw.get("max_vertical_m_s"), logs=raw.get("logs"),
                         demo_args=tuple(str(a) for a in raw.get("demo_args", ())),
-                        profile_set=_profile_set(raw.get("profile_set"), f"{where} ({raw['name']})")))
+                        profile_set=_profile_set(raw.get("profile_set"), f"{where} ({raw['name']})"),
+                        vehicle=raw.get("vehicle", "mavlink")))
     if not rows:
         raise ValueError(f"{path}: no rows")
     return rows
@@ -293,7 +299,7 @@ def fly(row: Row, log_dir: Path) -> RowResult:
     scenario = scenario_file(row, log_dir)
     profile = profile_file(row, log_dir)
     if row.paced is None:
-        demo(profile, row.mission, str(scenario), None, log_dir, 1, odometry=row.odometry)
+        demo(profile, row.mission, str(scenario), None, log_dir, 1, odometry=row.odometry, vehicle=row.vehicle)
     else:
         _fly_paced(row, profile, scenario, log_dir)
     return judge(row, log_dir)

@@ -92,6 +92,23 @@ rows:
     within_s: 1.5
     says: "telemetry lost"
     test: true
+  - name: AR.Drone Wi-Fi cut 1 s      # the AR.Drone protocol (demo --vehicle ardrone2): navdata and AT both lost
+    vehicle: ardrone2
+    profile: ardrone2
+    odometry: vehicle
+    faults: [{kind: link_cut, start_s: 20, duration_s: 1}]
+    expect: land            # link loss after 0.5 s without navdata; the land goes out when the Wi-Fi returns
+    within_s: 1.5
+    says: "telemetry lost"
+    test: true
+  - name: AR.Drone Wi-Fi cut 5 s
+    vehicle: ardrone2
+    profile: ardrone2
+    odometry: vehicle
+    faults: [{kind: link_cut, start_s: 20, duration_s: 5}]
+    expect: land            # after 2 s the drone's own watchdog hovers it (COM_LOST); then the land arrives
+    within_s: 1.5
+    says: "telemetry lost"
   - name: camera dropout 2 s
     odometry: flow
     faults: [{kind: camera_dropout, start_s: 20, duration_s: 2}]

@@ -29,10 +29,12 @@ os.makedirs(os.environ["XDG_STATE_HOME"], exist_ok=True)
 
 
 def pytest_xdist_auto_num_workers(config) -> int:
-    """``-n auto`` (pyproject's addopts): two workers per core. Half of a flight test's time is waiting on
-    the wall clock (paced flights, ground-station commands, timeouts), and lockstep flights only slow down
-    on a loaded machine, never fly differently (docs/results.md: the suite's time, serial and parallel)."""
-    return 2 * (os.cpu_count() or 1)
+    """``-n auto`` (pyproject's addopts): one worker per core. Lockstep flights only slow down on a loaded
+    machine, but the flights paced on the wall clock (the real-time path, SIGSTOP and SIGKILL rows, the
+    driver against the paced SITL) need CPU to spare: with two workers per core the integrity monitor rightly
+    landed a starved paced flight ("telemetry handled 252 ms later than usual") about one run in three
+    (docs/results.md: the suite's time)."""
+    return os.cpu_count() or 1
 
 
 def pytest_collection_modifyitems(config, items) -> None:

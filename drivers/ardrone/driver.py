@@ -310,17 +310,14 @@ class ArdroneDriver(DroneDriver):
         self._pcmd = None
         self._send([self.encoder.ftrim()])   # flat trim, on the ground only
         self._takeoff_bit = True
-        await self._until_state(FLYING_STATES, "take-off")
-        # the drone takes off to about 1 m by itself: climb to the height asked for on its climb-rate input
-        deadline = self.clock.now_s() + STATE_TIMEOUT_S + altitude_m / max(self.limits.control_vz_max_m_s, 0.1)
-        while (demo := self.navdata.demo) is not None and demo.height_m < 0.95 * altitude_m:
-            if self.clock.now_s() > deadline:
-                raise DriverError(f"take-off to {altitude_m:g} m: at {demo.height_m:.2f} m after the climb's time")
-            climb = min(0.5 * self.limits.control_vz_max_m_s, 0.8 * (altitude_m - demo.height_m) + 0.1)
-            self._pcmd = pcmd_fractions(0.0, 0.0, climb, 0.0, self.pcmd_limits)
-            await self.clock.sleep_until(self.clock.now_s() + COMMAND_PERIOD_S)
-        self._pcmd = None
-        await self._until_state((ControlState.HOVERING,), "take-off")   # holding on its own: the take-off is done
+        await self._until_state((ControlState.HOVERING,), "take-off")
+        # The drone's own take-off ends hovering at about 1 m, holding itself against the wind on its velocity
+        # estimate. The rest of the climb to the height asked for is the companion's (its position mode onto the
+        # first waypoint, climb included): climbing here on PCMD's gaz would fly level, not hold, and drift with
+        # the wind (5.7 m in the hexagon's 2 m/s wind while climbing 4 m).
+        demo = self.navdata.demo
+        log.info("AR.Drone take-off done at %.2f m (asked %.2f m: the companion climbs the rest)", demo.height_m,
+                 altitude_m)
 
     async def _hover(self) -> None:
         self._pcmd = None

@@ -68,7 +68,9 @@ def test_configure_take_off_move_hover_and_land():
         assert not driver.navdata.bootstrap and driver.navdata.time_s is not None
         await driver.takeoff(1.5)
         assert driver.mode is DroneMode.HOVERING and drone.control_state == ControlState.HOVERING
-        assert drone.height_m == pytest.approx(1.5, abs=0.2)   # climbed on the climb-rate input to ~0.95 x 1.5 m
+        # the drone's own take-off ends at ~0.8 m; the companion's position mode climbs the rest (a climb on PCMD
+        # here would fly level and drift with the wind)
+        assert 0.6 < drone.height_m < 1.1
         _drain(driver)
         forward = AttitudeTarget(stamp_s=driver.clock.now_s(), roll_rad=0.0, pitch_rad=-0.1, yaw_rate_rad_s=0.0,
                                  velocity_down_m_s=0.0)
