@@ -361,7 +361,6 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
 
     flight = Companion(tmp_path, "--mission", "square", "--laps", "1", "--then", "hover", speedup=LOCKSTEP_SPEEDUP,
                        ready="", lockstep=True)
-    speedup = float(LOCKSTEP_SPEEDUP)
     gcs, log_dir, wait_phase = flight.gcs, flight.log_dir, flight.wait_phase
     slow = tmp_path / "slow.yaml"
     slow.write_text("mission_version: 1\nname: slow\nwaypoints:\n  - [0, 0, -2]\n  - [8, 0, -2]\n  - [8, 6, -3]\n"
@@ -380,10 +379,17 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
             result = cli_run(*args, "--connect", gcs)
             assert result.returncode == 0, (args, result.stderr)
         wait_phase("trajectory", 30)
-        time.sleep(9 / speedup)   # at most 9 s of the ~35 s route
+        # 9 s into the ~35 s route, then 6 s paused: simulated time from flight.csv (phase_duration_s), not wall
+        # time, which a loaded machine's slower lockstep would turn into another point of the route
+        deadline = time.monotonic() + 60
+        while phase_duration_s(log_dir, "trajectory") < 9.0:
+            assert time.monotonic() < deadline and flight.proc.poll() is None, "9 s of the uploaded route"
+            time.sleep(0.05)
         assert cli_run("command", "pause", "--connect", gcs).returncode == 0
         wait_phase("paused", 10)
-        time.sleep(6 / speedup)
+        while phase_duration_s(log_dir, "paused") < 6.0:
+            assert time.monotonic() < deadline and flight.proc.poll() is None, "6 s paused"
+            time.sleep(0.05)
         assert cli_run("command", "continue", "--connect", gcs).returncode == 0
         wait_phase("trajectory", 10)
         wait_phase("holding", 90)
@@ -412,20 +418,26 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
 
 
 def phase_duration_s(log_dir: Path, phase: str) -> float:
-    """Simulated seconds the flight has spent in ``phase`` so far (its rows in flight.csv, which the companion
-    flushes every second of flight)."""
+    """Simulated seconds of the latest stretch of ``phase`` in flight.csv (flushed every second of flight):
+    0 until the flight is in it; its length so far while it lasts."""
     path = log_dir / "flight.csv"
     if not path.exists():
         return 0.0
-    times = []
+    start = end = None
+    previous = None
     for line in path.read_text().splitlines()[1:]:
         row = line.split(",")
-        if len(row) > 2 and row[2] == phase:
-            try:
-                times.append(float(row[0]))
-            except ValueError:   # the line being written
-                pass
-    return times[-1] - times[0] if times else 0.0
+        try:
+            t_s = float(row[0])
+        except ValueError:   # the line being written
+            continue
+        current = row[2] if len(row) > 2 else None
+        if current == phase:
+            if previous != phase:
+                start = t_s
+            end = t_s
+        previous = current
+    return end - start if start is not None else 0.0
 
 
 def test_position_and_speed_targets_and_a_speed_change_in_flight(tmp_path):
