@@ -31,7 +31,7 @@ import numpy as np
 
 from companion.clock import RealClock
 from companion.flow.frames import HEADER, MAGIC, encode_frame
-from companion.lockstep import ARRIVAL_TIMEOUT_S, DONE, LockstepError, Tally, decode_done, encode_step
+from companion.lockstep import LockstepServer, Tally
 from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, FlightMode, custom_from_set_mode_params,
                                          euler_to_quaternion, mavlink, mode_from_custom, mode_to_custom, statustexts)
 from drivers.mavlink.link import MavlinkLink, parse_connection
@@ -258,45 +258,28 @@ class Sitl:
             elapsed = self.clock.now_s() - wall0
             self.achieved_speedup = self.clock.speedup * (self.t_s - t0) / elapsed if elapsed > 0 else 0.0
 
-    async def _companion_done(self, reader) -> bool:
-        """The companion's DONE, and every MAVLink message it says it sent by then, handled; False when it left."""
-        try:
-            _, companion_sent = decode_done(await reader.readexactly(DONE.size))
-        except (asyncio.IncompleteReadError, ConnectionError):
-            log.info("lockstep: the companion closed the channel at t=%.2f s", self.t_s)
-            return False
-        if not await self.handled[0].reached(companion_sent, ARRIVAL_TIMEOUT_S):
-            raise LockstepError(f"t={self.t_s:.2f} s: {companion_sent - self.handled[0].value} messages of the "
-                                "companion announced but never received")
-        return True
-
     async def _run_lockstep(self, duration_s: float | None, writer) -> None:
         """Lockstep (companion/lockstep.py): each STEP waits for the companion's DONE of the previous one, and for
         every MAVLink message it says it sent; as fast as the two can go."""
-        endpoint = parse_connection(self.lockstep_connection)
-        if endpoint.kind != "tcpin":
-            raise ValueError(f"--lockstep {self.lockstep_connection!r}: the SITL serves the lockstep channel "
-                             "(tcpin:HOST:PORT)")
-        connected: asyncio.Queue = asyncio.Queue()
-        server = await asyncio.start_server(lambda r, w: connected.put_nowait((r, w)), endpoint.host, endpoint.port)
-        log.info("lockstep: waiting for the companion on %s", self.lockstep_connection)
-        reader, lockstep_writer = await connected.get()
+        server = LockstepServer(self.lockstep_connection)
+        await server.accept()
         if self.camera is not None:
             while not self._camera_clients:   # its frames count from the first tick
                 await asyncio.sleep(0.01)
         link = self.links[0]
         wall0 = pace0 = time.monotonic()
-        waiting = None   # the step the companion is working on
+        waiting = False   # the companion is working on the previous step
         try:
             while duration_s is None or self.t_s < duration_s:
                 # Pipelined: this tick is integrated while the companion works on the previous step; what it
                 # sent for that step is handled at the end of this tick, so it acts on the next one (a fixed
                 # 10 ms transport delay, as over a real link).
                 self._step(writer)
-                if waiting is not None and not await self._companion_done(reader):
+                if waiting and not await server.done(self.handled[0]):
+                    log.info("lockstep: the companion left at t=%.2f s", self.t_s)
                     break
-                lockstep_writer.write(encode_step(self.t_s, link.sent, self.frames_written))
-                waiting = self.t_s
+                server.announce(self.t_s, link.sent, self.frames_written)
+                waiting = True
                 if self.lockstep_max_speedup is not None:   # never ahead of the cap; behind it, never catches up
                     ahead_s = pace0 + self.t_s / self.lockstep_max_speedup - time.monotonic()
                     if ahead_s > 0.0:
@@ -307,7 +290,6 @@ class Sitl:
             else:
                 return
         finally:
-            lockstep_writer.close()
             server.close()
         if self._at_rest():
             return
