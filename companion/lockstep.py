@@ -250,8 +250,8 @@ class LockstepClient:
 
 
 class LockstepServer:
-    """The simulator's side of the channel, for a simulator that steps itself (sitl/ardrone.py; sitl/server.py
-    has the same loop with its camera and pacing): ``await accept()`` waits for the companion; then each step
+    """The simulator's side of the channel (sitl/server.py, sitl/ardrone.py): ``await accept()`` waits for the
+    companion; then each step
     ``await done(handled)`` (after the first) reads the companion's DONE for the step before and waits until
     ``handled`` (a Tally) counts every message the companion says it sent by then, and ``announce`` sends
     the next STEP."""
