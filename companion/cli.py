@@ -129,13 +129,9 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
 
 
 def _check_connection(connection: str) -> None:
-    from drivers.ardrone.driver import parse_ardrone_connection
-    from drivers.mavlink.link import parse_connection
+    from drivers import connection_kind
     try:
-        if connection.startswith("ardrone:"):
-            parse_ardrone_connection(connection)
-        else:
-            parse_connection(connection)
+        connection_kind(connection)
     except ValueError as exc:
         raise ConfigError("--connect", [Problem("", str(exc))]) from None
 

@@ -18,6 +18,7 @@ from pathlib import Path
 from companion.clock import RealClock, SimClock
 from companion.logs import FlightLog
 from companion.mission.limits import check_mission_limits
+from drivers import connection_kind
 
 log = logging.getLogger("companion.flight")
 
@@ -90,12 +91,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
         from companion.config import ConfigError, Problem
         raise ConfigError("--record-frames", [Problem("", f"records the camera's frames: it needs --odometry flow "
                                                           f"(this flight's odometry is {odometry!r})")])
-    ardrone = connection.startswith("ardrone:")
-    if ardrone:
-        from drivers.ardrone.driver import parse_ardrone_connection
-        parse_ardrone_connection(connection)
-    else:
-        parse_connection(connection)  # a bad connection string fails before anything starts
+    ardrone = connection_kind(connection) == "ardrone"   # a bad connection string fails before anything starts
     for link in gcs or []:
         parse_connection(link)
     store = StateStore(state_dir) if state_dir is not None else None
@@ -190,7 +186,7 @@ def run_sitl(profile, scenario, connections: list[str], speedup: float | None, t
     leaving); returns the achieved speedup. ``speedup``: paced, default 1; in lockstep the most it may go."""
     from sitl.server import Sitl
 
-    if connections and connections[0].startswith("ardrone:"):
+    if connections and connection_kind(connections[0]) == "ardrone":
         return _run_ardrone_sitl(profile, scenario, connections[0], speedup, truth_path, duration_s, lockstep)
     sitl = Sitl(profile, scenario, connections, speedup, truth_path, camera_connection=camera,
                 lockstep_connection=lockstep)

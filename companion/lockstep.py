@@ -251,10 +251,9 @@ class LockstepClient:
 
 class LockstepServer:
     """The simulator's side of the channel (sitl/server.py, sitl/ardrone.py): ``await accept()`` waits for the
-    companion; then each step
-    ``await done(handled)`` (after the first) reads the companion's DONE for the step before and waits until
-    ``handled`` (a Tally) counts every message the companion says it sent by then, and ``announce`` sends
-    the next STEP."""
+    companion; then each step ``await done(handled)`` (after the first) reads the companion's DONE for the step
+    before and waits until ``handled`` (a Tally) counts every message the companion says it sent by then, and
+    ``announce`` sends the next STEP."""
 
     def __init__(self, connection: str):
         from drivers.mavlink.link import parse_connection

@@ -2,7 +2,21 @@
 
 - ``drivers.base``: the drone interface every vehicle implements (modes, command timeout, telemetry).
 - ``drivers.mavlink``: PX4 (OFFBOARD) and ArduPilot (GUIDED_NOGPS) autopilots over UDP, TCP or serial.
+- ``drivers.ardrone``: the Parrot AR.Drone 2.0 over its own protocol (AT commands, navdata).
 
-The AR.Drone 2.0 and AscTec Pelican drivers come next; the navigation core produces
-``companion.messages.AttitudeTarget``, which each driver converts at its edge.
+The AscTec Pelican driver comes next; the navigation core produces ``companion.messages.AttitudeTarget``,
+which each driver converts at its edge.
 """
+
+
+def connection_kind(connection: str) -> str:
+    """Which driver ``connection`` is for, "ardrone" (``ardrone:HOST[:AT_PORT[:NAVDATA_PORT]]``) or "mavlink"
+    (anything ``drivers.mavlink.link.parse_connection`` takes), after checking it: ValueError naming what is
+    wrong, so a bad connection fails before anything starts."""
+    if connection.startswith("ardrone:"):
+        from drivers.ardrone.driver import parse_ardrone_connection
+        parse_ardrone_connection(connection)
+        return "ardrone"
+    from drivers.mavlink.link import parse_connection
+    parse_connection(connection)
+    return "mavlink"

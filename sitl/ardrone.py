@@ -100,8 +100,8 @@ class _Protocol(asyncio.DatagramProtocol):
 
 
 class SimulatedArdrone:
-    """``await start()`` binds the two ports; ``await run(duration_s)`` flies (paced on the wall clock at
-    ``speedup``) until cancelled."""
+    """``await start()`` binds the two ports; ``await run(duration_s)`` flies paced on the wall clock at
+    ``speedup``, ``await run_lockstep(connection, duration_s)`` in lockstep with one companion."""
 
     def __init__(self, profile, host: str = "127.0.0.1", at_port: int = 5556, navdata_port: int = 5554,
                  seed: int = 0, speedup: float = 1.0, velocity_noise_m_s: float = 0.02, height_noise_m: float = 0.01,
@@ -109,7 +109,10 @@ class SimulatedArdrone:
         """``scenario`` (sitl/scenario.py), when given, sets the seed, the wind (mean and gusts), the odometry's
         errors (noise, scale, bias, drift) and the faults the drone honours (``link_cut``: the Wi-Fi drops every
         datagram both ways) over the keyword defaults."""
-        self.profile = profile
+        if scenario is not None:
+            seed, velocity_noise_m_s = scenario.seed, scenario.odometry.noise_m_s
+            wind_ned_m_s = scenario.wind.mean_ned_m_s
+        self.profile, self.scenario = profile, scenario
         self.host, self.at_port, self.navdata_port = host, at_port, navdata_port
         self.speedup = speedup
         self.params = VehicleParams.from_sim(profile.sim, 0.0)
@@ -137,12 +140,6 @@ class SimulatedArdrone:
         self.problems = 0
         self._ticks = 0
         self._at = self._nav = None
-        self.scenario = scenario
-        if scenario is not None:
-            seed, velocity_noise_m_s = scenario.seed, scenario.odometry.noise_m_s
-            wind_ned_m_s = scenario.wind.mean_ned_m_s
-            self.rng = np.random.default_rng(seed)
-            self.velocity_noise_m_s = velocity_noise_m_s
         self.mean_wind = np.asarray(wind_ned_m_s, dtype=float)
         self.wind = self.mean_wind.copy()
         self.gust = np.zeros(2)
