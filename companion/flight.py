@@ -28,9 +28,46 @@ def default_log_dir(mission_name: str) -> Path:
     return Path("flights") / f"{stamp}-{mission_name}"
 
 
+_handed_out: set[int] = set()
+
+
+def _ephemeral_range() -> tuple[int, int]:
+    """The kernel's range for ``bind(port 0)`` and outgoing connections (Linux default 32768-60999)."""
+    try:
+        low, high = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(low), int(high)
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
+def _port_is_free(port: int) -> bool:
+    for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM):
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+    return True
+
+
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    """A loopback port free right now (UDP by default; ``socket.SOCK_STREAM`` for TCP)."""
-    with socket.socket(socket.AF_INET, kind) as s:
+    """A loopback port free right now for UDP and TCP alike (``kind`` is kept for the callers' clarity).
+
+    It is drawn at random from the registered ports below the kernel's ephemeral range, never from
+    ``bind(port 0)``: the kernel hands a port it has just released to the next ``bind(0)`` anywhere on the
+    machine, so two flights started side by side (a test suite on several workers, two demos) were given the
+    same port and one failed with "Address already in use". A random draw from ~20 000 ports, checked free and
+    never handed out twice by this process, leaves only a one-in-20 000 race between two processes."""
+    import random
+    low, _ = _ephemeral_range()
+    first, last = 10000, max(low - 1, 10001)
+    draw = random.SystemRandom()   # a port is not a simulation input: no seed, nothing to reproduce
+    for _ in range(200):
+        port = draw.randint(first, last)
+        if port not in _handed_out and _port_is_free(port):
+            _handed_out.add(port)
+            return port
+    with socket.socket(socket.AF_INET, kind) as s:   # a machine with almost every port taken: the kernel's pick
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 

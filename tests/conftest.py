@@ -64,8 +64,44 @@ def pretest01_records(pretest01_path):
 
 @pytest.fixture
 def free_port() -> int:
-    """A UDP/TCP port free on loopback right now (tests run in parallel with other tools)."""
-    import socket
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A UDP/TCP port free on loopback right now, never one another worker or flight was just given
+    (``companion.flight.free_port``: drawn below the kernel's ephemeral range)."""
+    from companion.flight import free_port as draw
+    return draw()
+
+
+# Children that step in lockstep, or do not fly at all, run at this lower CPU priority (nice +10, a tenth of a
+# default process's share when the cores are contended). A lockstep flight only slows down when starved, while a
+# flight paced on the wall clock at --speedup 3 turns a 90 ms wait for a core into 260 ms of simulated time, and
+# the integrity monitor rightly lands it (control.max_lateness_s 250 ms): CI saw it once in a few runs with the
+# two workers' lockstep flights beside a paced one. Paced children keep the default priority.
+BACKGROUND_NICE = 10
+
+
+def is_paced(args) -> bool:
+    """Whether ``companion`` with these arguments runs on the wall clock (demo --no-lockstep; sitl or run
+    without --lockstep)."""
+    args = list(args)
+    command = args[0] if args else ""
+    if command == "demo":
+        return "--no-lockstep" in args
+    return command in ("sitl", "run") and "--lockstep" not in args
+
+
+def _child_priority(args) -> dict:
+    return {} if is_paced(args) else {"preexec_fn": lambda: os.nice(BACKGROUND_NICE)}
+
+
+def companion_popen(*args: str, **kw):
+    """``python -m companion.cli ARGS`` as a child process (``subprocess.Popen`` keywords pass through),
+    lockstep and offline commands at the lower BACKGROUND_NICE priority."""
+    import subprocess
+    import sys
+    return subprocess.Popen([sys.executable, "-m", "companion.cli", *args], **_child_priority(args), **kw)
+
+
+def companion_run(*args: str, **kw):
+    """``companion_popen`` run to its end (``subprocess.run`` keywords pass through)."""
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "companion.cli", *args], **_child_priority(args), **kw)

@@ -1,12 +1,11 @@
 """The command line, run as a user would: a subprocess of the installed console script's module."""
 
-import subprocess
-import sys
+
+from tests.conftest import companion_run
 
 
 def run(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=120)
+    return companion_run(*args, capture_output=True, text=True, cwd=cwd, timeout=120)
 
 
 def test_plan_prints_turns_and_speed_profile_and_plots(tmp_path):

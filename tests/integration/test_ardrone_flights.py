@@ -7,12 +7,11 @@ from __future__ import annotations
 import csv
 import json
 import os
-import subprocess
-import sys
 
 import pytest
 
 from companion.report import PAPER_TABLE1
+from tests.conftest import companion_run
 
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 
@@ -21,10 +20,9 @@ ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 # benchmarks/table1.py --vehicle ardrone2 (docs/results.md)
 @pytest.mark.parametrize("mission", ["square", "hexagon"])
 def test_each_polygon_is_flown_through_the_ardrone_protocol(mission, tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "demo", "--vehicle", "ardrone2", "--profile",
-                           "ardrone2", "--mission", mission, "--scenario", "wind-moderate", "--laps", "1",
-                           "--log-dir", str(tmp_path), "--no-plots"], capture_output=True, text=True, timeout=300,
-                          env=ENV)
+    proc = companion_run("demo", "--vehicle", "ardrone2", "--profile", "ardrone2", "--mission", mission,
+                         "--scenario", "wind-moderate", "--laps", "1", "--log-dir", str(tmp_path), "--no-plots",
+                         capture_output=True, text=True, timeout=300, env=ENV)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0 and "flight COMPLETED" in out, out
     summary = json.loads((tmp_path / "summary.json").read_text())

@@ -21,14 +21,14 @@ from companion.logs import last_phase
 from companion.mission.formats import write_wpl
 from companion.mission.mission_file import load_mission
 from companion.params import PARAMS
+from tests.conftest import companion_popen, companion_run
 
 pytestmark = pytest.mark.slow
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 
 
 def cli_run(*args, timeout=60) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True,
-                          timeout=timeout, env=ENV)
+    return companion_run(*args, capture_output=True, text=True, timeout=timeout, env=ENV)
 
 
 # Ground-station flights step in lockstep with the SITL, at most this fast: a ground station works in wall time,
@@ -53,22 +53,19 @@ class Companion:
         self.log_dir = root / "flight"
         self.log_dir.mkdir(exist_ok=True)
         extra = ["--lockstep", f"tcpin:{self.lockstep}"] if self.lockstep else []
-        self.sitl = subprocess.Popen([sys.executable, "-m", "companion.cli", "sitl", "--connect",
-                                      f"udpout:127.0.0.1:{self.port}", "--speedup", speedup, "--truth",
-                                      str(self.log_dir / "truth.csv"), *extra, *sitl_args], env=ENV,
-                                     stdout=subprocess.DEVNULL,
-                                     stderr=open(root / "sitl.log", "w"))
+        self.sitl = companion_popen("sitl", "--connect", f"udpout:127.0.0.1:{self.port}", "--speedup", speedup,
+                                    "--truth", str(self.log_dir / "truth.csv"), *extra, *sitl_args, env=ENV,
+                                    stdout=subprocess.DEVNULL, stderr=open(root / "sitl.log", "w"))
         self.proc = None
         self.start()
 
     def start(self) -> None:
         (self.log_dir / "events.log").unlink(missing_ok=True)
-        self.proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect",
-                                      f"mavlink:udpin:127.0.0.1:{self.port}", "--gcs", f"udpin:127.0.0.1:{self.gcs_port}",
-                                      "--state-dir", str(self.state), "--speedup", self.speedup, "--log-dir",
-                                      str(self.log_dir), "--no-plots", *self.run_args,
-                                      *(["--lockstep", f"tcp:{self.lockstep}"] if self.lockstep else [])], env=ENV,
-                                     stdout=open(self.root / "companion.out", "w"), stderr=subprocess.STDOUT)
+        self.proc = companion_popen("run", "--connect", f"mavlink:udpin:127.0.0.1:{self.port}", "--gcs",
+                                    f"udpin:127.0.0.1:{self.gcs_port}", "--state-dir", str(self.state), "--speedup",
+                                    self.speedup, "--log-dir", str(self.log_dir), "--no-plots", *self.run_args,
+                                    *(["--lockstep", f"tcp:{self.lockstep}"] if self.lockstep else []), env=ENV,
+                                    stdout=open(self.root / "companion.out", "w"), stderr=subprocess.STDOUT)
         if self.ready:
             self.wait_phase(self.ready, 30)
 

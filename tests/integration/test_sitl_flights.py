@@ -15,14 +15,13 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
 from companion.report import PAPER_TABLE1
-from tests.conftest import REPO
+from tests.conftest import REPO, companion_popen, companion_run
 
 pytestmark = pytest.mark.slow
 SPEEDUP = "3"  # paced flights: a loaded 2-core CI machine keeps 3x with margin (docs/results.md: 10x at best, idle)
@@ -30,8 +29,7 @@ SPEEDUP = "3"  # paced flights: a loaded 2-core CI machine keeps 3x with margin 
 
 def cli(*args, **kw) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, "-m", "companion.cli", *args], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, **kw)
+    return companion_popen(*args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
 
 
 def last_truth_row(path: Path) -> dict:
@@ -199,8 +197,7 @@ def test_companion_flow_reproduces_the_flights_samples_from_its_recorded_frames(
     log, returncode, out = corridor_flow_flights[1]
     assert returncode == 0, out
     frames = list((log / "frames").glob("*.png"))
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "flow", str(log), "--no-plot"], capture_output=True,
-                          text=True, timeout=300)
+    proc = companion_run("flow", str(log), "--no-plot", capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     stats = json.loads((log / "flow_replay.json").read_text())
     with open(log / "flow.csv") as f:

@@ -9,8 +9,6 @@ import csv
 import dataclasses
 import json
 import math
-import subprocess
-import sys
 
 import cv2
 import numpy as np
@@ -22,6 +20,7 @@ from companion.flow.replay import LoggedMotion, MotionTrack, ReplayError, Truth,
 from companion.flow.velocity import FlowEstimator, FrameMotion, FrameSizeError
 from profiles import load_profile
 from sitl.camera import GroundCamera
+from tests.conftest import companion_run
 
 PROFILE = load_profile("ardrone2")      # 320x240, 30 fps
 DT = 1.0 / PROFILE.camera.rate_hz
@@ -297,7 +296,7 @@ def test_logged_motion_reads_a_flight_logs_flow_csv(tmp_path):
 
 
 def cli(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True, timeout=timeout)
+    return companion_run(*args, capture_output=True, text=True, timeout=timeout)
 
 
 def test_companion_flow_on_a_directory_with_a_motion_csv_and_truth(tmp_path):
