@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil, mavwp
 
+from companion.cli import main as cli_main
 from companion.flight import free_port
 from companion.logs import last_phase
 from companion.mission.formats import write_wpl
@@ -382,7 +383,10 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
         while phase_duration_s(log_dir, "trajectory") < 9.0:
             assert time.monotonic() < deadline and flight.proc.poll() is None, "9 s of the uploaded route"
             time.sleep(0.05)
-        assert cli_run("command", "pause", "--connect", gcs).returncode == 0
+        # the pause from this process (the same CLI code, no interpreter to start): a CLI process takes 0.5-2 s to
+        # start on a loaded machine, 4-16 s of this lockstep's simulated time, so the pause fell anywhere from the
+        # first leg to the second corner and the tracking figure below with it (d_max 0.53 m once on CI)
+        assert cli_main(["command", "pause", "--connect", gcs]) == 0
         wait_phase("paused", 10)
         while phase_duration_s(log_dir, "paused") < 6.0:
             assert time.monotonic() < deadline and flight.proc.poll() is None, "6 s paused"
