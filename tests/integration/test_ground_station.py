@@ -4,6 +4,7 @@ all over UDP loopback. The vehicle stays on the ground: missions and parameters 
 
 from __future__ import annotations
 
+import asyncio
 import os
 import signal
 import socket
@@ -16,7 +17,6 @@ import numpy as np
 import pytest
 from pymavlink import mavutil, mavwp
 
-from companion.cli import main as cli_main
 from companion.flight import free_port
 from companion.logs import last_phase
 from companion.mission.formats import write_wpl
@@ -351,6 +351,19 @@ def test_mavproxy_default_scaling_is_rejected_with_a_hint(companion, tmp_path):
     assert download(companion, tmp_path / "after.yaml").waypoints_ned_m == before.waypoints_ned_m
 
 
+async def pause_after(gcs: str, log_dir: Path, trajectory_s: float, proc) -> None:
+    """DO_PAUSE_CONTINUE(pause) from a ground station, once the flight has been ``trajectory_s`` simulated
+    seconds in trajectory mode."""
+    from companion.mission.client import GroundClient
+    from drivers.mavlink.conventions import mavlink
+    async with GroundClient(gcs) as client:
+        deadline = time.monotonic() + 60
+        while phase_duration_s(log_dir, "trajectory") < trajectory_s:
+            assert time.monotonic() < deadline and proc.poll() is None, f"{trajectory_s} s of the route"
+            await asyncio.sleep(0.02)
+        await client.command(mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0.0)
+
+
 def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tmp_path):
     """The paper's "one setup for fast trajectory following, another for slow precise flight": fly the square
     once and hover; upload a new route and a lower V_AT_MAX; start it, pause and continue on the way, then
@@ -377,17 +390,15 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
             result = cli_run(*args, "--connect", gcs)
             assert result.returncode == 0, (args, result.stderr)
         wait_phase("trajectory", 30)
-        # 9 s into the ~35 s route, then 6 s paused: simulated time from flight.csv (phase_duration_s), not wall
-        # time, which a loaded machine's slower lockstep would turn into another point of the route
-        deadline = time.monotonic() + 60
-        while phase_duration_s(log_dir, "trajectory") < 9.0:
-            assert time.monotonic() < deadline and flight.proc.poll() is None, "9 s of the uploaded route"
-            time.sleep(0.05)
-        # the pause from this process (the same CLI code, no interpreter to start): a CLI process takes 0.5-2 s to
-        # start on a loaded machine, 4-16 s of this lockstep's simulated time, so the pause fell anywhere from the
-        # first leg to the second corner and the tracking figure below with it (d_max 0.53 m once on CI)
-        assert cli_main(["command", "pause", "--connect", gcs]) == 0
+        # 5 s into the ~35 s route (on its first, 8 m leg: the vehicle brakes to a stop on the line, 0.53 m at
+        # 0.8 m/s and 0.6 m/s2, well before the first turn), then 6 s paused. Simulated time from flight.csv
+        # (phase_duration_s), not wall time, which a loaded machine's slower lockstep would turn into another point
+        # of the route; and the pause from a ground station connected beforehand: a CLI process takes 0.5-2 s to
+        # start and to hear a heartbeat, 4-16 s of this lockstep, and a pause that late fell in a turn, where the
+        # vehicle braking on its tangent stopped 0.54 m off the line (CI)
+        asyncio.run(pause_after(gcs, log_dir, 5.0, flight.proc))
         wait_phase("paused", 10)
+        deadline = time.monotonic() + 60
         while phase_duration_s(log_dir, "paused") < 6.0:
             assert time.monotonic() < deadline and flight.proc.poll() is None, "6 s paused"
             time.sleep(0.05)
@@ -408,7 +419,9 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
     # the new route (0.8; benchmarks/ground_station.py); 0.25 m/s of margin for what the cross-track loop may add.
     assert first.truth.v_max_m_s > 1.5, first
     assert second.truth.v_max_m_s < 0.8 + 0.25, second
-    assert second.truth.d_max_m < 0.5, second  # a slow open route in calm air: the tracking stays tight
+    # a slow open route in calm air: the tracking stays tight; the largest distance is at the start, which is
+    # reached within planner.checkpoint_clearance_m (0.35 m; measured 0.32-0.36 m)
+    assert second.truth.d_max_m < 0.5, second
     with open(log_dir / "truth.csv") as f:
         end = f.read().splitlines()[-1].split(",")
     header = (log_dir / "truth.csv").read_text().splitlines()[0].split(",")
