@@ -12,9 +12,10 @@ companion/nodes/, each with one job:
   fly the route (trajectory mode), hold, land; ground-station commands; progress lines while it flies;
 - the ground-station link (companion.gcs) and the lockstep client (companion.lockstep), when there.
 
-Failures end in a hover or a landing, never a stale setpoint: a stop request (SIGINT/SIGTERM), an
-error, a vehicle that leaves offboard control or a lost link make the executor land the vehicle
-(or leave it hovering with ``on_stop = "hover"``) before the process exits.
+Failures end in a landing or a hand-over to the autopilot's own hold, never a stale setpoint: a stop request
+(SIGINT/SIGTERM), an error, a vehicle that leaves offboard control or a lost link are answered by the failsafe
+policy (companion.policy, the profile's ``integrity.on_*`` keys), and the executor carries it out before the
+process exits.
 
 :class:`Companion` is what the rest of the program talks to (companion.flight, companion.gcs): it builds
 the nodes, runs them, and passes ground-station commands to the node whose job they are.
@@ -36,6 +37,7 @@ from companion.nodes.control import ControlLoop, CycleTiming
 from companion.nodes.estimator import EstimatorNode, Measurement
 from companion.nodes.executor import AIRBORNE, ON_ROUTE, Action, Executor, FlightOutcome, Phase, Request
 from companion.nodes.route import RouteNode
+from companion.policy import Trigger
 from drivers.base import DroneDriver
 
 __all__ = ["AIRBORNE", "ON_ROUTE", "Action", "Companion", "CycleTiming", "FlightOutcome", "Measurement", "Phase",
@@ -59,7 +61,7 @@ async def guarded(name: str, coro, on_failure) -> None:
 
 class Companion:
     def __init__(self, profile, driver: DroneDriver, clock: Clock, mission: Mission | None, flight_log: FlightLog | None,
-                 on_stop: str = "land", odometry: str = "vehicle", frame_source=None, *, wait_for_start: bool = False,
+                 odometry: str = "vehicle", frame_source=None, *, wait_for_start: bool = False,
                  then: str = "land", lockstep=None):
         """``odometry``: "vehicle" fuses the vehicle's own velocity; "vehicle-position" its velocity and its
         position estimate; "flow" the camera's optical flow from ``frame_source`` (and ignores the vehicle's),
@@ -75,7 +77,7 @@ class Companion:
         self.estimator = EstimatorNode(profile, driver, clock, odometry, frame_source, flight_log, lockstep)
         self.route = RouteNode(profile, clock)
         self.control = ControlLoop(profile, driver, clock, self.estimator, self.route, flight_log)
-        self.executor = Executor(driver, clock, self.estimator, self.route, self.control, mission, flight_log, on_stop,
+        self.executor = Executor(driver, clock, self.estimator, self.route, self.control, mission, flight_log,
                                  wait_for_start=wait_for_start, then=then)
         self.control.flight = self.executor
         self.control.request_stop = self.executor.request_stop
@@ -125,8 +127,7 @@ class Companion:
     def _node_failed(self, text: str) -> None:
         """A node stopped on an error: in flight the policy lands with it as the reason; on the ground the
         flight ends there."""
-        self.control.policy.event(text)
-        self.executor.request_stop(text)
+        self.executor.request_stop(text, Trigger.NODE_FAILED)
 
     # ---- what ground stations (companion.gcs) ask and set ---------------------------------------------
     @property

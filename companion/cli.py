@@ -630,8 +630,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "--gcs links and the autopilot link: mission upload/download, parameters, commands "
                     "(docs/ground-station.md); --wait-for-start waits on the ground for MISSION_START and "
                     "--then hover keeps the vehicle hovering for the next command. Writes a log directory "
-                    "(companion report reads it). Ctrl-C or SIGTERM lands the vehicle (--on-stop hover leaves "
-                    "it hovering instead).")
+                    "(companion report reads it). Ctrl-C or SIGTERM lands the vehicle (--on-stop hold hands it "
+                    "over to the autopilot's own position hold instead).")
     run.add_argument("--connect", help="MAVLink connection, e.g. mavlink:udpin:0.0.0.0:14540, "
                                        "mavlink:/dev/ttyAMA0:921600 (default: the profile's driver_uri)")
     run.add_argument("--mission", help="mission file (YAML, .plan, .waypoints) or shipped mission name; default: the "
@@ -639,8 +639,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--camera", metavar="SOURCE",
                      help="down-facing camera for --odometry flow: tcp:HOST:PORT (the SITL's --camera stream), "
                           "v4l2:/dev/video0, video:FILE, cv:URL-or-GStreamer-pipeline, dir:PATH (docs/flow.md)")
-    run.add_argument("--on-stop", choices=["land", "hover"], default="land",
-                     help="what the vehicle does when the flight is stopped early (default land)")
+    run.add_argument("--on-stop", choices=["land", "hold", "hover"],
+                     help="what a stop request (Ctrl-C, SIGTERM) does: land, or hold (hand the vehicle over to the "
+                          "autopilot's own position hold; 'hover' is its former name); default: the profile's "
+                          "integrity.on_stop_requested (land in every shipped profile)")
     run.add_argument("--lockstep", metavar="tcp:HOST:PORT",
                      help="simulation only: take the clock from a SITL started with --lockstep tcpin:HOST:PORT "
                           "(--speedup is then unused)")

@@ -72,6 +72,15 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
         return s.getsockname()[1]
 
 
+def with_stop_response(profile, on_stop: str | None):
+    """``profile`` with ``integrity.on_stop_requested`` set from ``--on-stop`` (None: as the profile says)."""
+    if on_stop is None:
+        return profile
+    from profiles.schema import EndResponse
+    response = EndResponse.HOLD if on_stop == "hover" else EndResponse(on_stop)
+    return dataclasses.replace(profile, integrity=dataclasses.replace(profile.integrity, on_stop_requested=response))
+
+
 def load_flight_inputs(profile_name: str, mission_name: str, laps: int | None):
     from companion.mission.mission_file import load_mission
     from profiles import load_profile
@@ -98,12 +107,15 @@ def held_state(app) -> dict:
     return {"mission": digest, "params": param_values(app.pending_profile or app.profile)}
 
 
-def run_companion(profile, mission, connection: str, log_dir: Path, speedup: float = 1.0, on_stop: str = "land",
+def run_companion(profile, mission, connection: str, log_dir: Path, speedup: float = 1.0, on_stop: str | None = None,
                   meta_extra: dict | None = None, odometry: str | None = None, camera: str | None = None, *,
                   gcs: list[str] | None = None, state_dir: Path | None = None, wait_for_start: bool = False,
                   then: str = "land", local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0,
                   arm_timeout_s: float = 90.0, lockstep: str | None = None, record_frames: bool = False):
     """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome.
+
+    ``on_stop``: "land" or "hold" (also "hover", its former name) overrides the profile's
+    ``integrity.on_stop_requested``: what the flight does when it is stopped on request (SIGINT, SIGTERM).
 
     ``record_frames``: flying on the camera, every frame the flow processes goes to LOGDIR/frames
     (companion.flow.frames.FrameRecorder), for ``companion flow LOGDIR``.
@@ -124,6 +136,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
     from drivers.mavlink.link import MavlinkLink, TlogWriter, parse_connection
 
     odometry = odometry or profile.estimation.odometry_source.value
+    profile = with_stop_response(profile, on_stop)
     if record_frames and odometry != "flow":
         from companion.config import ConfigError, Problem
         raise ConfigError("--record-frames", [Problem("", f"records the camera's frames: it needs --odometry flow "
@@ -183,7 +196,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
             await driver.open()   # listening before the SITL's first step (in lockstep nothing may be lost)
             for link in links:
                 await link.open()
-            app = Companion(profile, driver, clock, mission, flight_log, on_stop, odometry, source,
+            app = Companion(profile, driver, clock, mission, flight_log, odometry, source,
                             wait_for_start=wait_for_start, then=then, lockstep=client)
             app.store = store
             app.gcs_timeout_s = gcs_timeout_s

@@ -17,6 +17,7 @@ executor carry it out (the speed limit, a return, or the end of the flight) and 
 | the battery critical (``integrity.battery_land_pct``) | | ``land`` | |
 | the vehicle left offboard control (its own failsafe, a pilot) | ``integrity.on_left_offboard`` | ``land`` (the autopilot is asked to land; it may already be landing or holding on its own) | ``hold`` |
 | no ground station heard while hovering idle (``--gcs-timeout``) | ``integrity.on_gcs_silent`` | ``land`` | ``return``, ``hold`` |
+| a stop requested (SIGINT, SIGTERM; ``companion run --on-stop`` overrides the profile) | ``integrity.on_stop_requested`` | ``land`` | ``hold`` |
 | a node of the companion failed (an error it could not recover from) | | ``land`` | |
 
 ``hold`` hands the vehicle over to the autopilot's own position hold and stops commanding it: for an autopilot
@@ -32,8 +33,7 @@ starved of CPU", "estimate untrusted for 0.3 s: ..."). ``return`` is latched too
 ``hold`` (a worse verdict on the way, or the landing at home).
 
 Elsewhere, each in one place: the geofence for targets and missions (refused; speed mode stops at its edge),
-SIGINT/SIGTERM (land, or hover with ``--on-stop hover``), the driver's command timeout (hover, which a land
-always overrides: drivers.base).
+the driver's command timeout (hover, which a land always overrides: drivers.base).
 """
 
 from __future__ import annotations
@@ -67,6 +67,7 @@ class Trigger(enum.Enum):
     LEFT_OFFBOARD = "left_offboard"
     GCS_SILENT = "gcs_silent"
     NODE_FAILED = "node_failed"
+    STOP_REQUESTED = "stop_requested"
 
 
 # The checks that already waited their own time, and what each answers to (companion.integrity's check names)
@@ -79,7 +80,8 @@ CHOICES = {Trigger.ESTIMATE_UNTRUSTED: (Response.LAND, Response.HOLD),
            Trigger.TELEMETRY_LOST: (Response.LAND, Response.HOLD),
            Trigger.BATTERY_LOW: (Response.RETURN, Response.LAND, Response.SLOW),
            Trigger.LEFT_OFFBOARD: (Response.LAND, Response.HOLD),
-           Trigger.GCS_SILENT: (Response.LAND, Response.RETURN, Response.HOLD)}
+           Trigger.GCS_SILENT: (Response.LAND, Response.RETURN, Response.HOLD),
+           Trigger.STOP_REQUESTED: (Response.LAND, Response.HOLD)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,7 +163,7 @@ class Policy:
 
     def event(self, reason: str, trigger: Trigger = Trigger.NODE_FAILED) -> Response:
         """An external event (the vehicle left offboard control, the loop found stalled, the ground station
-        silent, a node failed): its configured response. One that ends the flight is latched with ``reason``; a
+        silent, a node failed, a stop requested): its configured response. One that ends the flight is latched with ``reason``; a
         return is latched until something ends the flight; once ended, nothing changes."""
         if self.response.ends_flight:
             return self.response

@@ -422,6 +422,10 @@ class IntegritySettings:
     on_gcs_silent: GcsSilentResponse = spec(GcsSilentResponse.LAND,
                                             doc="hovering idle with no ground station heard for --gcs-timeout: land, "
                                                 "return, or hold")
+    on_stop_requested: EndResponse = spec(EndResponse.LAND,
+                                          doc="the flight stopped on request (SIGINT, SIGTERM: Ctrl-C, systemctl "
+                                              "stop): land, or hold (hand over to the autopilot's own position "
+                                              "hold); companion run --on-stop overrides it")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

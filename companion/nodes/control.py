@@ -30,7 +30,7 @@ from companion.messages import AttitudeTarget, DroneMode, Setpoint, StateEstimat
 from companion.nodes.envelope import envelope_limit_m_s
 from companion.nodes.estimator import Measurement
 from companion.planning import planner as pl
-from companion.policy import Policy, PolicySettings, Response
+from companion.policy import Policy, PolicySettings, Response, Trigger
 from drivers.base import DriverError
 
 log = logging.getLogger("companion.control")
@@ -51,11 +51,11 @@ class ControlLoop:
     def __init__(self, profile, driver, clock, estimator, route, flight_log=None):
         """``estimator``: the EstimatorNode; ``route``: the RouteNode. ``flight`` (set by the composition root:
         the executor) says the phase, the mission run and when the route started, and hears of the items
-        reached; ``request_stop(why)`` ends the flight."""
+        reached; ``request_stop(why, trigger)`` ends the flight (the policy answers the trigger)."""
         self.profile, self.driver, self.clock = profile, driver, clock
         self.estimator, self.route, self.flight_log = estimator, route, flight_log
         self.flight = None
-        self.request_stop = lambda why: None
+        self.request_stop = lambda why, trigger=None: None
         self.pending_profile = None                # parameters set over MAVLink, applied at the next cycle
         self.planner_settings = pl.PlannerStageConfig.from_profile(profile)
         self.controller_config = ControllerConfig.from_profile(profile)
@@ -103,7 +103,7 @@ class ControlLoop:
                 self.control_errors += 1
                 if self.control_errors == 1:
                     log.exception("control cycle failed: %s", exc)
-                self.request_stop("control cycle failed")
+                self.request_stop("control cycle failed", Trigger.NODE_FAILED)
             last = now
 
     def speed_limits(self) -> list[float]:

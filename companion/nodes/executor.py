@@ -7,8 +7,8 @@ It decides nothing about integrity: once the failsafe policy (companion.policy) 
 control loop's verdict or an event the executor tells it of (the vehicle left offboard control, the loop
 found stalled, no ground station heard), the phase in progress ends with the policy's reason and the
 executor carries out its response: land the vehicle, asking again until the autopilot confirms, or hand
-it over to the autopilot's own hold. A stop request (SIGINT/SIGTERM) ends the flight with a landing (or
-a hover with ``on_stop = "hover"``); while landing it only waits for touchdown.
+it over to the autopilot's own hold. A stop request (SIGINT/SIGTERM) is one of those events: the policy
+answers it (``integrity.on_stop_requested``: land, or hold); while landing it only waits for touchdown.
 """
 
 from __future__ import annotations
@@ -93,17 +93,20 @@ class FlightOutcome:
     duration_s: float = 0.0    # time in trajectory mode
 
 
+class _Stopped(Exception):
+    """The flight ended on a stop request (the policy's answer to it): the outcome is "stopped on request"."""
+
+
 class Executor:
     def __init__(self, driver, clock, estimator, route, control, mission: Mission | None, flight_log=None,
-                 on_stop: str = "land", *, wait_for_start: bool = False, then: str = "land"):
+                 *, wait_for_start: bool = False, then: str = "land"):
         """``estimator``, ``route``, ``control``: the EstimatorNode, RouteNode and ControlLoop it flies with.
         ``wait_for_start``: stay on the ground until a ground station sends MAV_CMD_MISSION_START; ``then``:
-        after the route, "land" or "hover" (and wait for commands); ``on_stop``: what a stop request leaves,
-        "land" or "hover"."""
+        after the route, "land" or "hover" (and wait for commands)."""
         if then not in ("land", "hover"):
             raise ValueError(f"then must be 'land' or 'hover', got {then!r}")
         self.driver, self.clock, self.estimator, self.route, self.control = driver, clock, estimator, route, control
-        self.mission, self.flight_log, self.on_stop = mission, flight_log, on_stop
+        self.mission, self.flight_log = mission, flight_log
         self.wait_for_start, self.then = wait_for_start, then
         self.requests: asyncio.Queue[Request] = asyncio.Queue()
         self.store = None                          # companion.store.StateStore: where accepted changes persist
@@ -119,6 +122,7 @@ class Executor:
         self.run_index: int | None = None          # mission runs (MISSION_START) so far, for the logs
         self.phase = Phase.CONNECTING
         self.stop_requested = asyncio.Event()
+        self._ended_by_stop = False
         self.trajectory_started_s: float | None = None
         self.trajectory_ended_s: float | None = None
         if mission is not None:
@@ -129,10 +133,22 @@ class Executor:
         """The profile in force (parameters set over MAVLink apply at a control-cycle boundary)."""
         return self.control.profile
 
-    def request_stop(self, why: str = "stop requested") -> None:
-        if not self.stop_requested.is_set():
-            log.warning("%s: ending the flight (%s)", why, "landing" if self.on_stop == "land" else "hovering")
-            self.stop_requested.set()
+    def request_stop(self, why: str = "stop requested", trigger: Trigger = Trigger.STOP_REQUESTED) -> None:
+        """End the flight: the policy answers ``trigger`` (a signal: ``integrity.on_stop_requested``, land or
+        hold; a failed control cycle: a node failure, land), unless the vehicle is already landing or handed over,
+        the safe ends, which a stop changes nothing in."""
+        if self.stop_requested.is_set():
+            return
+        policy = self.control.policy
+        if self.phase not in (Phase.LANDING, Phase.LANDED, Phase.HANDED_OVER):
+            before = policy.response
+            policy.event(why, trigger)
+            # the flight then ends as stopped on request (not aborted), unless the policy had already ended it
+            self._ended_by_stop = (trigger is Trigger.STOP_REQUESTED and not before.ends_flight
+                                   and policy.response.ends_flight)
+        ending = {Response.LAND: "landing", Response.HOLD: "handing over to the autopilot's hold"}
+        log.warning("%s: ending the flight (%s)", why, ending.get(policy.response, "landing"))
+        self.stop_requested.set()
 
     # ---- what the control loop asks of the flight ----------------------------------------------------
     def airborne(self) -> bool:
@@ -262,7 +278,7 @@ class Executor:
             self.control.policy.event(f"the vehicle left offboard control (now {self.driver.mode.value})",
                                       Trigger.LEFT_OFFBOARD)
         if self.control.policy.response.ends_flight:
-            raise DriverError(self.control.policy.reason)
+            raise _Stopped() if self._ended_by_stop else DriverError(self.control.policy.reason)
 
     def _flying_ok(self) -> bool:
         return (self.driver.mode is DroneMode.MOVING and not self.control.policy.response.ends_flight
@@ -271,6 +287,8 @@ class Executor:
     async def execute(self) -> FlightOutcome:
         try:
             return await self._execute()
+        except _Stopped:
+            return await self._stopped()
         except (DriverError, OSError) as exc:
             log.error("flight aborted: %s", exc)
             await self._safe_end()
@@ -540,8 +558,8 @@ class Executor:
         return FlightOutcome(False, self.phase, "stopped on request", self._trajectory_time())
 
     async def _safe_end(self) -> None:
-        """Leave the vehicle landing, hovering, or in the autopilot's own hold (the policy's ``hold``): stop
-        commanding first, then tell it. The policy's ``land`` lands whatever ``on_stop`` says."""
+        """Leave the vehicle landing, or in the autopilot's own hold (the policy's ``hold``): stop commanding
+        first, then tell it."""
         self.control.planner_state = None
         driver = self.driver
         response = self.control.policy.response
@@ -549,12 +567,9 @@ class Executor:
             if response is Response.HOLD and await self._hand_over():
                 return
             if driver.mode in (DroneMode.MOVING, DroneMode.TAKING_OFF, DroneMode.HOVERING):
-                if self.on_stop == "hover" and not response.ends_flight:
-                    await driver.hover()
-                else:
-                    self._set_phase(Phase.LANDING)
-                    await self._command_landing()
-                    await self._until_landed()
+                self._set_phase(Phase.LANDING)
+                await self._command_landing()
+                await self._until_landed()
         except DriverError as exc:
             log.error("could not hand the vehicle over safely: %s (its own failsafe takes over)", exc)
         if self.phase is Phase.LANDING and driver.mode is DroneMode.IDLE:

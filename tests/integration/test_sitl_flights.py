@@ -1,8 +1,9 @@
 """The SITL and the companion as separate processes over MAVLink on UDP loopback, as users run them.
 
 ``companion demo`` flights run in lockstep (its default: deterministic, as fast as both processes go, a few
-seconds each); the flights of a separate ``companion sitl`` and ``companion run`` are paced on the wall clock
-at --speedup 3, as a user runs them beside other MAVLink tools, so real-time pacing stays tested too.
+seconds each), but for the one-waypoint flight (``--no-lockstep``: demo's real-time path); the flights of a
+separate ``companion sitl`` and ``companion run`` that are about the wall clock are paced at --speedup 3, as a
+user runs them beside other MAVLink tools, so real-time pacing stays tested too.
 """
 
 from __future__ import annotations
@@ -102,7 +103,8 @@ def test_a_one_waypoint_mission_flies_lands_and_reports_what_it_was(tmp_path):
     mission = tmp_path / "one.yaml"
     mission.write_text("mission_version: 1\nname: one\nframe: local_ned\nperiodic: false\nyaw: {mode: hold}\n"
                        "waypoints:\n  - [1.0, 0.0, -2.0]\n")
-    proc = cli("demo", "--mission", str(mission), "--log-dir", str(tmp_path / "log"))
+    # paced on the wall clock (--no-lockstep), so demo's real-time path stays tested: the shortest flight there is
+    proc = cli("demo", "--mission", str(mission), "--no-lockstep", "--speedup", SPEEDUP, "--log-dir", str(tmp_path / "log"))
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 0, out
     assert "flight COMPLETED" in out and "a route with no leg to fly (one waypoint)" in out, out
@@ -135,10 +137,8 @@ def test_an_out_and_back_is_measured_leg_by_leg_and_keeps_its_speed_limit(tmp_pa
 
 
 def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):
-    # 25 % payload: the profile's hover thrust (0.5) is wrong by 25 %; the thrust stage's integrator finds it.
-    # paced on the wall clock (--no-lockstep), so demo's real-time path stays tested
-    proc = cli("demo", "--scenario", "payload", "--laps", "1", "--no-lockstep", "--speedup", SPEEDUP,
-               "--log-dir", str(tmp_path), "--no-plots")
+    # 25 % payload: the profile's hover thrust (0.5) is wrong by 25 %; the thrust stage's integrator finds it
+    proc = cli("demo", "--scenario", "payload", "--laps", "1", "--log-dir", str(tmp_path), "--no-plots")
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -282,6 +282,27 @@ def test_sigint_mid_flight_lands_the_vehicle(tmp_path, free_port, tcp_port):
     finally:
         stop(sitl)
 
+
+
+def test_sigint_with_on_stop_hold_hands_the_vehicle_over_to_the_autopilots_hold(tmp_path, free_port, tcp_port):
+    """The policy answers a stop request like any other event: with --on-stop hold (integrity.on_stop_requested)
+    the vehicle goes into PX4's own hold (AUTO.LOITER) in the air and the companion commands it no more."""
+    sitl = start_sitl(tmp_path, free_port, lockstep=tcp_port)
+    log_dir = tmp_path / "flight"
+    try:
+        run = start_run_in_trajectory(log_dir, free_port, "--on-stop", "hold", lockstep=tcp_port)
+        time.sleep(0.3)
+        run.send_signal(signal.SIGINT)
+        out, _ = run.communicate(timeout=60)
+        outcome = json.loads((log_dir / "outcome.json").read_text())
+        assert not outcome["completed"] and outcome["phase"] == "handed_over", out
+        assert "SIGINT: ending the flight (handing over to the autopilot's hold)" in out, out
+        assert "autopilot mode hold" in out, out     # PX4's AUTO.LOITER, as the driver reads it back
+        time.sleep(0.5)                              # the SITL flies on, paced, under the autopilot's hold
+        end = last_truth_row(tmp_path / "truth.csv")
+        assert end["landed"] == "0" and end["armed"] == "1", end
+    finally:
+        stop(sitl)
 
 def test_ctrl_c_during_a_commanded_landing_waits_for_touchdown(tmp_path, free_port, tcp_port):
     """A ground station's land, then Ctrl-C while landing: the companion keeps waiting for touchdown and only
