@@ -66,7 +66,8 @@ class Setpoint:
     ``position_ned_m`` is the position reference (in SPEED mode only its altitude is used);
     ``velocity_ff_ned_m_s`` the along-track feed-forward (TRAJECTORY) or the commanded velocity (SPEED);
     ``tilt_ff_pitch_rad``/``tilt_ff_roll_rad`` the body-frame tilt feed-forward; ``speed_limit_m_s`` an
-    extra horizontal speed cap (the odometry envelope), ``None`` when only the profile limits apply.
+    extra horizontal speed cap (the odometry envelope, a reduced envelope), ``None`` when only the profile limits
+    apply; ``climb_limit_m_s`` likewise a vertical one, up and down (a reduced envelope).
     """
 
     stamp_s: float
@@ -80,6 +81,7 @@ class Setpoint:
     planned_speed_m_s: float = 0.0
     target_waypoint: int | None = None
     speed_limit_m_s: float | None = None
+    climb_limit_m_s: float | None = None
     source: str = "planner"
 
     def __post_init__(self) -> None:

@@ -8,7 +8,7 @@ executor carry it out (the speed limit, a return, or the end of the flight) and 
 | verdict or event | trigger (profile key) | response by default | may be set to |
 |---|---|---|---|
 | ok | | ``fly``: the mission as planned (after ``slow``: once ok for ``integrity.recover_after_s``, so a verdict at its bound does not flap the speed) | |
-| degraded | | ``slow``: fly on, at most ``integrity.degraded_speed_m_s`` (the odometry stays trustworthy at low speed; the plan brakes to it) | |
+| degraded | | ``slow``: fly on in a reduced envelope: per finding, ``integrity.reduced_envelope`` (a horizontal and a vertical speed cap), else at most ``integrity.degraded_speed_m_s`` (the odometry stays trustworthy at low speed; the plan brakes to it) | |
 | untrusted otherwise, for less than ``integrity.untrusted_land_after_s`` | | ``slow`` (one bad cycle is not a failure; the speed is already capped) | |
 | untrusted for ``integrity.untrusted_land_after_s`` in one piece, or a check that waited its own time: a source missing for 1 s, the flow lost for ``flow.lost_land_after_s``, a sensor fault seen for 0.5 s | ``integrity.on_estimate_untrusted`` | ``land`` | ``hold`` |
 | the loop stalled (``control.max_lateness_s``; also found by the executor when no cycle ran at all) | ``integrity.on_loop_stalled`` | ``land`` | ``hold`` |
@@ -85,18 +85,46 @@ CHOICES = {Trigger.ESTIMATE_UNTRUSTED: (Response.LAND, Response.HOLD),
 
 
 @dataclass(frozen=True, slots=True)
+class Envelope:
+    """The caps a reduced envelope puts on the commanded speeds (None: the profile's own envelope)."""
+
+    speed_m_s: float | None = None    # horizontal
+    climb_m_s: float | None = None    # vertical, up and down
+
+    def within(self, other: "Envelope") -> "Envelope":
+        """The smaller of the two envelopes, cap by cap."""
+        def least(a, b):
+            return b if a is None else a if b is None else min(a, b)
+        return Envelope(least(self.speed_m_s, other.speed_m_s), least(self.climb_m_s, other.climb_m_s))
+
+
+FULL = Envelope()
+
+
+@dataclass(frozen=True, slots=True)
 class PolicySettings:
     untrusted_land_after_s: float
     degraded_speed_m_s: float
     recover_after_s: float
     responses: tuple[tuple[Trigger, Response], ...] = ()   # the configured ones; the rest as CHOICES' first
+    reductions: tuple[tuple[str, Envelope], ...] = ()      # per check (integrity.reduced_envelope)
 
     @classmethod
     def from_profile(cls, profile) -> "PolicySettings":
         i = profile.integrity
         responses = tuple((trigger, Response(getattr(i, f"on_{trigger.value}").value)) for trigger in CHOICES)
+        reductions = tuple((r.check.value, Envelope(r.speed_m_s, r.climb_m_s)) for r in i.reduced_envelope)
         return cls(untrusted_land_after_s=i.untrusted_land_after_s, degraded_speed_m_s=i.degraded_speed_m_s,
-                   recover_after_s=i.recover_after_s, responses=responses)
+                   recover_after_s=i.recover_after_s, responses=responses, reductions=reductions)
+
+    def envelope_for(self, findings) -> Envelope:
+        """The reduced envelope for these findings: each one's (integrity.reduced_envelope, else the horizontal
+        ``degraded_speed_m_s``), the smallest cap of each kind."""
+        named = dict(self.reductions)
+        envelope = FULL
+        for finding in findings:
+            envelope = envelope.within(named.get(finding.check, Envelope(self.degraded_speed_m_s)))
+        return envelope if findings else Envelope(self.degraded_speed_m_s)
 
     def response_to(self, trigger: Trigger) -> Response:
         """The response the profile sets for ``trigger`` (land for the triggers that are not configurable)."""
@@ -116,6 +144,7 @@ class Policy:
         self.reason = ""
         self._untrusted_since_s: float | None = None
         self._ok_since_s: float | None = None
+        self.envelope: Envelope = FULL   # the reduced envelope in force while slow
 
     def update(self, verdict: Verdict, now_s: float) -> Response:
         """The response to this cycle's verdict (``land`` or ``hold`` once decided, for good)."""
@@ -145,6 +174,7 @@ class Policy:
         else:
             self._ok_since_s = None
             self.response, self.reason = Response.SLOW, verdict.reason
+            self.envelope = self.settings.envelope_for(verdict.findings)
         return self.response
 
     def _untrusted_ends(self, verdict: Verdict, now_s: float) -> Response | None:
@@ -178,10 +208,19 @@ class Policy:
         self.reason = f"{self.reason}; the autopilot refused its hold ({why}): landing instead"
         return self.response
 
+    def limits(self) -> Envelope:
+        """The envelope this response flies in: the full one flying or returning (a low battery is no reason to fly
+        home slower); while slow, the reduced envelope of the findings that slowed it down (kept while it recovers);
+        once the flight has ended, the degraded cap (nothing is commanded then)."""
+        if self.response in (Response.FLY, Response.RETURN):
+            return FULL
+        if self.response is Response.SLOW:
+            return self.envelope
+        return Envelope(self.settings.degraded_speed_m_s)
+
     def speed_limit_m_s(self) -> float | None:
-        """The cap this response puts on the horizontal speed (None: none; returning home on a low battery is no
-        reason to fly slower)."""
-        return None if self.response in (Response.FLY, Response.RETURN) else self.settings.degraded_speed_m_s
+        """The cap this response puts on the horizontal speed (None: none)."""
+        return self.limits().speed_m_s
 
 
 def _land_reason(findings: list[Finding]) -> str:

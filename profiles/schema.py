@@ -361,6 +361,44 @@ class GcsSilentResponse(enum.Enum):
     HOLD = "hold"
 
 
+class IntegrityCheck(enum.Enum):
+    """The integrity monitor's checks (companion/integrity.py), as the reduced envelope names them."""
+
+    LOOP = "loop"
+    LINK = "link"
+    BATTERY = "battery"
+    SOURCES = "sources"
+    SENSOR = "sensor"
+    FLOW = "flow"
+    FINITE = "finite"
+    INNOVATIONS = "innovations"
+    UNCERTAINTY = "uncertainty"
+    PLAUSIBILITY = "plausibility"
+    FENCE = "fence"
+    BACKLOG = "backlog"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EnvelopeReduction:
+    """The envelope the vehicle flies in while one check finds something that does not end the flight."""
+
+    check: IntegrityCheck = spec(doc="the integrity check: battery, innovations, backlog (degraded), or any other "
+                                     "(untrusted, before integrity.untrusted_land_after_s ends the flight)")
+    speed_m_s: float = spec(unit="m/s", minimum=0.0, maximum=50.0, doc="the horizontal speed cap")
+    climb_m_s: float | None = spec(None, unit="m/s", minimum=0.0, maximum=50.0,
+                                   doc="the vertical speed cap, up and down (null: the envelope's own)")
+
+
+# By default, while a sensor's innovations are inconsistent with the estimate or the estimator is behind its
+# inputs, the vehicle flies at most 0.5 m/s horizontally (the odometry stays trustworthy at low speed) and 0.5 m/s
+# vertically (a height in doubt is not chased); a height that is implausible, in the 0.3 s before it ends the
+# flight, also holds the vertical speed to 0.3 m/s. Every other finding caps the horizontal speed only
+# (degraded_speed_m_s).
+DEFAULT_REDUCED_ENVELOPE = (EnvelopeReduction(check=IntegrityCheck.INNOVATIONS, speed_m_s=0.5, climb_m_s=0.5),
+                            EnvelopeReduction(check=IntegrityCheck.BACKLOG, speed_m_s=0.5, climb_m_s=0.5),
+                            EnvelopeReduction(check=IntegrityCheck.PLAUSIBILITY, speed_m_s=0.5, climb_m_s=0.3))
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class IntegritySettings:
     """The integrity monitor (companion/integrity.py) and its failsafe policy (companion/policy.py)."""
@@ -403,7 +441,11 @@ class IntegritySettings:
     untrusted_land_after_s: float = spec(0.3, unit="s", minimum=0.0, maximum=60.0,
                                          doc="untrusted this long in flight: the flight ends (on_estimate_untrusted)")
     degraded_speed_m_s: float = spec(0.5, unit="m/s", minimum=0.0, maximum=50.0,
-                                     doc="the horizontal speed cap while the verdict is degraded or untrusted")
+                                     doc="the horizontal speed cap while the verdict is degraded or untrusted, for "
+                                         "a check reduced_envelope does not name")
+    reduced_envelope: tuple[EnvelopeReduction, ...] = spec(
+        DEFAULT_REDUCED_ENVELOPE, doc="per check, the envelope while it finds something (several findings: the smallest of their caps); a "
+                "check not named here caps the horizontal speed at degraded_speed_m_s")
     recover_after_s: float = spec(2.0, unit="s", minimum=0.0, maximum=600.0,
                                   doc="after a degraded or untrusted verdict, ok this long before the speed cap lifts")
     on_estimate_untrusted: EndResponse = spec(
@@ -415,7 +457,7 @@ class IntegritySettings:
                                                                 "(asked again until it answers), or hold")
     on_battery_low: BatteryLowResponse = spec(BatteryLowResponse.RETURN,
                                               doc="below battery_return_pct: return (home at this height, then land), "
-                                                  "land, or slow (fly on at degraded_speed_m_s)")
+                                                  "land, or slow (fly on in the reduced envelope)")
     on_left_offboard: EndResponse = spec(EndResponse.LAND,
                                          doc="the vehicle left offboard control (its failsafe, a pilot): land (the "
                                              "autopilot is asked to), or hold (the companion leaves it in that mode)")
@@ -426,6 +468,11 @@ class IntegritySettings:
                                           doc="the flight stopped on request (SIGINT, SIGTERM: Ctrl-C, systemctl "
                                               "stop): land, or hold (hand over to the autopilot's own position "
                                               "hold); companion run --on-stop overrides it")
+
+    def problems(self) -> list[tuple[str, str]]:
+        named = [r.check.value for r in self.reduced_envelope]
+        twice = sorted({c for c in named if named.count(c) > 1})
+        return [("reduced_envelope", f"names {', '.join(twice)} more than once")] if twice else []
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -19,7 +19,8 @@ Frames: world NED on the left of the cascade (position and speed loops), body FR
    steady-state speed becomes linear in the demand u.
 5. Tilt feed-forward from the planner is added; each axis is clamped to +-max_tilt, then optionally
    low-pass filtered.
-6. Yaw loop on the wrapped heading error -> yaw rate; altitude loop -> vertical speed (down positive).
+6. Yaw loop on the wrapped heading error -> yaw rate; altitude loop -> vertical speed (down positive),
+   saturated to v_z_max (and to the setpoint's ``climb_limit_m_s``, a reduced envelope, when given).
 7. Optional thrust stage: hover thrust + PI on the vertical-speed error, divided by cos(roll) cos(pitch).
 """
 
@@ -190,7 +191,10 @@ def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint
     state_z, vd = pid_step(cfg.position_z, z_limit, state.z, ref[2] - pos[2], dt_s)
     if trajectory:
         vd += _clamp(ff[2], cfg.v_at_z_max_m_s)
-    vd = _clamp(vd, cfg.v_z_max_m_s)
+    z_cap = cfg.v_z_max_m_s
+    if setpoint.climb_limit_m_s is not None:
+        z_cap = min(z_cap, max(0.0, setpoint.climb_limit_m_s))
+    vd = _clamp(vd, z_cap)
 
     # 7. Thrust stage for vehicles that take thrust.
     thrust = None

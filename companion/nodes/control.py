@@ -128,7 +128,7 @@ class ControlLoop:
             self.speed_limit_m_s = min(limits) if limits else None
             before = self.planner_state.memory.true_next_k
             self.planner_state, setpoint, event = pl.plan_step(self.planner_settings, self.planner_state, est, dt_s,
-                                                               self.speed_limit_m_s)
+                                                               self.speed_limit_m_s, self.policy.limits().climb_m_s)
             if event:
                 log.info("planner: %s", event)
             if self.flight is not None and self.flight.on_route():

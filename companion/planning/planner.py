@@ -54,8 +54,10 @@ def replanned(state: PlannerState, plan: TrajectoryPlan) -> PlannerState:
 
 
 def plan_step(settings: PlannerStageConfig, state: PlannerState, estimate: StateEstimate,
-              dt_s: float, speed_limit_m_s: float | None = None) -> tuple[PlannerState, Setpoint, str | None]:
-    """One planner cycle; returns the new state, the setpoint and an event message (or None)."""
+              dt_s: float, speed_limit_m_s: float | None = None,
+              climb_limit_m_s: float | None = None) -> tuple[PlannerState, Setpoint, str | None]:
+    """One planner cycle; returns the new state, the setpoint and an event message (or None). The limits are
+    passed on to the controller in the setpoint (companion.messages.Setpoint)."""
     memory, out = step(state.plan, state.memory, estimate.position_ned_m, estimate.velocity_ned_m_s, settings.zones)
     tilt = state.tilt
     pitch_ff = roll_ff = 0.0
@@ -65,5 +67,6 @@ def plan_step(settings: PlannerStageConfig, state: PlannerState, estimate: State
     setpoint = Setpoint(stamp_s=estimate.stamp_s, mode=out.mode, fsm_state=out.state, position_ned_m=out.position_ned_m,
                         velocity_ff_ned_m_s=out.velocity_ff_ned_m_s, yaw_rad=state.yaw_reference_rad,
                         tilt_ff_pitch_rad=pitch_ff, tilt_ff_roll_rad=roll_ff, planned_speed_m_s=out.planned_speed_m_s,
-                        target_waypoint=out.target_waypoint, speed_limit_m_s=speed_limit_m_s)
+                        target_waypoint=out.target_waypoint, speed_limit_m_s=speed_limit_m_s,
+                        climb_limit_m_s=climb_limit_m_s)
     return PlannerState(state.plan, memory, state.yaw_reference_rad, tilt), setpoint, out.event

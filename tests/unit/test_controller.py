@@ -123,3 +123,14 @@ def test_thrust_stage_hover_and_tilt_compensation():
     assert tilted.thrust_norm == pytest.approx(expected, rel=1e-6)
     assert tilted.pitch_rad < 0.0  # nose down to accelerate north
     assert load_profile("ardrone2").control.thrust is None
+
+
+def test_a_reduced_envelope_caps_the_vertical_speed_both_ways():
+    cfg = ControllerConfig.from_profile(load_profile("sitl-quad"))
+    for target_down_m, sign in ((-12.0, -1.0), (8.0, 1.0)):   # 10 m above, 10 m below the vehicle at 2 m
+        free = control(cfg, ControllerState(), _setpoint(ControlMode.POSITION, position_ned_m=(0.0, 0.0, target_down_m)),
+                       _estimate(), 1 / 50)[1]
+        capped = control(cfg, ControllerState(), _setpoint(ControlMode.POSITION, position_ned_m=(0.0, 0.0, target_down_m),
+                                                           climb_limit_m_s=0.3), _estimate(), 1 / 50)[1]
+        assert abs(free.velocity_down_m_s) > 0.3
+        assert capped.velocity_down_m_s == pytest.approx(sign * 0.3)

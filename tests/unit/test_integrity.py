@@ -358,3 +358,51 @@ def test_a_rangefinder_stuck_on_one_reading_while_the_other_height_moves_is_a_se
     assert v.level is Level.UNTRUSTED and v.findings[0].check == "sensor"
     policy = Policy(SETTINGS)
     assert policy.update(v, 0.0) is Response.LAND and "stuck" in policy.reason
+
+
+def test_each_finding_flies_in_its_own_reduced_envelope():
+    """integrity.reduced_envelope: per check a horizontal and a vertical cap; several findings, the smallest of
+    each; a check it does not name caps the horizontal speed at degraded_speed_m_s only."""
+    import dataclasses
+    from companion.policy import FULL, Envelope
+    settings = dataclasses.replace(SETTINGS, reductions=(("innovations", Envelope(0.8, 0.5)),
+                                                         ("backlog", Envelope(0.4, None))))
+    policy = Policy(settings)
+    assert policy.limits() == FULL
+    nis = Finding(Level.DEGRADED, "innovations", "altitude: mean NIS 9.1")
+    policy.update(Verdict(Level.DEGRADED, (nis,)), 0.0)
+    assert policy.response is Response.SLOW and policy.limits() == Envelope(0.8, 0.5)
+    both = Verdict(Level.DEGRADED, (nis, Finding(Level.DEGRADED, "backlog", "300 waiting")))
+    policy.update(both, 0.05)
+    assert policy.limits() == Envelope(0.4, 0.5)
+    policy.update(Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "uncertainty", "velocity std 1.2"),)), 0.1)
+    assert policy.limits() == Envelope(settings.degraded_speed_m_s, None)   # not named: the horizontal cap only
+    policy.update(DEGRADED, 0.15)
+    policy.update(OK, 0.2)                                                  # recovering: the envelope it slowed to
+    assert policy.response is Response.SLOW and policy.limits() == Envelope(0.4, None)
+    policy.update(OK, 0.2 + settings.recover_after_s)
+    assert policy.response is Response.FLY and policy.limits() == FULL
+
+
+def test_the_shipped_reduced_envelope_holds_the_climb_while_a_height_is_in_doubt():
+    policy = Policy(SETTINGS)
+    policy.update(Verdict(Level.UNTRUSTED, (Finding(Level.UNTRUSTED, "plausibility", "rangefinder and barometer "
+                                                                                    "disagree by 0.8 m"),)), 0.0)
+    assert policy.limits().speed_m_s == 0.5 and policy.limits().climb_m_s == 0.3   # profiles/schema.py defaults
+
+
+def test_a_check_named_twice_in_the_reduced_envelope_is_rejected(tmp_path):
+    import yaml
+    from companion.config import ConfigError
+    from companion.config.schema import to_mapping
+    data = to_mapping(PROFILE)
+    data["integrity"]["reduced_envelope"] = [{"check": "backlog", "speed_m_s": 0.3},
+                                             {"check": "backlog", "speed_m_s": 0.2}]
+    path = tmp_path / "twice.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="reduced_envelope.*backlog more than once"):
+        load_profile(path)
+    data["integrity"]["reduced_envelope"] = [{"check": "backlogs", "speed_m_s": 0.3}]
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="backlogs"):
+        load_profile(path)
