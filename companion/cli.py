@@ -181,10 +181,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for link in args.gcs or []:
         _check_connection(link)
     connection = args.connect or profile.driver_uri
-    if not connection.startswith(("mavlink:", "ardrone:")):
+    if connection.startswith("pelican:"):
         raise ConfigError("--connect", [Problem("", f"{connection!r}: this build drives MAVLink autopilots "
-                                                    "(mavlink:...) and the AR.Drone 2.0 (ardrone:HOST); the Pelican "
-                                                    "driver is not written yet")])
+                                                    "(mavlink:..., or a bare pymavlink string such as udpin:HOST:PORT) "
+                                                    "and the AR.Drone 2.0 (ardrone:HOST); the Pelican driver is not "
+                                                    "written yet")])
     _check_connection(connection)
     log_dir = Path(args.log_dir) if args.log_dir else default_log_dir(
         (mission.name or Path(args.mission).stem) if mission else "stored-mission")

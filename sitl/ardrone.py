@@ -198,10 +198,13 @@ class SimulatedArdrone:
         else:
             handle(argument)
 
+    def _fault_now(self, kind: FaultKind) -> bool:
+        return self.scenario is not None and bool(self.scenario.faults) and \
+            self.scenario.fault(kind, self.t_s) is not None
+
     @property
     def wifi_cut(self) -> bool:
-        return self.scenario is not None and self.scenario.faults and \
-            self.scenario.fault(FaultKind.LINK_CUT, self.t_s) is not None
+        return self._fault_now(FaultKind.LINK_CUT)
 
     def _on_navdata_trigger(self, data: bytes, addr) -> None:
         self._input(self._take_trigger, addr)
@@ -238,7 +241,10 @@ class SimulatedArdrone:
                 if not all(math.isfinite(v) for v in self.pcmd[1:]):
                     self.pcmd = (0, 0.0, 0.0, 0.0, 0.0)
             elif c.name == "CONFIG" and len(c.args) == 2 and all(isinstance(a, str) for a in c.args):
-                if self.config.apply(*c.args):
+                key, value = c.args
+                if key == "general:navdata_demo" and self._fault_now(FaultKind.NAVDATA_DEMO_ONLY):
+                    value = "TRUE"   # acknowledged, not taken
+                if self.config.apply(key, value):
                     self.ack = True
             elif c.name == "CTRL" and c.args[:1] == (5,):
                 self.ack = False

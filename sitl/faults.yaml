@@ -109,6 +109,14 @@ rows:
     expect: land            # after 2 s the drone's own watchdog hovers it (COM_LOST); then the land arrives
     within_s: 1.5
     says: "telemetry lost"
+  - name: AR.Drone navdata in demo mode only   # the drone acknowledges general:navdata_demo FALSE, keeps demo mode
+    vehicle: ardrone2
+    profile: ardrone2
+    odometry: vehicle
+    faults: [{kind: navdata_demo_only, start_s: 0}]
+    expect: refused         # it did not take its configuration: the PCMD limits cannot be trusted either
+    says: "demo mode only"
+    test: true
   - name: camera dropout 2 s
     odometry: flow
     faults: [{kind: camera_dropout, start_s: 20, duration_s: 2}]

@@ -137,6 +137,9 @@ class FaultKind(enum.Enum):
     LINK_CUT = "link_cut"                         # nothing sent nor received on the MAVLink links
     MAVLINK_FLOOD = "mavlink_flood"               # ``value`` malformed packets per second on every link, besides
     BATTERY_DROP = "battery_drop"                 # the battery reports ``value`` % left (a failing pack)
+    NAVDATA_DEMO_ONLY = "navdata_demo_only"       # the simulated AR.Drone acknowledges general:navdata_demo FALSE
+                                                  # and stays in demo mode (15 Hz, no time nor raw measures): a
+                                                  # drone that did not take its configuration
     PILOT_TAKEOVER = "pilot_takeover"             # at start_s the pilot's R/C mode switch selects Position mode
                                                   # (PX4: an R/C mode change takes over from offboard, docs.px4.io
                                                   # "Offboard Mode"); the autopilot holds there

@@ -38,6 +38,7 @@ from drivers.base import Capabilities, DriverError, DroneDriver
 log = logging.getLogger("companion.driver.ardrone")   # beside the base driver's, into events.log
 
 AT_PORT, NAVDATA_PORT = 5556, 5554
+FULL_NAVDATA_TIMEOUT_S = 1.0   # the drone switches within a packet or two (200 Hz) of the acknowledged CONFIG
 COMMAND_PERIOD_S = 0.03
 TRIGGER = b"\x01\x00\x00\x00"
 TRIGGER_PERIOD_S = 0.1
@@ -206,9 +207,27 @@ class ArdroneDriver(DroneDriver):
         if failed:
             raise DriverError("the AR.Drone did not take " + "; ".join(f"{r.key} = {r.value} ({r.reason})"
                                                                       for r in failed))
+        await self._until_full_navdata()
         log.info("AR.Drone configured: tilt %.3f rad, climb %.2f m/s, yaw %.2f rad/s, altitude %.1f m, %s",
                  self.limits.euler_angle_max_rad, self.limits.control_vz_max_m_s, self.limits.control_yaw_rad_s,
                  self.limits.altitude_max_m, "outdoor" if self.limits.outdoor else "indoor")
+
+    async def _until_full_navdata(self) -> None:
+        """The full navdata the configuration asked for (no demo bit, the time option): a drone that acknowledged
+        ``general:navdata_demo`` FALSE and still sends demo packets did not take its configuration, and then
+        neither the limits the PCMD scaling assumes can be trusted (DriverError: the take-off is refused)."""
+        deadline = self.clock.now_s() + FULL_NAVDATA_TIMEOUT_S
+        while not self._full_navdata():
+            if self.clock.now_s() > deadline:
+                raise DriverError(f"the AR.Drone still sends navdata in demo mode only (15 Hz, no time nor raw "
+                                  f"measures) {FULL_NAVDATA_TIMEOUT_S:g} s after it acknowledged "
+                                  "general:navdata_demo = FALSE: it did not take its configuration, so the limits "
+                                  "the commands are scaled with cannot be trusted either")
+            await self.clock.sleep_until(self.clock.now_s() + 0.01)
+
+    def _full_navdata(self) -> bool:
+        packet = self.navdata
+        return packet is not None and not packet.state & State.NAVDATA_DEMO and packet.time_s is not None
 
     async def _first_step(self) -> None:
         """In lockstep, nothing goes out before the first step: a datagram sent before the simulated drone has

@@ -67,6 +67,12 @@ def test_flight_commands_reject_bad_arguments_before_starting(tmp_path):
     assert bad_connection.returncode == 2 and "port 'notaport' is not a number" in bad_connection.stderr
     no_driver = run("run", "--mission", "square", "--profile", "pelican")   # driver_uri pelican:...: not written yet
     assert no_driver.returncode == 2 and "the Pelican driver is not written yet" in no_driver.stderr
+    # a bare pymavlink string is a MAVLink connection (the fault matrix's restarted companion passes demo's own,
+    # udpin:HOST:PORT; f53e6ee once refused it): accepted, so the next check speaks (flow without a camera)
+    bare = run("run", "--mission", "square", "--connect", "udpin:127.0.0.1:14999", "--odometry", "flow")
+    assert bare.returncode == 2 and "flow needs --camera" in bare.stderr, bare.stderr
+    unknown = run("run", "--mission", "square", "--connect", "bogus:thing")
+    assert unknown.returncode == 2 and "--connect" in unknown.stderr, unknown.stderr
     bad_ardrone = run("run", "--mission", "square", "--connect", "ardrone:192.168.1.1:notaport")
     assert bad_ardrone.returncode == 2 and "the ports must be numbers" in bad_ardrone.stderr
     laps = run("demo", "--mission", "pretest01-square", "--laps", "0")

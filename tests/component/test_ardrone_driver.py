@@ -129,6 +129,21 @@ def test_an_unacknowledged_config_is_an_error_naming_the_key():
     asyncio.run(_flight(scenario))
 
 
+def test_a_drone_that_stays_in_navdata_demo_mode_is_refused():
+    """It acknowledges general:navdata_demo FALSE and keeps sending demo packets: it did not take its
+    configuration, so neither can the PCMD limits be trusted (the fault matrix flies it: take-off refused)."""
+    import dataclasses
+    from sitl.scenario import Fault, FaultKind, load_scenario
+    demo_only = dataclasses.replace(load_scenario("calm"), faults=(Fault(kind=FaultKind.NAVDATA_DEMO_ONLY, start_s=0.0),))
+
+    async def scenario(drone, driver):
+        drone.scenario = demo_only
+        with pytest.raises(DriverError, match="demo mode only"):
+            await driver.configure()
+        assert drone.config.navdata_demo is True and driver.navdata.state & State.NAVDATA_DEMO
+    asyncio.run(_flight(scenario))
+
+
 def test_the_emergency_cuts_the_motors():
     async def scenario(drone, driver):
         await driver.configure()
