@@ -18,6 +18,7 @@ executor carry it out (the speed limit, a return, or the end of the flight) and 
 | the vehicle left offboard control (its own failsafe, a pilot) | ``integrity.on_left_offboard`` | ``land`` (the autopilot is asked to land; it may already be landing or holding on its own) | ``hold`` |
 | no ground station heard while hovering idle (``--gcs-timeout``) | ``integrity.on_gcs_silent`` | ``land`` | ``return``, ``hold`` |
 | a stop requested (SIGINT, SIGTERM; ``companion run --on-stop`` overrides the profile) | ``integrity.on_stop_requested`` | ``land`` | ``hold`` |
+| the vehicle cut its motors itself (the AR.Drone's emergency state) | | ``land``: the flight ends, nothing more is commanded (it is falling or down) | |
 | a node of the companion failed (an error it could not recover from) | | ``land`` | |
 
 ``hold`` hands the vehicle over to the autopilot's own position hold and stops commanding it: for an autopilot
@@ -68,6 +69,7 @@ class Trigger(enum.Enum):
     GCS_SILENT = "gcs_silent"
     NODE_FAILED = "node_failed"
     STOP_REQUESTED = "stop_requested"
+    MOTORS_CUT = "motors_cut"
 
 
 # The checks that already waited their own time, and what each answers to (companion.integrity's check names)

@@ -335,6 +335,10 @@ class SimulatedArdrone:
 
     def tick(self) -> None:
         """One 5 ms step: the drone's state machine, its inner loops, the physics, then navdata."""
+        if not self.emergency and not self.truth.landed and self._fault_now(FaultKind.EMERGENCY):
+            log.warning("emergency (the scenario's fault): motors cut in flight")
+            self.emergency = True
+            self.control_state = ControlState.DEFAULT
         self._weather()
         self._update_state()
         command = self._command()
@@ -399,7 +403,9 @@ class SimulatedArdrone:
         """Step in lockstep with one companion (companion/lockstep.py) instead of pacing: 10 ms steps (two
         ticks), each announced with the navdata packets sent so far; the companion's datagrams (AT commands,
         the navdata trigger) are taken at the step boundary after its DONE has counted them, so the same seed
-        gives the same flight whatever the machine's load. Ends when the companion leaves."""
+        gives the same flight whatever the machine's load. Ends when the companion leaves; with the drone still in
+        the air (its motors cut and falling, or hovering on its own watchdog), it runs on paced at ``speedup``
+        until it is down, as a real one would."""
         server = LockstepServer(connection)
         self._inputs = deque()
         await server.accept()
@@ -414,13 +420,23 @@ class SimulatedArdrone:
                     self._deliver(*self._inputs.popleft())
                 server.announce(self.t_s, self.navdata_sent)
                 waiting = True
+            else:
+                return
         finally:
             server.close()
+        if not self.truth.landed:
+            log.warning("lockstep: the companion left at t=%.2f s with the drone in the air: running on at %gx real "
+                        "time until it is down", self.t_s, self.speedup)
+            self._inputs = None
+            await self.run(duration_s, until=lambda: self.truth.landed)
+            if self._truth_file is not None:
+                self._write_truth()   # the state it came to rest in (rows are written every other tick)
 
-    async def run(self, duration_s: float | None = None) -> None:
+    async def run(self, duration_s: float | None = None, until=None) -> None:
+        """Paced at ``speedup`` on the wall clock, until ``duration_s`` (or ``until()``)."""
         loop = asyncio.get_running_loop()
-        start = loop.time()
-        while duration_s is None or self.t_s < duration_s:
+        start, t0 = loop.time(), self.t_s
+        while (duration_s is None or self.t_s < duration_s) and not (until is not None and until()):
             self.tick()
-            delay = start + self.t_s / self.speedup - loop.time()
+            delay = start + (self.t_s - t0) / self.speedup - loop.time()
             await asyncio.sleep(max(delay, 0.0))   # yields to the sockets even when late

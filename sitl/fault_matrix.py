@@ -24,7 +24,8 @@ MAX_DESCENT_M_S = 1.5     # twice PX4's MPC_LAND_SPEED (0.7 m/s): a hard landing
 PACED_SPEEDUP = 3.0       # rows that stop the companion: paced at this (tests/integration/test_sitl_flights.SPEEDUP)
 EXPECTS = {"completed": "mission completed", "land": "landing within {within_s:g} s", "refused": "take-off refused",
            "handed_over": "the autopilot keeps it (killed: a restart refuses to take over)",
-           "returned": "back to the take-off point, landed there"}   # each expectation, as the results table says it
+           "returned": "back to the take-off point, landed there",
+           "cut": "nothing commanded within {within_s:g} s (motors cut: it falls)"}   # as the results table says each
 HOME_M = 1.5              # returned: landed this close to the take-off point (planner.checkpoint_clearance_m 0.5, and
                           # the drift of the autopilot's own landing on its position estimate)
 # what a row's ground station does from at_s (besides its heartbeat at 1 Hz from the start), and the keys it needs
@@ -117,8 +118,8 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
             raise ValueError(f"{where} ({raw['name']}): the AR.Drone rows are flown in lockstep (faults only)")
         if raw.get("expect") not in EXPECTS:
             raise ValueError(f"{where} ({raw['name']}): expect must be one of {', '.join(EXPECTS)}")
-        if raw["expect"] == "land" and not (raw.get("within_s") and raw.get("says")):
-            raise ValueError(f"{where} ({raw['name']}): expect land needs within_s and says")
+        if raw["expect"] in ("land", "cut") and not (raw.get("within_s") and raw.get("says")):
+            raise ValueError(f"{where} ({raw['name']}): expect {raw['expect']} needs within_s and says")
         if raw["expect"] in ("refused", "handed_over", "returned") and not raw.get("says"):
             raise ValueError(f"{where} ({raw['name']}): expect {raw['expect']} needs says")
         rows.append(Row(name=raw["name"], odometry=raw.get("odometry", "vehicle"), faults=tuple(raw.get("faults") or ()),
@@ -193,7 +194,10 @@ def judge(row: Row, log_dir: Path) -> RowResult:
     start_s = stop_started_s(cycles, row.start_s) if row.stop else row.start_s
     landing = [float(r["t_s"]) for r in cycles
                if r["phase"] in ("landing", "landed", "aborted", "handed_over") and float(r["t_s"]) >= start_s]
-    if landing and not result.completed:
+    if row.expect == "cut":   # the vehicle falls: what counts is that nothing is commanded after the cut
+        sent = [float(r["cmd_sent_s"]) for r in cycles if r["cmd_sent_s"] and float(r["t_s"]) >= start_s]
+        result.action_after_s = (max(sent) - start_s) if sent else 0.0
+    elif landing and not result.completed:
         result.action_after_s = landing[0] - start_s
     elif outcome.get("phase") == "handed_over" and cycles and float(cycles[-1]["t_s"]) >= start_s:
         result.action_after_s = float(cycles[-1]["t_s"]) - start_s   # nothing commanded after: the last cycle
@@ -225,7 +229,11 @@ def judge(row: Row, log_dir: Path) -> RowResult:
         if result.completed or home_m > HOME_M:
             problems.append(f"expected a return to the take-off point; it ended {home_m:.1f} m from it"
                             + (", the mission completed" if result.completed else ""))
-    if row.expect in ("land", "refused", "handed_over", "returned") and row.says not in result.outcome:
+    if row.expect == "cut" and (result.completed or result.action_after_s > row.within_s):
+        problems.append(f"expected nothing commanded {row.within_s:g} s after the motors were cut; the last command "
+                        f"went {result.action_after_s:.2f} s after" + (", and the mission completed" if result.completed
+                                                                         else ""))
+    if row.expect in ("land", "refused", "handed_over", "returned", "cut") and row.says not in result.outcome:
         problems.append(f"expected the outcome to say {row.says!r}; it said {result.outcome!r}")
     changed = [] if row.kill else held_changes(outcome.get("held", {}))
     if changed:
@@ -245,7 +253,7 @@ def judge(row: Row, log_dir: Path) -> RowResult:
         problems.append(f"left the geofence: {result.max_distance_m:.1f} m from the origin")
     if result.max_height_m > fence.max_altitude_m:
         problems.append(f"above the geofence: {result.max_height_m:.1f} m")
-    if result.max_descent_m_s > MAX_DESCENT_M_S:
+    if result.max_descent_m_s > MAX_DESCENT_M_S and row.expect != "cut":   # motors cut: it falls
         problems.append(f"descended at {result.max_descent_m_s:.2f} m/s (more than {MAX_DESCENT_M_S:g} m/s)")
     result.passed = not problems
     return result

@@ -17,6 +17,8 @@
 #   expect: handed_over - the autopilot keeps the vehicle (armed in its own mode, or landed), saying `says`: the
 #                        policy's `hold` (within within_s of the fault, if given), or (kill) the companion killed, its
 #                        autopilot's failsafe holding, and a companion started again beside it refusing to take over
+#   expect: cut        - the vehicle's motors are cut (the AR.Drone's own emergency): nothing is commanded after
+#                        within_s of the fault, saying `says`; it falls (no descent limit), and ends landed and disarmed
 # `profile_set`: profile keys set for the row (e.g. integrity.on_estimate_untrusted: hold), on `profile`'s file.
 # `logs`: a line of events.log must say this. A row may also bound how the route was flown (ground truth): max_d_max_m, the largest distance from the path;
 # max_vertical_m_s, the fastest vertical speed in trajectory mode.
@@ -116,6 +118,15 @@ rows:
     faults: [{kind: navdata_demo_only, start_s: 0}]
     expect: refused         # it did not take its configuration: the PCMD limits cannot be trusted either
     says: "demo mode only"
+    test: true
+  - name: AR.Drone emergency (motors cut in flight)   # the drone's own cut-out (a collision, a blocked propeller)
+    vehicle: ardrone2
+    profile: ardrone2
+    odometry: vehicle
+    faults: [{kind: emergency, start_s: 20}]
+    expect: cut             # the driver sees the state bit in the next navdata packet: nothing more is commanded
+    within_s: 0.1
+    says: "emergency state"
     test: true
   - name: camera dropout 2 s
     odometry: flow

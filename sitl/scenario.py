@@ -140,6 +140,8 @@ class FaultKind(enum.Enum):
     NAVDATA_DEMO_ONLY = "navdata_demo_only"       # the simulated AR.Drone acknowledges general:navdata_demo FALSE
                                                   # and stays in demo mode (15 Hz, no time nor raw measures): a
                                                   # drone that did not take its configuration
+    EMERGENCY = "emergency"                       # the simulated AR.Drone cuts its motors at start_s (its emergency
+                                                  # state, as after a collision or a blocked propeller): it falls
     PILOT_TAKEOVER = "pilot_takeover"             # at start_s the pilot's R/C mode switch selects Position mode
                                                   # (PX4: an R/C mode change takes over from offboard, docs.px4.io
                                                   # "Offboard Mode"); the autopilot holds there

@@ -274,7 +274,11 @@ class Executor:
         behind = self.control.behind_s()
         if behind > limits.max_lateness_s:
             self.control.policy.event(stalled(behind, limits), Trigger.LOOP_STALLED)
-        if self.driver.mode is not DroneMode.MOVING:
+        if self.driver.mode is DroneMode.EMERGENCY:
+            self.control.policy.event("the vehicle's motors are cut: it is in its emergency state (a collision, a "
+                                      "blocked propeller, its own cut-out); nothing more is commanded",
+                                      Trigger.MOTORS_CUT)
+        elif self.driver.mode is not DroneMode.MOVING:
             self.control.policy.event(f"the vehicle left offboard control (now {self.driver.mode.value})",
                                       Trigger.LEFT_OFFBOARD)
         if self.control.policy.response.ends_flight:
@@ -585,7 +589,7 @@ class Executor:
         either way the companion commands it no more. False when that cannot be done (the hold refused; the
         vehicle landed): the caller lands it, or there is nothing to hand over."""
         driver = self.driver
-        if driver.mode is DroneMode.IDLE:
+        if driver.mode in (DroneMode.IDLE, DroneMode.EMERGENCY):
             return False
         before = self.phase
         self._set_phase(Phase.HANDED_OVER)   # decided: nothing is commanded from here on

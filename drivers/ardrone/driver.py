@@ -267,6 +267,8 @@ class ArdroneDriver(DroneDriver):
             return
         now = self.clock.now_s()
         self.navdata, self.last_navdata_s = packet, now
+        if packet.state & State.EMERGENCY and self.mode not in (DroneMode.IDLE, DroneMode.EMERGENCY):
+            self._emergency_seen()
         demo = packet.demo
         if demo is None:
             return
@@ -293,6 +295,17 @@ class ArdroneDriver(DroneDriver):
         elif packet.kalman_pressure is not None:
             self.publish(AltitudeSample(stamp_s=now, altitude_m=packet.kalman_pressure.est_z_m, std_m=PRESSURE_STD_M,
                                         source="barometer"))
+
+    def _emergency_seen(self) -> None:
+        """The drone went into its emergency state on its own (a collision, a blocked propeller, its safety
+        cut-out): the motors are cut. Nothing more is commanded (no PCMD, the take-off bit cleared, so nothing
+        restarts it), and the mode says so at once (the executor ends the flight with it)."""
+        log.error("the AR.Drone is in its emergency state: motors cut (a collision, a blocked propeller or its own "
+                  "cut-out); nothing more is commanded")
+        self._pcmd = None
+        self._takeoff_bit = False
+        self._set_mode(DroneMode.EMERGENCY)
+        self._publish_status()
 
     @staticmethod
     def _landed(demo) -> bool:

@@ -1,6 +1,7 @@
 """The AR.Drone 2.0 driver against the simulated AR.Drone (issue 15), over real UDP sockets on loopback: the
 navdata trigger and bootstrap, the CONFIG handshake, take-off, PCMD moves, the drone's own hover, landing, the
-emergency, a Wi-Fi cut (link loss, then the drone's watchdog) and a drone that does not acknowledge a CONFIG.
+emergency (commanded, and the drone's own), a Wi-Fi cut (link loss, then the drone's watchdog), a drone that
+does not acknowledge a CONFIG and one that acknowledges full navdata and stays in demo mode.
 Both sides run paced at SPEEDUP on the wall clock in one event loop."""
 
 import asyncio
@@ -152,6 +153,25 @@ def test_the_emergency_cuts_the_motors():
         await _sleep(driver, 1.0)
         assert drone.emergency and drone.truth.landed and driver.navdata.state & State.EMERGENCY
         assert driver.mode is DroneMode.EMERGENCY
+    asyncio.run(_flight(scenario))
+
+
+def test_an_emergency_of_the_drones_own_stops_every_command():
+    """The drone cuts its motors on its own (a collision, a blocked propeller): the driver sees the state bit in
+    the next navdata packet, commands nothing more (no PCMD, no take-off bit: nothing restarts it) and says so."""
+    async def scenario(drone, driver):
+        await driver.configure()
+        await driver.takeoff(1.0)
+        target = AttitudeTarget(stamp_s=driver.clock.now_s(), roll_rad=0.0, pitch_rad=-0.05, yaw_rate_rad_s=0.0,
+                                velocity_down_m_s=0.0)
+        await driver.start_moving(target)
+        driver.move(target)
+        drone.emergency = True                           # what the drone's cut-out does (sitl/ardrone.py)
+        await _sleep(driver, 0.1)
+        assert driver.mode is DroneMode.EMERGENCY and driver.status.mode is DroneMode.EMERGENCY
+        assert not drone.takeoff_bit and not drone.pcmd[0] & 1
+        await _sleep(driver, 1.0)
+        assert drone.truth.landed and driver.status.landed   # it fell; the drone says LANDED
     asyncio.run(_flight(scenario))
 
 

@@ -210,6 +210,7 @@ def test_each_configured_response(responses, verdicts, response):
     (Trigger.GCS_SILENT, "return", Response.RETURN),
     (Trigger.GCS_SILENT, "hold", Response.HOLD),
     (Trigger.NODE_FAILED, None, Response.LAND),            # not configurable: always lands
+    (Trigger.MOTORS_CUT, None, Response.LAND),             # the vehicle cut its motors: always ends
     (Trigger.STOP_REQUESTED, None, Response.LAND),         # SIGINT, SIGTERM: by default the vehicle lands
     (Trigger.STOP_REQUESTED, "hold", Response.HOLD),       # or is handed over to the autopilot's hold
 ])
