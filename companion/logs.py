@@ -6,7 +6,7 @@
       flow.csv      flights on the camera: one row per optical-flow sample (FLOW_COLUMNS)
       events.log    the flight's log lines (mode changes, planner events, warnings)
       flight.tlog   every MAVLink packet in and out (MAVProxy / QGroundControl / pymavlink read it)
-      truth.csv     simulated flights only: the SITL's ground truth (sitl/server.py TRUTH_COLUMNS)
+      truth.csv     simulated flights only: the SITL's ground truth (sitl/truth.py TRUTH_COLUMNS)
       summary.json  the report's metrics (written by ``companion report``)
       frames/       with --record-frames: every camera frame the flow processed, PNG + timestamps.csv
       flow_replay.* ``companion flow LOGDIR``: the flow replayed offline (CSV, JSON, PNG)

@@ -21,7 +21,6 @@ noise. The limits' defaults are the firmware's indoor ones (A.5).
 from __future__ import annotations
 
 import asyncio
-import csv
 import logging
 import math
 from collections import deque
@@ -35,7 +34,8 @@ from drivers.ardrone.navdata import (ControlState, State, Tag, encode_demo, enco
                                      encode_raw_measures, encode_time)
 from sitl.dynamics import VehicleCommand, VehicleParams, VehicleState, step
 from sitl.scenario import FaultKind
-from sitl.server import TRUTH_COLUMNS, ou_step
+from sitl.server import ou_step
+from sitl.truth import TruthLog
 
 log = logging.getLogger("sitl.ardrone")
 
@@ -148,10 +148,7 @@ class SimulatedArdrone:
         self.received = Tally()          # datagrams received on both ports (the lockstep's count of the companion's)
         self.navdata_sent = 0
         self._inputs: deque | None = None   # in lockstep: datagrams wait here for the step they belong to
-        self._truth_file = open(truth_path, "w", newline="") if truth_path is not None else None
-        if self._truth_file is not None:
-            self._truth = csv.writer(self._truth_file)
-            self._truth.writerow(TRUTH_COLUMNS)
+        self._truth_file = TruthLog(truth_path) if truth_path is not None else None
 
     # ---- sockets ----------------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -174,14 +171,10 @@ class SimulatedArdrone:
             self._truth_file = None
 
     def _write_truth(self) -> None:
-        """truth.csv as the MAVLink SITL writes it (sitl/server.py TRUTH_COLUMNS), every 10 ms; t_s is the
-        drone's navdata time, the clock the companion's log aligns on."""
-        t = self.truth
-        self._truth.writerow([f"{self.t_s:.3f}", *(f"{v:.4f}" for v in t.position_ned_m),
-                              *(f"{v:.4f}" for v in t.velocity_ned_m_s), f"{t.roll_rad:.5f}", f"{t.pitch_rad:.5f}",
-                              f"{t.yaw_rad:.5f}", f"{self.wind[0]:.3f}", f"{self.wind[1]:.3f}", f"{t.thrust_norm:.4f}",
-                              int(not t.landed and not self.emergency), int(t.landed), self.control_state.name.lower(),
-                              f"{self.battery_pct:.2f}"])
+        """truth.csv as the MAVLink SITL writes it (sitl/truth.py), every 10 ms; t_s is the drone's navdata time,
+        the clock the companion's log aligns on."""
+        self._truth_file.row(self.t_s, self.truth, self.wind, not self.truth.landed and not self.emergency,
+                             self.control_state.name.lower(), self.battery_pct)
 
     def _input(self, handle, argument) -> None:
         """A datagram on either port: handled now, or in lockstep at the next step boundary (unless the Wi-Fi

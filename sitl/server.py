@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import csv
 import logging
 import math
 import struct
@@ -45,6 +44,7 @@ from sitl.scenario import BootState, FaultKind, PositionSourceSetting
 from sitl.camera import GroundCamera
 from sitl.dynamics import VehicleParams, VehicleState, rotation_body_to_ned, step
 from sitl.scenario import Scenario
+from sitl.truth import TruthLog
 
 log = logging.getLogger("companion.sitl")
 
@@ -53,8 +53,6 @@ PRESSURE_FIELDS = (1 << 9) | (1 << 10) | (1 << 11)   # HIGHRES_IMU abs_pressure,
 M = mavlink
 FULL_CELL_V, EMPTY_CELL_V, CELLS = 4.2, 3.5, 4
 UNKNOWN_FORMAT = 0xEE   # camera_unreadable: a pixel format code no frame reader knows
-TRUTH_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "roll_rad", "pitch_rad",
-                 "yaw_rad", "wind_n_m_s", "wind_e_m_s", "thrust_norm", "armed", "landed", "mode", "battery_pct"]
 
 
 def malformed_packet(rng: np.random.Generator, frame: bytes) -> bytes:
@@ -193,10 +191,7 @@ class Sitl:
             self.links.append(link)
         if self.camera_connection:
             await self._open_camera()
-        truth_file = open(self.truth_path, "w", newline="") if self.truth_path else None
-        writer = csv.writer(truth_file) if truth_file else None
-        if writer:
-            writer.writerow(TRUTH_COLUMNS)
+        writer = TruthLog(self.truth_path) if self.truth_path else None
         ap = self.autopilot
         log.info("SITL %s as %s (%s start, position from %s) on %s, speedup %g", self.profile.name,
                  self.personality.banner, self.scenario.autopilot.boot.value, ap.position_source.value,
@@ -216,8 +211,8 @@ class Sitl:
         except* _Done:
             pass
         finally:
-            if truth_file:
-                truth_file.close()
+            if writer:
+                writer.close()
             for link in self.links:
                 link.close()
             if self._camera_server is not None:
@@ -498,12 +493,9 @@ class Sitl:
         drop = self._fault(FaultKind.BATTERY_DROP)
         return int(drop.value) if drop is not None else int(100 * self.battery_fraction)
 
-    def _write_truth(self, writer) -> None:
-        t = self.truth
-        writer.writerow([f"{self.boot_s:.3f}", *(f"{v:.4f}" for v in t.position_ned_m), *(f"{v:.4f}" for v in t.velocity_ned_m_s),
-                         f"{t.roll_rad:.5f}", f"{t.pitch_rad:.5f}", f"{t.yaw_rad:.5f}", f"{self.wind[0]:.3f}",
-                         f"{self.wind[1]:.3f}", f"{t.thrust_norm:.4f}", int(self.autopilot.armed), int(t.landed),
-                         self.autopilot.mode.value, f"{100 * self.battery_fraction:.2f}"])
+    def _write_truth(self, writer: TruthLog) -> None:
+        writer.row(self.boot_s, self.truth, self.wind, self.autopilot.armed, self.autopilot.mode.value,
+                   100 * self.battery_fraction)
 
     def _due(self, message_id: int) -> bool:
         period = self.intervals_s.get(message_id, 0.0)
