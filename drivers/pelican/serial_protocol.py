@@ -304,3 +304,66 @@ class FrameReader:
             else:
                 self.acks += 1
             del buf[:size]
+
+
+@dataclass(frozen=True, slots=True)
+class Poll:
+    mask: int
+
+
+class HostReader:
+    """The host-to-vehicle stream, as the AutoPilot reads it (for the simulated AutoPilot): ``feed(data)``
+    returns the polls and the CTRL_INPUTs that completed. A CTRL_INPUT whose checksum fails is counted and
+    dropped (``rejected``), as the vehicle ignores it; bytes that start nothing are skipped. Never raises."""
+
+    def __init__(self) -> None:
+        self._buffer = bytearray()
+        self.polls = self.commands = self.rejected = self.skipped = 0
+
+    def feed(self, data: bytes) -> list[Poll | CtrlInput]:
+        buf = self._buffer
+        buf += data
+        out: list[Poll | CtrlInput] = []
+        while True:
+            start = buf.find(FRAME_START)
+            if start < 0:
+                keep = 2 if buf.endswith(b">*") else 1 if buf.endswith(b">") else 0
+                self.skipped += len(buf) - keep
+                del buf[:len(buf) - keep]
+                return out
+            self.skipped += start
+            del buf[:start]
+            if len(buf) < 4:
+                return out
+            if buf.startswith(POLL_PREFIX):
+                if len(buf) < 6:
+                    return out
+                mask, = struct.unpack_from("<H", buf, 4)
+                out.append(Poll(mask))
+                self.polls += 1
+                del buf[:6]
+            elif buf.startswith(b">*>d"):
+                if len(buf) < 5:
+                    return out
+                if buf[4:5] != b"i":
+                    self.skipped += 1
+                    del buf[:1]
+                    continue
+                if len(buf) < 5 + _CTRL_INPUT.size:
+                    return out
+                try:
+                    out.append(decode_ctrl_input(bytes(buf[5:5 + _CTRL_INPUT.size])))
+                    self.commands += 1
+                    del buf[:5 + _CTRL_INPUT.size]
+                except ValueError:
+                    self.rejected += 1
+                    del buf[:1]
+            else:
+                self.skipped += 1
+                del buf[:1]
+
+
+def encode_ack(descriptor: int = Descriptor.CTRL_INPUT) -> bytes:
+    """The vehicle's acknowledgement of a command: ``>a`` + descriptor + ``a<`` (CTRL_INPUT's is presumably
+    0x17: docs/protocols.md B.1, unverified)."""
+    return ACK_START + bytes([descriptor]) + ACK_END

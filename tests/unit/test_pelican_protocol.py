@@ -111,3 +111,47 @@ def test_the_reader_never_raises_and_always_finds_the_frame_after_noise(noise, p
     for i in range(0, len(stream), piece):
         out += reader.feed(stream[i:i + piece])
     assert any(isinstance(f, Frame) and f.payload == good[6:22] for f in out)
+
+
+def test_the_vehicle_side_reads_polls_and_commands_and_drops_a_bad_checksum():
+    from drivers.pelican.serial_protocol import HostReader, Poll
+    command = fixture("cmd_di_ctrl_input.bin")
+    corrupt = bytearray(command)
+    corrupt[6] ^= 1
+    reader, out = HostReader(), []
+    stream = b"junk" + fixture("poll_llstatus_imucalc.bin") + bytes(corrupt) + command + b">*>x"
+    for i in range(0, len(stream), 3):
+        out += reader.feed(stream[i:i + 3])
+    assert out == [Poll(0x0005), CtrlInput(100, -50, 0, 2048, 0x0F)]
+    assert reader.rejected == 1 and reader.polls == 1 and reader.commands == 1
+
+
+def test_the_protocol_over_a_real_pty_at_57600_8n1():
+    """Both directions through a pseudo-terminal in raw mode at the AutoPilot's 57600 8N1 (docs/protocols.md
+    B.0): what the driver and the simulated AutoPilot will speak over."""
+    import os
+    import termios
+    import tty
+    from drivers.pelican.serial_protocol import HostReader, Poll, encode_ack
+    vehicle, host = os.openpty()
+    try:
+        for fd in (vehicle, host):
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            attrs[4] = attrs[5] = termios.B57600
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        os.write(host, encode_poll(Packet.LL_STATUS | Packet.IMU_CALCDATA) + fixture("cmd_di_ctrl_input.bin"))
+        device = HostReader()
+        got = []
+        while len(got) < 2:
+            got += device.feed(os.read(vehicle, 64))
+        assert got == [Poll(0x0005), CtrlInput(100, -50, 0, 2048, 0x0F)]
+        os.write(vehicle, fixture("resp_poll_0x0005_stream.bin") + encode_ack())
+        reader, answers = FrameReader(), []
+        while len(answers) < 3:
+            answers += reader.feed(os.read(host, 64))
+        assert [type(a) for a in answers] == [Frame, Frame, Ack] and reader.problems == 0
+        assert answers[1].decode().height_m == pytest.approx(1.234)
+    finally:
+        os.close(vehicle)
+        os.close(host)
