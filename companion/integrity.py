@@ -16,7 +16,9 @@ Levels:
 
 Checks and where their numbers come from:
 
-- **loop**: the cycle's lateness against ``control.max_lateness_s``, and so the delay of the vehicle's
+- **loop**: the cycle's lateness against ``control.max_lateness_s`` (as late as it is when it is judged: a
+  process stopped between the cycle's start and its verdict is the loop's finding, not the telemetry's),
+  and so the delay of the vehicle's
   telemetry beyond its usual (companion.nodes.estimator.InputDelay): starved of CPU, the companion handles
   every sample late and its cycles then run on time after the inputs that trigger them (a first version
   without it let a companion on 1/16 of a core climb the vehicle to 20 m for 9 s on stale estimates);

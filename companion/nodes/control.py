@@ -113,6 +113,7 @@ class ControlLoop:
         return [v for v in (envelope, self.route.speed_cap_m_s, self.policy.speed_limit_m_s()) if v is not None]
 
     def cycle(self, dt_s: float, trigger: str = "timer", lateness_s: float = 0.0, started: float | None = None) -> None:
+        begun_s = self.clock.now_s()
         est = self.estimator.estimate()
         if est is None:
             return
@@ -122,7 +123,10 @@ class ControlLoop:
             self._apply_profile(est)
         if self.route.replanned is not None:
             self._swap_in_replan()
-        self._judge(est, lateness_s)
+        # judged as late as the cycle is by now: a process stopped (SIGSTOP) or starved between the cycle's start
+        # and here finds everything stale on resuming, and that is the loop's fault, not the telemetry's (CI once
+        # saw a stop land there: "telemetry lost: nothing from the autopilot for 3.00 s")
+        self._judge(est, lateness_s + max(self.clock.now_s() - begun_s, 0.0))
         if self.planner_state is not None:
             limits = self.speed_limits()
             self.speed_limit_m_s = min(limits) if limits else None
