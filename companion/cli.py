@@ -181,11 +181,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for link in args.gcs or []:
         _check_connection(link)
     connection = args.connect or profile.driver_uri
-    if connection.startswith("pelican:"):
-        raise ConfigError("--connect", [Problem("", f"{connection!r}: this build drives MAVLink autopilots "
-                                                    "(mavlink:..., or a bare pymavlink string such as udpin:HOST:PORT) "
-                                                    "and the AR.Drone 2.0 (ardrone:HOST); the Pelican driver is not "
-                                                    "written yet")])
     _check_connection(connection)
     log_dir = Path(args.log_dir) if args.log_dir else default_log_dir(
         (mission.name or Path(args.mission).stem) if mission else "stored-mission")

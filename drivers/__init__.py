@@ -4,8 +4,10 @@
 - ``drivers.mavlink``: PX4 (OFFBOARD) and ArduPilot (GUIDED_NOGPS) autopilots over UDP, TCP or serial.
 - ``drivers.ardrone``: the Parrot AR.Drone 2.0 over its own protocol (AT commands, navdata).
 
-The AscTec Pelican driver comes next; the navigation core produces ``companion.messages.AttitudeTarget``,
-which each driver converts at its edge.
+- ``drivers.pelican``: the AscTec Pelican's serial protocol layer only; its driver is not written yet, and a
+  ``pelican:`` connection says so.
+
+The navigation core produces ``companion.messages.AttitudeTarget``, which each driver converts at its edge.
 """
 
 
@@ -13,6 +15,10 @@ def connection_kind(connection: str) -> str:
     """Which driver ``connection`` is for, "ardrone" (``ardrone:HOST[:AT_PORT[:NAVDATA_PORT]]``) or "mavlink"
     (anything ``drivers.mavlink.link.parse_connection`` takes), after checking it: ValueError naming what is
     wrong, so a bad connection fails before anything starts."""
+    if connection.startswith("pelican:"):
+        raise ValueError(f"{connection!r}: this build drives MAVLink autopilots (mavlink:..., or a bare pymavlink "
+                         "string such as udpin:HOST:PORT) and the AR.Drone 2.0 (ardrone:HOST); the Pelican driver is "
+                         "not written yet")
     if connection.startswith("ardrone:"):
         from drivers.ardrone.driver import parse_ardrone_connection
         parse_ardrone_connection(connection)

@@ -219,6 +219,15 @@ class Ack:
     descriptor: int
 
 
+def _drop_all_but_a_cut_start(buf: bytearray) -> int:
+    """With no start marker in ``buf``: drop it all but a ``>`` or ``>*`` at its end (a marker cut in two by the
+    read, completed by the next one); returns how many bytes went."""
+    keep = 2 if buf.endswith(b">*") else 1 if buf.endswith(b">") else 0
+    dropped = len(buf) - keep
+    del buf[:dropped]
+    return dropped
+
+
 class FrameReader:
     """The vehicle-to-host stream, fed in pieces: ``feed(data)`` returns the frames and acknowledgements that
     completed. Never raises: what is not a valid frame is counted and skipped."""
@@ -273,10 +282,9 @@ class FrameReader:
         while True:
             start = self._next_start(0)
             if start < 0:
-                keep = 2 if buf.endswith(b">*") else 1 if buf.endswith(b">") else 0   # a start cut in two
-                if len(buf) > keep:
-                    self._problem(f"{len(buf) - keep} bytes outside any frame")
-                del buf[:len(buf) - keep]
+                dropped = _drop_all_but_a_cut_start(buf)
+                if dropped:
+                    self._problem(f"{dropped} bytes outside any frame")
                 return out
             if start:
                 self._problem(f"{start} bytes outside any frame")
@@ -327,9 +335,7 @@ class HostReader:
         while True:
             start = buf.find(FRAME_START)
             if start < 0:
-                keep = 2 if buf.endswith(b">*") else 1 if buf.endswith(b">") else 0
-                self.skipped += len(buf) - keep
-                del buf[:len(buf) - keep]
+                self.skipped += _drop_all_but_a_cut_start(buf)
                 return out
             self.skipped += start
             del buf[:start]
