@@ -32,7 +32,8 @@ FLIGHT_COLUMNS = ["t_s", "vehicle_t_s", "phase", "drone_mode", "north_m", "east_
                   "planned_speed_m_s", "target_waypoint", "cmd_roll_rad", "cmd_pitch_rad", "cmd_yaw_rate_rad_s",
                   "cmd_vd_m_s", "cmd_thrust_norm", "speed_limit_m_s", "flow_quality_norm", "run",
                   "trigger", "meas_source", "meas_seq", "meas_capture_s", "meas_fused_s", "lateness_ms", "cycle_ms",
-                  "cmd_sent_s", "integrity", "integrity_reason", "nis_ratio", "climb_limit_m_s"]
+                  "cmd_sent_s", "integrity", "integrity_reason", "nis_ratio", "climb_limit_m_s",
+                  "wind_n_m_s", "wind_e_m_s", "wind_std_m_s"]
 
 
 FLOW_COLUMNS = ["t_s", "vehicle_t_s", "forward_m_s", "right_m_s", "std_m_s", "quality_norm", "inliers", "features",
@@ -107,7 +108,8 @@ class FlightLog:
         else:
             r += [""] * 8
         r += [verdict.level.label, verdict.reason, _f(nis_ratio, 3)] if verdict is not None else ["", "", ""]
-        r.append(_f(sp.climb_limit_m_s if sp is not None else None, 3))
+        r += [_f(sp.climb_limit_m_s if sp is not None else None, 3), _f(est.wind_ne_m_s[0], 3), _f(est.wind_ne_m_s[1], 3),
+              _f(est.wind_std_m_s, 3)]
         self._csv.writerow(r)
         self.rows += 1
         if t_s - self._flushed_s >= 1.0:  # at most a second behind on disk: tail -f, and little lost in a crash

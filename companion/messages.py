@@ -53,6 +53,8 @@ class StateEstimate:
     yaw_rad: float
     position_std_m: float = 0.0
     velocity_std_m_s: float = 0.0
+    wind_ne_m_s: tuple[float, float] = (0.0, 0.0)   # the horizontal wind (where the air goes), north and east
+    wind_std_m_s: float = 0.0
     source: str = "ekf"
 
     def __post_init__(self) -> None:

@@ -10,6 +10,8 @@ They are computed against the estimate (as the paper did) and, when the log hold
 ``truth.csv``, against ground truth, with the final estimate drift as a percentage of the distance
 flown. ``min_time_ratio`` compares the flown time with the time-optimal speed profile on the same
 path under the plan's own speed limits and the same acceleration limit (a lower bound: speed_profile).
+``wind``: the estimator's horizontal wind at the end of trajectory mode with its uncertainty and, against
+truth, its error there and its RMS error over trajectory mode (``wind_summary``).
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ class FlightReport:
     runs: int = 1
     timing: dict | None = None  # control-loop timing in trajectory mode (timing_stats); None for an older log
     integrity: dict | None = None  # the integrity monitor over the whole flight (integrity_summary); None: older log
+    wind: dict | None = None       # the wind estimate (wind_summary); None: a log without it
 
 
 def _percentiles(values: np.ndarray) -> dict | None:
@@ -125,6 +128,31 @@ def integrity_summary(series: dict | None) -> dict | None:
         if hits.size:
             i = int(hits[0])
             out["first"][name] = {"t_s": float(series["t"][i]), "reason": series["reason"][i]}
+    return out
+
+
+def wind_series(flight: dict, rows: np.ndarray) -> dict | None:
+    """The estimator's wind (north, east) and its uncertainty per control cycle (flight.csv rows ``rows``).
+    None for a log written before the wind was estimated."""
+    if "wind_n_m_s" not in flight:
+        return None
+    return {"wind_ne": np.column_stack([_floats(flight[c])[rows] for c in ("wind_n_m_s", "wind_e_m_s")]),
+            "wind_std": _floats(flight["wind_std_m_s"])[rows]}
+
+
+def wind_summary(series: dict | None, truth_ne: np.ndarray | None) -> dict | None:
+    """The wind estimate at the end and its uncertainty; against the true wind (``truth_ne``, the same rows),
+    the error at the end and the RMS error over the rows."""
+    if series is None or not np.isfinite(series["wind_ne"][-1]).all():
+        return None
+    est = series["wind_ne"]
+    out = {"end_ne_m_s": [float(v) for v in est[-1]], "end_std_m_s": float(series["wind_std"][-1]),
+           "truth_end_ne_m_s": None, "error_end_m_s": None, "error_rms_m_s": None}
+    if truth_ne is not None:
+        error = np.linalg.norm(est - truth_ne, axis=1)
+        error = error[np.isfinite(error)]
+        out.update(truth_end_ne_m_s=[float(v) for v in truth_ne[-1]], error_end_m_s=float(error[-1]),
+                   error_rms_m_s=float(np.sqrt(np.mean(error ** 2))))
     return out
 
 
@@ -266,7 +294,8 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
     arrays = {"t": t - t[0], "pos": pos, "vel": vel, "est_d": est_d, "est_along": est_along, "path": prof.position_ned_m,
               "planned_speed": _floats(flight["planned_speed_m_s"])[in_traj],
               "yaw": _floats(flight["yaw_rad"])[in_traj], "yaw_ref": _floats(flight["yaw_ref_rad"])[in_traj],
-              "waypoints": route, "timing": timing_series(flight, in_traj), "integrity": integrity_series(flight)}
+              "waypoints": route, "timing": timing_series(flight, in_traj), "integrity": integrity_series(flight),
+              "wind": wind_series(flight, in_traj)}
     truth_metrics = drift = drift_pct = None
     distance = float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
     if truth is not None:
@@ -282,6 +311,8 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
         drift_pct = 100.0 * drift / max(distance, 1e-9)
         arrays.update(truth_pos=tpos, truth_d=true_d, truth_along=true_along,
                       truth_yaw=np.interp(vt, tt, np.unwrap(_floats(truth["yaw_rad"]))))
+        if "wind_n_m_s" in truth:
+            arrays["truth_wind"] = np.column_stack([np.interp(vt, tt, _floats(truth[c])) for c in ("wind_n_m_s", "wind_e_m_s")])
     env = profile.envelope
     duration = float(t[-1] - t[0])
     min_time = time_optimal_duration_s(prof, env.a_xy_max_m_s2)
@@ -292,7 +323,8 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
                           distance_flown_m=distance, planned_duration_s=prof.duration_s, min_time_s=min_time,
                           min_time_ratio=duration / min_time if min_time > 0 else math.nan, completed=completed,
                           run=run, runs=max(len(runs), 1), timing=timing_stats(arrays["timing"]),
-                          integrity=integrity_summary(arrays["integrity"]))
+                          integrity=integrity_summary(arrays["integrity"]),
+                          wind=wind_summary(arrays["wind"], arrays.get("truth_wind")))
     if report.integrity is not None:
         report.integrity["nis_tolerance_x"] = profile.integrity.nis_tolerance_x
     return report, arrays
@@ -327,6 +359,14 @@ def format_report(report: FlightReport) -> str:
     else:
         lines.append(f"time in trajectory mode {report.duration_s:.1f} s: a route with no leg to fly (one waypoint); "
                      "d_mean and d_max are the distances from it")
+    w = report.wind
+    if w is not None:
+        line = (f"wind estimate at the end: {w['end_ne_m_s'][0]:.2f} N / {w['end_ne_m_s'][1]:.2f} E m/s "
+                f"(+- {w['end_std_m_s']:.2f})")
+        if w["truth_end_ne_m_s"] is not None:
+            line += (f"; truth {w['truth_end_ne_m_s'][0]:.2f} N / {w['truth_end_ne_m_s'][1]:.2f} E: error "
+                     f"{w['error_end_m_s']:.2f} m/s (RMS {w['error_rms_m_s']:.2f} m/s in trajectory mode)")
+        lines.append(line)
     for name, label in (("lateness_ms", "control cycle lateness"), ("cycle_ms", "control cycle duration"),
                         ("capture_to_command_ms", "capture to command")):
         stats = (report.timing or {}).get(name)
@@ -414,6 +454,24 @@ def plot_report(report: FlightReport, arrays: dict, out_dir: Path) -> list[Path]
     written.append(out_dir / "time_series.png")
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
+
+    wind = arrays.get("wind")
+    if wind is not None:
+        fig, axes = plt.subplots(2, 1, figsize=(11, 5.5), sharex=True)
+        true_wind = arrays.get("truth_wind")
+        for k, (ax, name) in enumerate(zip(axes, ("north", "east"))):
+            w, band = wind["wind_ne"][:, k], 2.0 * wind["wind_std"] / math.sqrt(2.0)   # per axis, about
+            ax.plot(t, w, "b", lw=1, label="estimate")
+            ax.fill_between(t, w - band, w + band, color="b", alpha=0.15, lw=0, label="+- 2 sigma")
+            if true_wind is not None:
+                ax.plot(t, true_wind[:, k], "r", lw=1, alpha=0.7, label="ground truth")
+            ax.set_ylabel(f"wind {name} [m/s]"), ax.grid(alpha=0.3), ax.legend(loc="upper right")
+        axes[1].set_xlabel("time in trajectory mode [s]")
+        fig.suptitle(f"{title}: the estimator's wind (flight.csv wind_n_m_s, wind_e_m_s, wind_std_m_s)")
+        fig.tight_layout()
+        written.append(out_dir / "wind.png")
+        fig.savefig(written[-1], dpi=110)
+        plt.close(fig)
 
     timing = arrays.get("timing")
     if timing is not None:

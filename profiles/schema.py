@@ -213,6 +213,17 @@ class EstimationSettings:
     initial_position_std_m: float = spec(0.1, unit="m", minimum=1e-4, maximum=1000.0, doc="initial position uncertainty")
     initial_velocity_std_m_s: float = spec(0.3, unit="m/s", minimum=1e-4, maximum=100.0, doc="initial velocity uncertainty")
     initial_yaw_std_rad: float = spec(deg_to_rad(10.0), unit="deg", minimum=1e-3, maximum=360.0, doc="initial yaw uncertainty")
+    wind_walk_m_s_per_sqrt_s: float = spec(0.1, unit="m/s/sqrt(s)", minimum=0.0, maximum=10.0,
+                                           doc="how fast the estimated horizontal wind may change (its random walk: "
+                                               "the standard deviation it gains in 1 s); 0 with initial_wind_std_m_s 0: "
+                                               "no wind in the model, as the original")
+    initial_wind_std_m_s: float = spec(1.0, unit="m/s", minimum=0.0, maximum=50.0,
+                                       doc="initial wind uncertainty (the estimate starts at no wind)")
+    ground_height_m: float = spec(0.3, unit="m", minimum=0.0, maximum=5.0,
+                                  doc="below this estimated height (or when the vehicle says it is landed) the "
+                                      "ground holds the vehicle: no wind acts on it in the model; above what the "
+                                      "height sensor reads on the ground (a rangefinder's minimum range, 0.2 m in "
+                                      "the SITL), which the vehicle's own land detector says seconds later")
 
     def problems(self) -> list[tuple[str, str]]:
         if self.altitude_min_m >= self.altitude_max_m:

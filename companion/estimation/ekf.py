@@ -1,14 +1,22 @@
 """Extended Kalman filter, functional core.
 
-State (``companion.estimation.state``): world NED position and velocity, roll, pitch, yaw.
+State (``companion.estimation.state``): world NED position and velocity, roll, pitch, yaw, and the
+horizontal wind.
 
 Prediction (paper Eqs. 4-5, original EKF_model_Parrot): the horizontal velocity is driven by the
-*estimated* attitude through the point-mass model with the profile's friction constants::
+*estimated* attitude through the point-mass model with the profile's friction constants, the friction
+acting on the velocity through the air (v - w)::
 
-    d v_xy / dt = G g Rz(yaw) [-sin(pitch), sin(roll)] - (k_lin + k_quad |v_xy|) v_xy
+    d v_xy / dt = G g Rz(yaw) [-sin(pitch), sin(roll)] - (k_lin + k_quad |v_xy - w|) (v_xy - w)
 
-(G = ``tilt_accel_gain``); vertical velocity and yaw are random walks, the yaw advancing with the
-measured yaw rate when one is given. Roll and pitch are random walks or, with
+(G = ``tilt_accel_gain``). The original had no wind (w = 0): in a steady wind the tilt that holds the
+vehicle against it then predicts an acceleration the velocity measurements keep correcting, which biases
+the velocity estimate against the wind (issue 13: about 0.05 m/s per axis in 6 m/s). Here the wind is a
+random walk (``wind_walk_m_s_per_sqrt_s``) observed through exactly that mismatch: the tilt the vehicle
+needs to keep its measured velocity. On the ground (``grounded``: the vehicle reports it is landed, or its
+estimated height is below ``ground_height_m``) the ground holds the vehicle, not the air: the friction then
+acts on the ground velocity, and the wind is neither used nor observed. Vertical velocity and yaw are random walks, the yaw advancing with
+the measured yaw rate when one is given. Roll and pitch are random walks or, with
 ``attitude_reversion_tau_s``, first-order processes relaxing to level between attitude measurements:
 the original's identified attitude model with zero input, which makes a measurement gap predict a
 level vehicle (friction-only deceleration) instead of extrapolating a biased tilt. Integration is explicit Euler in steps of at most
@@ -19,7 +27,7 @@ chi-square quantile of the profile's gate probability (the original computed nu^
 the gate effectively off). Non-finite or out-of-range measurements are rejected before that.
 
 The covariance algebra is filterpy's (P = F P F^T + Q; the covariance update), written out here on
-the 9x9 state because filterpy's general routines cost 3x more per call, and the EKF runs a few
+the 11x11 state because filterpy's general routines cost 3x more per call, and the EKF runs a few
 hundred times per simulated second (tests/unit/test_ekf.py checks both against filterpy).
 """
 
@@ -32,7 +40,7 @@ from statistics import NormalDist
 
 import numpy as np
 from companion.estimation.models.base import MeasurementModel, Rejection
-from companion.estimation.state import D, DIM, E, N, PITCH, ROLL, VD, VE, VN, YAW
+from companion.estimation.state import D, DIM, E, N, PITCH, ROLL, VD, VE, VN, WE, WN, YAW
 from companion.geometry import wrap_pi
 from companion.units import GRAVITY_M_S2
 
@@ -50,6 +58,7 @@ class ProcessModel:
     yaw_rate_noise_rad_s: float
     attitude_reversion_tau_s: float | None = None
     step_max_s: float = 0.02
+    wind_walk_m_s_per_sqrt_s: float = 0.0   # 0 with a zero initial wind variance: the original's model (w = 0)
 
     @classmethod
     def from_profile(cls, profile) -> "ProcessModel":
@@ -58,7 +67,8 @@ class ProcessModel:
                    drag_quadratic_per_m=e.drag_quadratic_per_m, accel_noise_m_s2=e.accel_noise_m_s2,
                    vertical_accel_noise_m_s2=e.vertical_accel_noise_m_s2,
                    attitude_rate_noise_rad_s=e.attitude_rate_noise_rad_s, yaw_rate_noise_rad_s=e.yaw_rate_noise_rad_s,
-                   attitude_reversion_tau_s=e.attitude_reversion_tau_s, step_max_s=e.predict_step_max_s)
+                   attitude_reversion_tau_s=e.attitude_reversion_tau_s, step_max_s=e.predict_step_max_s,
+                   wind_walk_m_s_per_sqrt_s=e.wind_walk_m_s_per_sqrt_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,17 +89,17 @@ def chi2_threshold(probability: float, dof: int) -> float:
     raise ValueError(f"no closed-form chi-square quantile for {dof} degrees of freedom")
 
 
-def horizontal_acceleration(x: np.ndarray, model: ProcessModel) -> np.ndarray:
-    """World (north, east) acceleration of the point-mass model at state x."""
+def horizontal_acceleration(x: np.ndarray, model: ProcessModel, grounded: bool = False) -> np.ndarray:
+    """World (north, east) acceleration of the point-mass model at state x (``grounded``: no wind acts)."""
     g = model.tilt_accel_gain * GRAVITY_M_S2
     forward, right = -g * math.sin(x[PITCH]), g * math.sin(x[ROLL])
     c, s = math.cos(x[YAW]), math.sin(x[YAW])
-    v = x[VN:VE + 1]
-    drag = (model.drag_linear_per_s + model.drag_quadratic_per_m * float(np.hypot(v[0], v[1]))) * v
-    return np.array([c * forward - s * right, s * forward + c * right]) - drag
+    an, ae = (x[VN], x[VE]) if grounded else (x[VN] - x[WN], x[VE] - x[WE])   # through the air
+    k = model.drag_linear_per_s + model.drag_quadratic_per_m * math.hypot(an, ae)
+    return np.array([c * forward - s * right - k * an, s * forward + c * right - k * ae])
 
 
-def transition_jacobian(x: np.ndarray, model: ProcessModel, dt_s: float) -> np.ndarray:
+def transition_jacobian(x: np.ndarray, model: ProcessModel, dt_s: float, grounded: bool = False) -> np.ndarray:
     """F = I + A dt, with A = d(x_dot)/dx of the continuous model."""
     a = np.zeros((DIM, DIM))
     a[N, VN] = a[E, VE] = a[D, VD] = 1.0
@@ -100,14 +110,16 @@ def transition_jacobian(x: np.ndarray, model: ProcessModel, dt_s: float) -> np.n
     a[VN, PITCH], a[VE, PITCH] = c * d_forward_d_pitch, s * d_forward_d_pitch
     a[VN, ROLL], a[VE, ROLL] = -s * d_right_d_roll, c * d_right_d_roll
     a[VN, YAW], a[VE, YAW] = -s * forward - c * right, c * forward - s * right
-    vn, ve = x[VN], x[VE]
-    speed = max(math.hypot(vn, ve), _SPEED_EPS_M_S)
+    an, ae = (x[VN], x[VE]) if grounded else (x[VN] - x[WN], x[VE] - x[WE])   # through the air
+    speed = max(math.hypot(an, ae), _SPEED_EPS_M_S)
     k = model.drag_linear_per_s + model.drag_quadratic_per_m * speed
     kq = model.drag_quadratic_per_m
-    a[VN, VN] = -k - kq * vn * vn / speed
-    a[VN, VE] = -kq * vn * ve / speed
-    a[VE, VN] = -kq * ve * vn / speed
-    a[VE, VE] = -k - kq * ve * ve / speed
+    a[VN, VN] = -k - kq * an * an / speed
+    a[VN, VE] = -kq * an * ae / speed
+    a[VE, VN] = -kq * ae * an / speed
+    a[VE, VE] = -k - kq * ae * ae / speed
+    if not grounded:
+        a[VN, WN], a[VN, WE], a[VE, WN], a[VE, WE] = -a[VN, VN], -a[VN, VE], -a[VE, VN], -a[VE, VE]
     F = np.eye(DIM) + a * dt_s
     if model.attitude_reversion_tau_s is not None:  # exact, as in predict()
         F[ROLL, ROLL] = F[PITCH, PITCH] = math.exp(-dt_s / model.attitude_reversion_tau_s)
@@ -127,11 +139,12 @@ def process_noise(model: ProcessModel, dt_s: float) -> np.ndarray:
         q[vel, vel] = var * dt_s
     q[ROLL, ROLL] = q[PITCH, PITCH] = model.attitude_rate_noise_rad_s ** 2 * dt_s
     q[YAW, YAW] = model.yaw_rate_noise_rad_s ** 2 * dt_s
+    q[WN, WN] = q[WE, WE] = model.wind_walk_m_s_per_sqrt_s ** 2 * dt_s
     return q
 
 
 def predict(x: np.ndarray, P: np.ndarray, dt_s: float, model: ProcessModel,
-            yaw_rate_rad_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+            yaw_rate_rad_s: float | None = None, grounded: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Propagate (x, P) by ``dt_s`` seconds; returns new arrays (inputs are not modified)."""
     if dt_s <= 0.0:
         return x, P
@@ -140,9 +153,9 @@ def predict(x: np.ndarray, P: np.ndarray, dt_s: float, model: ProcessModel,
     x = np.array(x, dtype=float)
     Q = process_noise(model, h)
     for _ in range(steps):
-        F = transition_jacobian(x, model, h)
+        F = transition_jacobian(x, model, h, grounded)
         P = F @ P @ F.T + Q
-        accel = horizontal_acceleration(x, model)
+        accel = horizontal_acceleration(x, model, grounded)
         x = x.copy()
         x[N:D + 1] += x[VN:VD + 1] * h
         x[VN:VE + 1] += accel * h

@@ -26,7 +26,7 @@ from companion.estimation.models.mm_attitude import AttitudeModel
 from companion.estimation.models.mm_body_velocity import BodyVelocityModel
 from companion.estimation.models.mm_direct import DirectModel, position_ne_model, velocity_ned_model
 from companion.estimation.models.mm_yaw import YawModel
-from companion.estimation.state import D, DIM, E, N, PITCH, ROLL, VD, VE, VN, YAW
+from companion.estimation.state import D, DIM, E, N, PITCH, ROLL, VD, VE, VN, WE, WN, YAW
 from companion.messages import StateEstimate
 
 
@@ -97,6 +97,8 @@ class Estimator:
     P: np.ndarray
     stamp_s: float
     gate_reset_s: float = 0.5
+    ground_height_m: float = 0.3
+    landed: bool = False   # the vehicle says it is on the ground (set by whoever has its status)
     rejections: Counter = field(default_factory=Counter)
     # per measurement model, the samples the gate judged over the last innovation_window_s (the integrity
     # monitor's innovation consistency: companion.integrity)
@@ -112,7 +114,7 @@ class Estimator:
         x[N:D + 1] = position_ned_m
         x[YAW] = yaw_rad
         P = np.diag([e.initial_position_std_m ** 2] * 3 + [e.initial_velocity_std_m_s ** 2] * 3
-                    + [e.attitude_std_rad ** 2] * 2 + [e.initial_yaw_std_rad ** 2])
+                    + [e.attitude_std_rad ** 2] * 2 + [e.initial_yaw_std_rad ** 2] + [e.initial_wind_std_m_s ** 2] * 2)
         return cls(process=ekf.ProcessModel.from_profile(profile),
                    body_velocity=BodyVelocityModel(e.max_body_speed_m_s),
                    velocity_ned=velocity_ned_model(e.max_body_speed_m_s),
@@ -121,12 +123,18 @@ class Estimator:
                    noise_std={"body_velocity": e.body_velocity_std_m_s, "velocity_ned": e.body_velocity_std_m_s,
                               "position_ne": e.position_std_m, "altitude": e.altitude_std_m,
                               "yaw": e.yaw_std_rad, "attitude": e.attitude_std_rad},
-                   gate_probability=e.gate_probability, x=x, P=P, stamp_s=stamp_s,
+                   gate_probability=e.gate_probability, x=x, P=P, stamp_s=stamp_s, ground_height_m=e.ground_height_m,
                    innovation_window_s=profile.integrity.window_s)
+
+    @property
+    def grounded(self) -> bool:
+        """On the ground, held by it: the vehicle says so, or the estimated height is below ground_height_m."""
+        return self.landed or -self.x[D] < self.ground_height_m
 
     def predict_to(self, stamp_s: float, yaw_rate_rad_s: float | None = None) -> None:
         if stamp_s > self.stamp_s:
-            self.x, self.P = ekf.predict(self.x, self.P, stamp_s - self.stamp_s, self.process, yaw_rate_rad_s)
+            self.x, self.P = ekf.predict(self.x, self.P, stamp_s - self.stamp_s, self.process, yaw_rate_rad_s,
+                                         self.grounded)
             self.stamp_s = stamp_s
             self._past.append((stamp_s, self.x))
 
@@ -213,4 +221,6 @@ class Estimator:
                              velocity_ned_m_s=(float(x[VN]), float(x[VE]), float(x[VD])),
                              roll_rad=float(x[ROLL]), pitch_rad=float(x[PITCH]), yaw_rad=float(x[YAW]),
                              position_std_m=math.sqrt(max(P[N, N] + P[E, E], 0.0)),
-                             velocity_std_m_s=math.sqrt(max(P[VN, VN] + P[VE, VE], 0.0)))
+                             velocity_std_m_s=math.sqrt(max(P[VN, VN] + P[VE, VE], 0.0)),
+                             wind_ne_m_s=(float(x[WN]), float(x[WE])),
+                             wind_std_m_s=math.sqrt(max(P[WN, WN] + P[WE, WE], 0.0)))

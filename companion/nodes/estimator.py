@@ -103,8 +103,15 @@ class EstimatorNode:
         """The estimate now (predicted to this clock's time); None before the first attitude."""
         if self.estimator is None:
             return None
+        self._landed_from_the_vehicle()
         self.estimator.predict_to(self.clock.now_s(), self.attitude.yaw_rate_rad_s if self.attitude else None)
         return self.estimator.estimate()
+
+    def _landed_from_the_vehicle(self) -> None:
+        """The EKF's model of the air needs to know when the ground holds the vehicle (ekf: grounded)."""
+        status = self.driver.status
+        if self.fusion.estimator is not None and status is not None:
+            self.fusion.estimator.landed = status.landed
 
     def fuse(self, sample, seq: int | None = None, capture_s: float | None = None) -> None:
         """Fuse one telemetry sample (the estimator starts at the odometry origin on the first attitude). A fused
@@ -117,6 +124,7 @@ class EstimatorNode:
             if self.fusion.estimator is None:
                 log.info("estimator started at the odometry origin, yaw %.1f deg", math.degrees(sample.yaw_rad))
         before = self.fusion.fused_s.copy()
+        self._landed_from_the_vehicle()
         self.fusion.fuse(sample)
         quantity = self.fusion.wanted(sample)
         if quantity in (VELOCITY, POSITION) and self.fusion.fused_s.get(quantity) != before.get(quantity):

@@ -81,8 +81,13 @@ def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
     assert summary["drift_pct"] < 3.0, out
     end = last_truth_row(tmp_path / "truth.csv")
     assert end["landed"] == "1" and end["armed"] == "0"
-    for name in ("trajectory_3d.png", "top_view.png", "time_series.png", "timing.png", "integrity.png")[
-            :5 if mission == "square" else 0] + ("flight.tlog", "events.log"):
+    # issue 13: the estimator's wind within 0.5 m/s of the scenario's mean (wind-moderate: 1.41 m/s north and
+    # east); one lap in benchmarks/wind.py: 0.23-0.31 m/s off
+    wind = summary["wind"]
+    assert math.dist(wind["end_ne_m_s"], (1.41, 1.41)) <= 0.5, out
+    assert "wind estimate at the end" in out
+    for name in ("trajectory_3d.png", "top_view.png", "time_series.png", "wind.png", "timing.png", "integrity.png")[
+            :6 if mission == "square" else 0] + ("flight.tlog", "events.log"):
         assert (tmp_path / name).stat().st_size > 0, name
     assert mission == "square" or not list(tmp_path.glob("*.png"))   # --no-plots: the report, no figures
     # the loop's timing from flight.csv: every cycle's lateness and duration, the cycles a measurement triggered

@@ -11,7 +11,7 @@ from companion.estimation.models.mm_altitude import AltitudeModel, altitude_from
 from companion.estimation.models.mm_attitude import AttitudeModel
 from companion.estimation.models.mm_body_velocity import BodyVelocityModel
 from companion.estimation.models.mm_yaw import YawModel
-from companion.estimation.state import DIM, PITCH, VE, VN, YAW
+from companion.estimation.state import DIM, PITCH, VE, VN, WE, WN, YAW
 from profiles import load_profile
 
 MODEL = ekf.ProcessModel(tilt_accel_gain=2.0, drag_linear_per_s=0.97, drag_quadratic_per_m=0.24, accel_noise_m_s2=0.5,
@@ -56,6 +56,12 @@ def test_transition_jacobian_matches_finite_differences():
         numeric = finite_difference(one_step, x)
         numeric[YAW, YAW] = 1.0  # wrap_pi makes yaw's own derivative exactly 1 away from +-pi
         assert ekf.transition_jacobian(x, MODEL, dt) == pytest.approx(numeric, abs=1e-6)
+
+        def one_step_grounded(state):
+            return ekf.predict(state, np.eye(DIM), dt, MODEL, grounded=True)[0]
+        numeric = finite_difference(one_step_grounded, x)
+        numeric[YAW, YAW] = 1.0
+        assert ekf.transition_jacobian(x, MODEL, dt, grounded=True) == pytest.approx(numeric, abs=1e-6)
 
 
 def test_predict_is_the_point_mass_model():
@@ -190,3 +196,66 @@ def test_a_delayed_velocity_is_compared_with_the_state_at_its_capture_time():
     assert gated == 0
     assert abs(compensated - truth) < abs(naive - truth) / 3   # the lag's bias (a x 40 ms) mostly gone
     assert abs(naive - truth) > 0.02                           # ... and it was there to remove
+
+
+def _hover_in_wind(wind_ne_m_s, estimation_overrides=None, duration_s=20.0):
+    """A vehicle holding still in a steady wind: the tilt that balances the friction of the air going past it,
+    attitude and yaw at 100 Hz, a zero velocity measured at 30 Hz (the ODOMETRY rate). Returns the estimator."""
+    profile = load_profile("sitl-quad")
+    if estimation_overrides:
+        profile = dataclasses.replace(profile, estimation=dataclasses.replace(profile.estimation, **estimation_overrides))
+    est = Estimator.from_profile(profile, 0.0, position_ned_m=(0.0, 0.0, -2.0))   # 2 m up: in the air
+    air = -np.asarray(wind_ne_m_s, dtype=float)     # v - w with v = 0
+    m = est.process
+    k = m.drag_linear_per_s + m.drag_quadratic_per_m * float(np.hypot(*air))
+    thrust_ne = k * air                              # the tilt's acceleration cancels the friction
+    g = m.tilt_accel_gain * 9.80665
+    pitch, roll = math.asin(-thrust_ne[0] / g), math.asin(thrust_ne[1] / g)   # facing north
+    next_velocity = 0.0
+    for i in range(1, int(duration_s * 100) + 1):
+        t = i / 100
+        est.fuse_attitude(roll, pitch, t)
+        est.fuse_yaw(0.0, t)
+        if t >= next_velocity - 1e-9:
+            est.fuse_velocity_ned(0.0, 0.0, t)
+            next_velocity += 1 / 30
+    return est
+
+
+def test_the_filter_finds_a_steady_wind_from_the_tilt_that_holds_the_vehicle_still():
+    est = _hover_in_wind((3.0, -2.0))
+    e = est.estimate()
+    # 0.1 m/s: a small fraction of the issue's 0.5 m/s target; here the model is exact, so only the
+    # filter's convergence over 20 s limits it
+    assert e.wind_ne_m_s == pytest.approx((3.0, -2.0), abs=0.1)
+    assert e.wind_std_m_s < 0.5
+    assert max(abs(v) for v in e.velocity_ned_m_s[:2]) < 0.01
+
+
+def test_without_the_wind_state_the_same_hover_biases_the_velocity_estimate():
+    # The original's model (no wind): the tilt predicts an acceleration the measurements keep correcting, so
+    # the estimate sits off the measured zero, pushed where the tilt pushes: against the wind (issue 13's bias,
+    # ~0.05 m/s per axis in 6 m/s of wind; here -0.020 / +0.013 m/s)
+    est = _hover_in_wind((3.0, -2.0), {"wind_walk_m_s_per_sqrt_s": 0.0, "initial_wind_std_m_s": 0.0})
+    e = est.estimate()
+    assert e.wind_ne_m_s == (0.0, 0.0)
+    assert e.velocity_ned_m_s[0] < -0.015 and e.velocity_ned_m_s[1] > 0.008
+
+
+def test_on_the_ground_no_wind_acts_and_none_is_learnt():
+    # Landed and level in a wind the filter believes in: the ground holds the vehicle, so the model must not
+    # predict it blown away (at touchdown in 6 m/s that gated the velocity for 0.3 s), nor learn from it.
+    x = np.zeros(DIM)
+    x[WN], x[WE] = 4.0, -3.0
+    P = np.eye(DIM) * 0.01
+    x_air, _ = ekf.predict(x, P, 0.1, MODEL)
+    x_ground, P_ground = ekf.predict(x, P, 0.1, MODEL, grounded=True)
+    assert x_air[VN] > 0.1 and x_air[VE] < -0.1          # in the air the wind drags it along
+    assert x_ground[VN] == 0.0 and x_ground[VE] == 0.0
+    assert P_ground[VN, WN] == 0.0 and P_ground[VE, WE] == 0.0   # nothing couples the wind to what is measured
+    est = Estimator.from_profile(load_profile("sitl-quad"), 0.0)
+    assert est.grounded                                   # at the take-off point, height 0
+    est.x[2] = -1.0
+    assert not est.grounded
+    est.landed = True
+    assert est.grounded

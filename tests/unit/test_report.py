@@ -54,3 +54,17 @@ def test_a_crossing_and_the_next_lap_are_measured_against_the_leg_being_flown():
     dist, tangent = path_distance_and_tangent(dense, path, np.arange(len(dense)) * 0.02, expected)
     assert dist == pytest.approx(np.zeros(len(dense)), abs=1e-9)
     assert tangent == pytest.approx(expected)
+
+
+def test_the_wind_summary_compares_the_estimate_with_the_true_wind_at_the_end_and_over_the_flight():
+    from companion.report import wind_series, wind_summary
+    flight = {"wind_n_m_s": ["", "1.0", "2.0"], "wind_e_m_s": ["", "0.0", "1.0"], "wind_std_m_s": ["", "0.8", "0.3"]}
+    rows = np.array([False, True, True])   # the trajectory-mode rows
+    series = wind_series(flight, rows)
+    truth = np.array([[1.0, 0.0], [2.0, 0.0]])
+    summary = wind_summary(series, truth)
+    assert summary["end_ne_m_s"] == [2.0, 1.0] and summary["end_std_m_s"] == 0.3
+    assert summary["error_end_m_s"] == pytest.approx(1.0)
+    assert summary["error_rms_m_s"] == pytest.approx(np.sqrt(0.5))   # errors 0 and 1
+    assert wind_summary(series, None)["error_end_m_s"] is None       # a real flight: no truth to compare with
+    assert wind_series({"t_s": []}, rows) is None                    # a log from before the wind was estimated
