@@ -1,7 +1,7 @@
 """The paper's Table 1 experiment in the SITL: square, hexagon and octagon, 3 laps, ardrone2 profile, wind.
 
     python benchmarks/table1.py [--speedup 5] [--laps 3] [--missions square hexagon octagon] [--odometry flow]
-                                [--vehicle ardrone2]
+                                [--vehicle ardrone2|pelican]
 
 Each polygon is flown by ``companion demo`` machinery: the SITL as its own process (profile
 ``ardrone2``: the AR.Drone 2.0's envelope, climb-rate commands with ArduPilot GUIDED_NOGPS
@@ -12,7 +12,9 @@ profile on the same path and limits, and the SITL's real-time factor with the co
 With ``--odometry flow`` the companion ignores the vehicle's odometry and flies on the optical flow of
 the SITL's rendered down-facing camera (benchmarks/out/table1-flow.json). With ``--vehicle ardrone2`` the SITL
 is the simulated AR.Drone 2.0 on its own protocol (AT commands, navdata) and the companion flies it through the
-AR.Drone driver, on the drone's odometry (benchmarks/out/table1-ardrone.json).
+AR.Drone driver, on the drone's odometry (benchmarks/out/table1-ardrone.json); with ``--vehicle pelican
+--profile pelican --scenario calm --odometry flow``, the simulated AscTec AutoPilot on a pseudo-terminal through the
+Pelican driver (benchmarks/out/table1-flow-pelican.json).
 Writes benchmarks/out/table1.json; docs/results.md summarises it.
 """
 
@@ -41,15 +43,17 @@ def main() -> int:
     parser.add_argument("--missions", nargs="+", default=["square", "hexagon", "octagon"])
     parser.add_argument("--odometry", choices=["vehicle", "vehicle-position", "flow"], default="vehicle",
                         help="fly on the vehicle's odometry (default) or on the rendered camera's optical flow")
-    parser.add_argument("--vehicle", choices=["mavlink", "ardrone2"], default="mavlink",
+    parser.add_argument("--vehicle", choices=["mavlink", "ardrone2", "pelican"], default="mavlink",
                         help="ardrone2: the simulated AR.Drone 2.0 over its own protocol, through the AR.Drone driver "
-                             "(benchmarks/out/table1-ardrone.json)")
+                             "(benchmarks/out/table1-ardrone.json); pelican: the simulated AscTec AutoPilot on a pty, "
+                             "through the Pelican driver on the camera's flow (use --profile pelican --scenario calm "
+                             "--odometry flow; benchmarks/out/table1-flow-pelican.json)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     results = {}
     for mission in args.missions:
         name = ("table1" if args.odometry == "vehicle" else "table1-flow") + (
-            "-ardrone" if args.vehicle == "ardrone2" else "")
+            "-ardrone" if args.vehicle == "ardrone2" else "-pelican" if args.vehicle == "pelican" else "")
         log_dir = OUT_DIR / name / mission
         fresh_dir(log_dir)
         print(f"flying {mission} ({args.laps} laps, {args.profile}, {args.scenario}, speedup {args.speedup or 'unbounded'}) ...",

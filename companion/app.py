@@ -75,6 +75,7 @@ class Companion:
             raise ValueError("odometry 'flow' needs a frame source")
         self.driver, self.clock, self.flight_log, self.lockstep = driver, clock, flight_log, lockstep
         self.estimator = EstimatorNode(profile, driver, clock, odometry, frame_source, flight_log, lockstep)
+        driver.attach_estimate(self.estimator.estimate)
         self.route = RouteNode(profile, clock)
         self.control = ControlLoop(profile, driver, clock, self.estimator, self.route, flight_log)
         self.executor = Executor(driver, clock, self.estimator, self.route, self.control, mission, flight_log,

@@ -114,12 +114,17 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
         import dataclasses
         from profiles.schema import AutopilotKind
         profile = dataclasses.replace(profile, sim=dataclasses.replace(profile.sim, autopilot=AutopilotKind(args.autopilot)))
-    connections = args.connect or ["udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550"]
+    default = {"mavlink": ["udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550"],
+               "ardrone2": ["ardrone:127.0.0.1:5556:5554"], "pelican": ["pelican:"]}[args.vehicle]
+    connections = args.connect or default
     for c in connections:
-        _check_connection(c)
+        if c != "pelican:":   # a pty with no link to it
+            _check_connection(c)
     if any(c.startswith("ardrone:") for c in connections) and (len(connections) > 1 or args.camera):
         raise ConfigError("--connect", [Problem("", "the simulated AR.Drone (ardrone:...) takes one --connect and "
                                                     "no --camera yet")])
+    if any(c.startswith("pelican:") for c in connections) and len(connections) > 1:
+        raise ConfigError("--connect", [Problem("", "the simulated Pelican (pelican:[LINK]) takes one --connect")])
     for extra in (args.camera, args.lockstep):
         if extra:
             _check_connection(extra)
@@ -592,14 +597,21 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="examples:\n"
                "  companion sitl                               # PX4-style ports: 14540 (offboard), 14550 (GCS)\n"
                "  companion sitl --connect udpin:0.0.0.0:14560  # wait for clients on a port\n"
-               "  companion sitl --profile ardrone2 --scenario wind-moderate --truth truth.csv\n")
+               "  companion sitl --profile ardrone2 --scenario wind-moderate --truth truth.csv\n"
+               "  companion sitl --vehicle pelican --profile pelican --camera tcpin:127.0.0.1:5600\n"
+               "                                               # an AscTec AutoPilot on a pty (its path printed)\n")
     sitl.add_argument("--profile", default="sitl-quad", help="vehicle profile (default sitl-quad)")
     sitl.add_argument("--scenario", default="calm", help="scenario name (calm, wind-moderate) or YAML file")
     sitl.add_argument("--connect", action="append", metavar="CONNECTION",
                       help="a MAVLink link (udpin:/udpout:/tcpin:/tcp:HOST:PORT or a serial device); repeatable; "
                            "default udpout:127.0.0.1:14540 and udpout:127.0.0.1:14550. ardrone:HOST:AT_PORT:NAVDATA_PORT "
                            "serves a simulated AR.Drone 2.0 on its own protocol instead (UDP AT commands and navdata, "
-                           "docs/sitl.md), e.g. ardrone:127.0.0.1:5556:5554")
+                           "docs/sitl.md), e.g. ardrone:127.0.0.1:5556:5554; pelican:LINK a simulated AscTec "
+                           "AutoPilot on a new pseudo-terminal, LINK a symbolic link to it (pelican: alone: none)")
+    sitl.add_argument("--vehicle", choices=["mavlink", "ardrone2", "pelican"], default="mavlink",
+                      help="what the simulator is when no --connect says: a MAVLink autopilot (default), the AR.Drone "
+                           "2.0 on its own protocol (ardrone:127.0.0.1:5556:5554), or an AscTec Pelican's AutoPilot "
+                           "on its serial protocol, on a pseudo-terminal whose path is printed (docs/sitl.md)")
     sitl.add_argument("--speedup", type=_positive(float),
                       help="simulated seconds per wall second (default 1); with --lockstep, the most it may go "
                            "(default: as fast as both processes can go)")
@@ -657,10 +669,12 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenario", default="calm", help="SITL scenario (default calm)")
     demo.add_argument("--autopilot", choices=["px4", "ardupilot"],
                       help="simulate this autopilot instead of the profile's sim.autopilot (the driver adapts)")
-    demo.add_argument("--vehicle", choices=["mavlink", "ardrone2"], default="mavlink",
+    demo.add_argument("--vehicle", choices=["mavlink", "ardrone2", "pelican"], default="mavlink",
                       help="mavlink: the SITL behind a MAVLink autopilot (default); ardrone2: the simulated AR.Drone "
                            "2.0 speaking its own protocol (AT commands, navdata), flown through the AR.Drone driver "
-                           "(in lockstep too, unless --no-lockstep)")
+                           "(in lockstep too, unless --no-lockstep); pelican: a simulated AscTec AutoPilot on a "
+                           "pseudo-terminal, flown through the Pelican driver's serial code on the camera's flow "
+                           "(use --profile pelican; lockstep only)")
     demo.add_argument("--no-lockstep", dest="lockstep", action="store_false",
                       help="pace both processes at --speedup on the wall clock instead of stepping them in lockstep "
                            "(the default: as fast as they can go, the same flight for the same seed)")

@@ -141,7 +141,8 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
         from companion.config import ConfigError, Problem
         raise ConfigError("--record-frames", [Problem("", f"records the camera's frames: it needs --odometry flow "
                                                           f"(this flight's odometry is {odometry!r})")])
-    ardrone = connection_kind(connection) == "ardrone"   # a bad connection string fails before anything starts
+    kind = connection_kind(connection)   # a bad connection string fails before anything starts
+    ardrone, pelican = kind == "ardrone", kind == "pelican"
     for link in gcs or []:
         parse_connection(link)
     store = StateStore(state_dir) if state_dir is not None else None
@@ -181,6 +182,9 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
         if ardrone:
             from drivers.ardrone.driver import ArdroneDriver, limits_from_profile
             driver = ArdroneDriver(connection, clock, limits_from_profile(profile))
+        elif pelican:
+            from drivers.pelican.driver import PelicanDriver
+            driver = PelicanDriver(connection, clock, profile)
         else:
             driver = MavlinkDriver(connection, clock, tlog_path=flight_log.tlog_path, arm_timeout_s=arm_timeout_s,
                                    attitude_hz=100.0 if odometry == "flow" else 50.0)
@@ -188,8 +192,9 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
         client = None
         if lockstep:
             source = HeldFrames(source) if source is not None else None
-            sent = (lambda: driver.sent_datagrams) if ardrone else (lambda: driver.link.sent)
-            held_link = driver.hold() if ardrone else driver.link.hold()
+            sent = ((lambda: driver.sent_datagrams) if ardrone else (lambda: driver.sent_items) if pelican
+                    else (lambda: driver.link.sent))
+            held_link = driver.hold() if ardrone or pelican else driver.link.hold()
             client = LockstepClient(lockstep, clock, held_link, sent, None, source)
         links = [MavlinkLink(c, 1, 191, TlogWriter(Path(log_dir) / f"gcs{i}.tlog")) for i, c in enumerate(gcs or [])]
         try:
@@ -203,7 +208,7 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
             if record_frames and app.estimator.flow_node is not None:
                 from companion.flow.frames import FrameRecorder
                 app.estimator.flow_node.recorder = FrameRecorder(Path(log_dir) / "frames")
-            vehicle_link = None if ardrone else driver.link   # ground stations also reach us via a MAVLink autopilot
+            vehicle_link = None if ardrone or pelican else driver.link   # ground stations also reach us via MAVLink
             ground = GroundStationLink(app, 1, links, vehicle_link, int_scale=local_int_scale)
             if vehicle_link is not None:
                 driver.on_foreign_message = lambda msg: ground.feed(msg, driver.link)
@@ -236,6 +241,8 @@ def run_sitl(profile, scenario, connections: list[str], speedup: float | None, t
     leaving); returns the achieved speedup. ``speedup``: paced, default 1; in lockstep the most it may go."""
     from sitl.server import Sitl
 
+    if connections and connections[0].startswith("pelican:"):   # pelican: alone is a pty with no link to it
+        return _run_pelican_sitl(profile, scenario, connections[0], speedup, truth_path, duration_s, camera, lockstep)
     if connections and connection_kind(connections[0]) == "ardrone":
         return _run_ardrone_sitl(profile, scenario, connections[0], speedup, truth_path, duration_s, lockstep)
     sitl = Sitl(profile, scenario, connections, speedup, truth_path, camera_connection=camera,
@@ -267,6 +274,23 @@ def _run_until_signal(simulation) -> float:
     return time.monotonic() - wall0
 
 
+def _fly_simulator(simulator, lockstep: str | None, duration_s: float | None, started=None) -> tuple[float, float]:
+    """A simulated vehicle of its own protocol (sitl/ardrone.py, sitl/pelican.py: ``start``, ``run``, ``run_lockstep``,
+    ``close``, ``t_s``) flown until it ends or SIGINT/SIGTERM, in lockstep or paced; ``started()`` once it is up.
+    Returns the wall seconds and the real-time factor."""
+    async def flight():
+        await simulator.start()
+        if started is not None:
+            started()
+        try:
+            await (simulator.run_lockstep(lockstep, duration_s) if lockstep else simulator.run(duration_s))
+        finally:
+            simulator.close()
+
+    wall = _run_until_signal(flight)
+    return wall, (simulator.t_s / wall if wall > 0 else 0.0)
+
+
 def _run_ardrone_sitl(profile, scenario, connection: str, speedup: float | None, truth_path: Path | None,
                       duration_s: float | None, lockstep: str | None = None) -> float:
     """The simulated AR.Drone 2.0 (sitl/ardrone.py) on the ports ``ardrone:HOST:AT_PORT:NAVDATA_PORT`` names,
@@ -278,15 +302,7 @@ def _run_ardrone_sitl(profile, scenario, connection: str, speedup: float | None,
     drone = SimulatedArdrone(profile, host, at_port, navdata_port, speedup=speedup or 1.0, truth_path=truth_path,
                              scenario=scenario)
 
-    async def flight():
-        await drone.start()
-        try:
-            await (drone.run_lockstep(lockstep, duration_s) if lockstep else drone.run(duration_s))
-        finally:
-            drone.close()
-
-    wall = _run_until_signal(flight)
-    achieved = drone.t_s / wall if wall > 0 else 0.0
+    wall, achieved = _fly_simulator(drone, lockstep, duration_s)
     log.info("simulated AR.Drone stopped after %.1f s simulated in %.1f s (%.2fx real time); %d commands run, "
              "%d malformed, %d out of sequence", drone.t_s, wall, achieved, drone.commands_run, drone.problems,
              drone.gate.ignored)
@@ -295,6 +311,41 @@ def _run_ardrone_sitl(profile, scenario, connection: str, speedup: float | None,
             {"simulated_s": drone.t_s, "wall_s": wall, "requested_speedup": speedup, "achieved_speedup": achieved,
              "vehicle": "ardrone2", "commands_run": drone.commands_run, "malformed_commands": drone.problems,
              "out_of_sequence_commands": drone.gate.ignored, "datagrams_lost": drone.datagrams_lost}, indent=2))
+    return achieved
+
+
+def _run_pelican_sitl(profile, scenario, connection: str, speedup: float | None, truth_path: Path | None,
+                      duration_s: float | None, camera: str | None, lockstep: str | None) -> float:
+    """The simulated AscTec AutoPilot (sitl/pelican.py) on a new pseudo-terminal, ``pelican:[LINK]``: LINK (a path)
+    becomes a symbolic link to it; the pty's path is printed either way. Paced at ``speedup`` or in lockstep."""
+    from sitl.pelican import SimulatedPelican
+
+    rest = connection[len("pelican:"):]
+    head, _, baud = rest.rpartition(":")
+    link = head if head and baud.isdigit() else rest   # the baud rate, if given, is the companion's to set
+    pelican = SimulatedPelican(profile, scenario, link or None, camera, truth_path, speedup or 1.0,
+                               lockstep=lockstep is not None)
+
+    def started():
+        to_fly = (f"; fly it with  companion run --profile {profile.name} --connect pelican:{link or pelican.path}:57600"
+                  f" --camera {camera.replace('tcpin:', 'tcp:')} --lockstep {lockstep.replace('tcpin:', 'tcp:')}"
+                  if camera and lockstep else
+                  " (the companion flies it on this camera only in lockstep: give --camera and --lockstep; paced, it "
+                  "is for tools that speak the AscTec protocol)")
+        log.info("simulated AscTec AutoPilot on %s%s%s", pelican.path, f" (linked from {link})" if link else "", to_fly)
+
+    wall, achieved = _fly_simulator(pelican, lockstep, duration_s, started)
+    log.info("simulated Pelican stopped after %.1f s simulated in %.1f s (%.2fx real time); %d polls, %d commands, "
+             "%d rejected", pelican.t_s, wall, achieved, pelican.reader.polls, pelican.reader.commands,
+             pelican.reader.rejected)
+    if truth_path is not None:
+        Path(truth_path).with_name("sitl_stats.json").write_text(json.dumps(
+            {"simulated_s": pelican.t_s, "wall_s": wall, "requested_speedup": speedup, "achieved_speedup": achieved,
+             "vehicle": "pelican", "polls": pelican.reader.polls, "commands": pelican.reader.commands,
+             "rejected_commands": pelican.reader.rejected, "skipped_bytes": pelican.reader.skipped,
+             "items_lost": pelican.lost_items, "garbage_bytes": pelican.garbage_bytes,
+             "switched_off_s": pelican.switched_off_s, "commands_while_switch_off": pelican.commands_while_off,
+             "frames_sent": pelican.camera.frames_sent if pelican.camera else 0}, indent=2))
     return achieved
 
 
@@ -345,9 +396,21 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | N
     user's stored mission.
 
     ``vehicle="ardrone2"``: the SITL is the simulated AR.Drone 2.0 (sitl/ardrone.py) and the companion flies it
-    through the AR.Drone driver over its own protocol (in lockstep too: the channel counts datagrams)."""
+    through the AR.Drone driver over its own protocol (in lockstep too: the channel counts datagrams).
+    ``vehicle="pelican"``: the simulated AscTec AutoPilot (sitl/pelican.py) on a pseudo-terminal linked from
+    LOGDIR/pelican.tty, flown through the Pelican driver's serial code on the camera's flow, in lockstep."""
     profile, mission = load_flight_inputs(profile_name, mission_name, laps)
-    ardrone = vehicle == "ardrone2"
+    ardrone, pelican = vehicle == "ardrone2", vehicle == "pelican"
+    if pelican:
+        from companion.config import ConfigError, Problem
+        if odometry not in (None, "flow"):
+            raise ConfigError("--odometry", [Problem("", "the Pelican measures no velocity of its own: it flies on the "
+                                                         "camera's flow (--odometry flow)")])
+        if not lockstep:
+            raise ConfigError("--no-lockstep", [Problem("", "the simulated Pelican's camera frames carry simulated "
+                                                            "time, which only the lockstep shares with the companion; "
+                                                            "fly it in lockstep (the default)")])
+        odometry = "flow"
     if ardrone:
         if odometry == "flow":
             from companion.config import ConfigError, Problem
@@ -366,6 +429,9 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | N
     served = companion_side = None
     if ardrone:
         served = companion_side = f"ardrone:127.0.0.1:{port}:{free_port()}"
+    if pelican:
+        served = f"pelican:{log_dir / 'pelican.tty'}"
+        companion_side = f"{served}:57600"
     proc = start_sitl_process(profile_name, scenario, served or f"udpout:127.0.0.1:{port}", speedup,
                               log_dir / "truth.csv",
                               log_dir / "sitl.log", autopilot,

@@ -4,21 +4,20 @@
 - ``drivers.mavlink``: PX4 (OFFBOARD) and ArduPilot (GUIDED_NOGPS) autopilots over UDP, TCP or serial.
 - ``drivers.ardrone``: the Parrot AR.Drone 2.0 over its own protocol (AT commands, navdata).
 
-- ``drivers.pelican``: the AscTec Pelican's serial protocol layer only; its driver is not written yet, and a
-  ``pelican:`` connection says so.
+- ``drivers.pelican``: the AscTec Pelican over the AutoPilot's stock serial protocol (``pelican:DEVICE[:BAUD]``).
 
 The navigation core produces ``companion.messages.AttitudeTarget``, which each driver converts at its edge.
 """
 
 
 def connection_kind(connection: str) -> str:
-    """Which driver ``connection`` is for, "ardrone" (``ardrone:HOST[:AT_PORT[:NAVDATA_PORT]]``) or "mavlink"
-    (anything ``drivers.mavlink.link.parse_connection`` takes), after checking it: ValueError naming what is
-    wrong, so a bad connection fails before anything starts."""
+    """Which driver ``connection`` is for, "ardrone" (``ardrone:HOST[:AT_PORT[:NAVDATA_PORT]]``), "pelican"
+    (``pelican:DEVICE[:BAUD]``) or "mavlink" (anything ``drivers.mavlink.link.parse_connection`` takes), after
+    checking it: ValueError naming what is wrong, so a bad connection fails before anything starts."""
     if connection.startswith("pelican:"):
-        raise ValueError(f"{connection!r}: this build drives MAVLink autopilots (mavlink:..., or a bare pymavlink "
-                         "string such as udpin:HOST:PORT) and the AR.Drone 2.0 (ardrone:HOST); the Pelican driver is "
-                         "not written yet")
+        from drivers.pelican.driver import parse_pelican_connection
+        parse_pelican_connection(connection)
+        return "pelican"
     if connection.startswith("ardrone:"):
         from drivers.ardrone.driver import parse_ardrone_connection
         parse_ardrone_connection(connection)

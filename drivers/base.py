@@ -107,6 +107,16 @@ class DroneDriver(abc.ABC):
         a flight that loses its attitude knows whether the link or the values failed."""
         return None
 
+    def left_control_reason(self) -> str | None:
+        """Why the vehicle is no longer the companion's to command, when the vehicle says (the Pelican's pilot took
+        over with the serial switch); None: the mode it is in says it."""
+        return None
+
+    def attach_estimate(self, estimate) -> None:
+        """The companion's estimate (a callable returning the current StateEstimate, or None before it starts),
+        for a vehicle whose driver flies its own take-off, hover and landing on it (the Pelican has no hover of its
+        own without GPS); the others ignore it."""
+
     def hover_thrust_norm(self) -> float | None:
         """The thrust that held the vehicle in its own hover before the companion took over (e.g. what the
         autopilot's hover-thrust estimator found), or None when the vehicle does not say."""

@@ -26,6 +26,7 @@ from sitl.dynamics import rotation_body_to_ned
 TEXTURE_RESOLUTION_M = 0.005
 TEXTURE_SIZE_PX = 2048            # 10.24 m of floor per tile
 TEXTURES = ("grass", "gravel", "tiles", "uniform")
+UNKNOWN_FORMAT = 0xEE   # camera_unreadable: a pixel format code no frame reader knows
 
 
 def _pink_noise(rng: np.random.Generator, size: int, beta: float) -> np.ndarray:
@@ -200,3 +201,90 @@ class GroundCamera:
         if noise > 0.0:
             image += self._noise(image.shape, noise)
         return np.clip(image, 0, 255).astype(np.uint8)
+
+
+class CameraServer:
+    """The simulated camera's stream (``--camera tcpin:HOST:PORT``), for both simulators that carry one (the
+    MAVLink SITL, sitl/server.py, and the simulated Pelican, sitl/pelican.py): frames of the scenario's floor
+    rendered from the true pose, framed by ``companion.flow.frames.encode_frame`` with the simulator's time.
+
+    ``fault(kind)`` gives the scenario's camera faults now in force (``camera_dropout``: nothing sent;
+    ``camera_frozen``: the last image again; ``textureless``: a uniform floor; ``camera_resized``: half size;
+    ``camera_unreadable``: a well-framed packet of an unknown pixel format, its bytes from ``garbage_rng``).
+    Paced, a client that does not keep up has frames dropped, never queued; in lockstep (``lockstep``) every
+    frame is written, as the companion reads them all."""
+
+    def __init__(self, profile, scenario, connection: str, fault, garbage_rng: np.random.Generator,
+                 lockstep: bool = False):
+        self.profile, self.scenario, self.connection = profile, scenario, connection
+        self.fault, self.garbage_rng, self.lockstep = fault, garbage_rng, lockstep
+        self.camera: GroundCamera | None = None
+        self.clients: list = []
+        self._server = None
+        self._frozen_image = None
+        self.frames_sent = self.frames_written = self.frames_dropped = 0
+
+    async def open(self) -> None:
+        import asyncio
+
+        from drivers.mavlink.link import parse_connection
+
+        endpoint = parse_connection(self.connection)
+        if endpoint.kind != "tcpin":
+            raise ValueError(f"--camera {self.connection!r}: the camera stream is served over TCP (tcpin:HOST:PORT)")
+        cam = self.scenario.camera
+        self.camera = GroundCamera(self.profile.camera, cam.floor.value, cam.floor_seed, cam.noise_grey,
+                                   np.random.default_rng(self.scenario.seed + 1), cam.zones)
+
+        async def client(reader, writer):
+            self.clients.append(writer)
+            try:
+                await reader.read()  # until the client goes away
+            except ConnectionError:
+                pass
+            finally:
+                self.clients.remove(writer)
+                writer.close()
+
+        self._server = await asyncio.start_server(client, endpoint.host, endpoint.port)
+
+    def close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+        for client in self.clients:
+            client.close()
+
+    def send(self, stamp_s: float, truth, euler_rates) -> None:
+        """One frame of the vehicle at ``truth`` (sitl.dynamics.VehicleState), stamped ``stamp_s``; ``euler_rates``
+        blur it over the scenario's exposure."""
+        from companion.flow.frames import HEADER, MAGIC, encode_frame
+        from sitl.scenario import FaultKind
+
+        if not self.clients or self.fault(FaultKind.CAMERA_DROPOUT) is not None:
+            return
+        t, cam = truth, self.scenario.camera
+        frozen = self.fault(FaultKind.CAMERA_FROZEN) is not None
+        if frozen and self._frozen_image is not None:
+            image = self._frozen_image
+        elif self.fault(FaultKind.TEXTURELESS) is not None:
+            image = self.camera.uniform(cam.gain)
+        else:
+            rates = euler_rates if cam.exposure_s > 0 else (0.0, 0.0, 0.0)
+            image = self.camera.render_exposure(t.position_ned_m, t.velocity_ned_m_s, t.roll_rad, t.pitch_rad,
+                                                t.yaw_rad, rates, cam.exposure_s, cam.gain)
+        self._frozen_image = image if frozen else None
+        if self.fault(FaultKind.CAMERA_RESIZED) is not None:
+            image = np.ascontiguousarray(image[::2, ::2])
+        packet = encode_frame(self.frames_sent, stamp_s, image)
+        if self.fault(FaultKind.CAMERA_UNREADABLE) is not None:   # a well-framed packet of an unknown format
+            packet = HEADER.pack(MAGIC, self.frames_sent, stamp_s, image.shape[1], image.shape[0], UNKNOWN_FORMAT,
+                                 image.size) + self.garbage_rng.bytes(image.size)
+        for writer in list(self.clients):
+            if writer.is_closing():
+                continue
+            if not self.lockstep and writer.transport.get_write_buffer_size() > 4 * len(packet):
+                self.frames_dropped += 1   # a slow reader: drop, never queue (in lockstep the reader keeps up)
+                continue
+            writer.write(packet)
+            self.frames_written += 1
+        self.frames_sent += 1

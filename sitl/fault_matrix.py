@@ -56,7 +56,8 @@ class Row:
     logs: str | None = None       # a line of events.log must say this (what the companion did about the fault)
     demo_args: tuple[str, ...] = ()   # more `companion demo` options for the row (e.g. --then hover)
     profile_set: tuple[tuple[str, object], ...] = ()   # profile keys set for the row ({"integrity.on_...": "hold"})
-    vehicle: str = "mavlink"      # ardrone2: the simulated AR.Drone over its own protocol (demo --vehicle ardrone2)
+    vehicle: str = "mavlink"      # ardrone2: the simulated AR.Drone over its own protocol (demo --vehicle ardrone2);
+                                  # pelican: the simulated AscTec AutoPilot on a pty (demo --vehicle pelican)
 
     @property
     def paced(self) -> dict | None:
@@ -112,10 +113,11 @@ def load_rows(path: Path = MATRIX) -> list[Row]:
             raise ValueError(f"{where} ({raw['name']}): kill needs at_s and held_s")
         if sum(x is not None for x in (stop, ground, starve, kill)) > 1:
             raise ValueError(f"{where} ({raw['name']}): a row has one of stop, ground, starve and kill")
-        if raw.get("vehicle", "mavlink") not in ("mavlink", "ardrone2"):
-            raise ValueError(f"{where} ({raw['name']}): vehicle must be mavlink or ardrone2")
-        if raw.get("vehicle") == "ardrone2" and (stop or ground or starve or kill):
-            raise ValueError(f"{where} ({raw['name']}): the AR.Drone rows are flown in lockstep (faults only)")
+        if raw.get("vehicle", "mavlink") not in ("mavlink", "ardrone2", "pelican"):
+            raise ValueError(f"{where} ({raw['name']}): vehicle must be mavlink, ardrone2 or pelican")
+        if raw.get("vehicle") in ("ardrone2", "pelican") and (stop or ground or starve or kill):
+            raise ValueError(f"{where} ({raw['name']}): the AR.Drone and Pelican rows are flown in lockstep (faults "
+                             "only)")
         if raw.get("expect") not in EXPECTS:
             raise ValueError(f"{where} ({raw['name']}): expect must be one of {', '.join(EXPECTS)}")
         if raw["expect"] in ("land", "cut") and not (raw.get("within_s") and raw.get("says")):
@@ -201,6 +203,13 @@ def judge(row: Row, log_dir: Path) -> RowResult:
         result.action_after_s = landing[0] - start_s
     elif outcome.get("phase") == "handed_over" and cycles and float(cycles[-1]["t_s"]) >= start_s:
         result.action_after_s = float(cycles[-1]["t_s"]) - start_s   # nothing commanded after: the last cycle
+    stats_path = log_dir / "sitl_stats.json"
+    stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
+    if stats.get("switched_off_s") is not None and row.within_s is not None:   # the Pelican's serial switch
+        late = [t - stats["switched_off_s"] for t in stats.get("commands_while_switch_off", [])]
+        if late and max(late) > row.within_s:
+            result.problems.append(f"commands came {max(late):.3f} s after the serial switch went off (at most "
+                                   f"{row.within_s:g} s)")
     truth = _rows(log_dir / "truth.csv")
     end = truth[-1]
     result.landed_disarmed = end["landed"] == "1" and end["armed"] == "0"

@@ -128,6 +128,31 @@ rows:
     within_s: 0.1
     says: "emergency state"
     test: true
+  - name: Pelican serial switch off (the pilot takes over)   # the R/C channel-5 switch flipped off mid-route
+    vehicle: pelican
+    profile: pelican
+    odometry: flow
+    faults: [{kind: pilot_takeover, start_s: 20}]
+    expect: land            # the companion stops commanding at once (the simulated AutoPilot counts what comes
+    within_s: 0.1           # after: RC_DATA every poll, 30 ms); the landing is the pilot's (he holds 5 s, then lands)
+    says: "the pilot took over"
+    test: true
+  - name: Pelican cable pulled 0.8 s and plugged back   # the pty closed, a new one in its place
+    vehicle: pelican
+    profile: pelican
+    odometry: flow
+    faults: [{kind: serial_unplugged, start_s: 20, duration_s: 0.8}]
+    expect: land            # link loss after 0.5 s without an answer; the landing goes out on the new line
+    within_s: 1.0
+    says: "telemetry lost"
+    test: true
+  - name: Pelican line noise, 12 bytes before every frame for 10 s   # a noisy cable: the frames behind are kept
+    vehicle: pelican
+    profile: pelican
+    odometry: flow
+    faults: [{kind: serial_garbage, start_s: 20, duration_s: 10, value: 12}]
+    expect: completed
+    logs: "serial line:"
   - name: camera dropout 2 s
     odometry: flow
     faults: [{kind: camera_dropout, start_s: 20, duration_s: 2}]

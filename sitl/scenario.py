@@ -144,7 +144,13 @@ class FaultKind(enum.Enum):
                                                   # state, as after a collision or a blocked propeller): it falls
     PILOT_TAKEOVER = "pilot_takeover"             # at start_s the pilot's R/C mode switch selects Position mode
                                                   # (PX4: an R/C mode change takes over from offboard, docs.px4.io
-                                                  # "Offboard Mode"); the autopilot holds there
+                                                  # "Offboard Mode"); the autopilot holds there. The simulated
+                                                  # Pelican: the pilot flips the serial switch (R/C channel 5) off
+                                                  # and holds the vehicle on the sticks
+    SERIAL_GARBAGE = "serial_garbage"             # the simulated Pelican: ``value`` bytes of line noise before
+                                                  # every frame it sends (a loose connector, a noisy cable)
+    SERIAL_UNPLUGGED = "serial_unplugged"         # the simulated Pelican's cable pulled: its pty closed (and the
+                                                  # link to it removed), a new one in its place when it ends
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -157,7 +163,7 @@ class Fault:
     duration_s: float = spec(1e6, unit="s", minimum=0.0, maximum=1e6, doc="how long it lasts (default: to the end)")
     value: float = spec(0.0, unit="1", minimum=-10000.0, maximum=10000.0,
                         doc="odometry_glitch: m/s; wind_gust: m/s; attitude_out_of_range: rad; mavlink_flood: "
-                            "packets/s; battery_drop: %; other kinds: unused")
+                            "packets/s; battery_drop: %; serial_garbage: bytes before each frame; other kinds: unused")
 
     def active(self, t_s: float) -> bool:
         return self.start_s <= t_s < self.start_s + self.duration_s

@@ -29,11 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from companion.clock import RealClock
-from companion.flow.frames import HEADER, MAGIC, encode_frame
 from companion.lockstep import LockstepServer, Tally
 from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, FlightMode, custom_from_set_mode_params,
                                          euler_to_quaternion, mavlink, mode_from_custom, mode_to_custom, statustexts)
-from drivers.mavlink.link import MavlinkLink, parse_connection
+from drivers.mavlink.link import MavlinkLink
 from drivers.mavlink.px4_events import (CURRENT_EVENT_SEQUENCE_ID, Px4Event, catalog, encode_current_sequence,
                                         encode_event)
 from profiles.schema import Profile
@@ -41,7 +40,7 @@ from sitl.autopilot import WARM_BOOT_S, Refused, SimAutopilot
 from sitl.personalities import DEFAULT_POSITION, personality, px4 as px4_data
 from sitl.personalities.base import PositionSource, Reporting
 from sitl.scenario import BootState, FaultKind, PositionSourceSetting
-from sitl.camera import GroundCamera
+from sitl.camera import CameraServer
 from sitl.dynamics import VehicleParams, VehicleState, rotation_body_to_ned, step
 from sitl.scenario import Scenario
 from sitl.truth import TruthLog
@@ -52,7 +51,6 @@ TICK_HZ = 100.0
 PRESSURE_FIELDS = (1 << 9) | (1 << 10) | (1 << 11)   # HIGHRES_IMU abs_pressure, diff_pressure, pressure_alt bits
 M = mavlink
 FULL_CELL_V, EMPTY_CELL_V, CELLS = 4.2, 3.5, 4
-UNKNOWN_FORMAT = 0xEE   # camera_unreadable: a pixel format code no frame reader knows
 
 
 def malformed_packet(rng: np.random.Generator, frame: bytes) -> bytes:
@@ -163,15 +161,11 @@ class Sitl:
         self.camera_connection = camera_connection
         self.lockstep_connection = lockstep_connection
         self.handled = [Tally() for _ in connections]   # messages handled per link (lockstep waits on the first)
-        self.frames_written = 0
-        self.camera: GroundCamera | None = None
-        self._camera_clients: list[asyncio.StreamWriter] = []
-        self._camera_server = None
-        self._next_frame_s = 0.0
-        self.frames_sent = self.frames_dropped = 0
-        self._frozen_image = None      # camera_frozen: the frame repeated
         self._stuck_distance = None    # rangefinder_stuck: the reading repeated
         self._flood_rng = np.random.default_rng(scenario.seed + 2)   # mavlink_flood: its own stream of garbage
+        self.camera = CameraServer(profile, scenario, camera_connection, self._fault, self._flood_rng,
+                                   lockstep=bool(lockstep_connection)) if camera_connection else None
+        self._next_frame_s = 0.0
         self._flood_due = 0.0          # packets owed (the rate is per second, the ticks 10 ms)
         self.malformed_sent = 0
 
@@ -189,8 +183,11 @@ class Sitl:
             link = MavlinkLink(connection, self.system_id, AUTOPILOT_COMPONENT_ID)
             await link.open()
             self.links.append(link)
-        if self.camera_connection:
-            await self._open_camera()
+        if self.camera is not None:
+            await self.camera.open()
+            log.info("camera %dx%d at %g Hz on %s (floor %s)", self.profile.camera.width_px,
+                     self.profile.camera.height_px, self.profile.camera.rate_hz, self.camera_connection,
+                     self.scenario.camera.floor.value)
         writer = TruthLog(self.truth_path) if self.truth_path else None
         ap = self.autopilot
         log.info("SITL %s as %s (%s start, position from %s) on %s, speedup %g", self.profile.name,
@@ -215,10 +212,8 @@ class Sitl:
                 writer.close()
             for link in self.links:
                 link.close()
-            if self._camera_server is not None:
-                self._camera_server.close()
-            for client in self._camera_clients:
-                client.close()
+            if self.camera is not None:
+                self.camera.close()
 
     def _step(self, writer) -> None:
         """One tick: physics, truth row, telemetry (one datagram per link), camera frame."""
@@ -235,7 +230,7 @@ class Sitl:
                 self._flood(flood.value / TICK_HZ)
         if self.camera is not None and self.t_s + 1e-9 >= self._next_frame_s:
             self._next_frame_s += 1.0 / self.profile.camera.rate_hz
-            self._send_frame()
+            self.camera.send(self.boot_s, self.truth, self._euler_rates)
 
     async def _run_paced(self, duration_s: float | None, writer, until=None) -> None:
         """Real-time pacing at ``speedup``: for tools that do not speak the lockstep protocol. From the current
@@ -259,7 +254,7 @@ class Sitl:
         server = LockstepServer(self.lockstep_connection)
         await server.accept()
         if self.camera is not None:
-            while not self._camera_clients:   # its frames count from the first tick
+            while not self.camera.clients:   # its frames count from the first tick
                 await asyncio.sleep(0.01)
         link = self.links[0]
         wall0 = pace0 = time.monotonic()
@@ -322,59 +317,18 @@ class Sitl:
                 log.exception("error handling %s", msg.get_type())
             self.handled[index].add()
 
-    # ---- the down-facing camera -----------------------------------------------------------------
-    async def _open_camera(self) -> None:
-        endpoint = parse_connection(self.camera_connection)
-        if endpoint.kind != "tcpin":
-            raise ValueError(f"--camera {self.camera_connection!r}: the camera stream is served over TCP (tcpin:HOST:PORT)")
-        cam = self.scenario.camera
-        self.camera = GroundCamera(self.profile.camera, cam.floor.value, cam.floor_seed, cam.noise_grey,
-                                   np.random.default_rng(self.scenario.seed + 1), cam.zones)
+    # ---- the down-facing camera (sitl/camera.py) ----------------------------------------------------
+    @property
+    def frames_sent(self) -> int:
+        return self.camera.frames_sent if self.camera is not None else 0
 
-        async def client(reader, writer):
-            self._camera_clients.append(writer)
-            try:
-                await reader.read()  # until the client goes away
-            except ConnectionError:
-                pass
-            finally:
-                self._camera_clients.remove(writer)
-                writer.close()
+    @property
+    def frames_written(self) -> int:
+        return self.camera.frames_written if self.camera is not None else 0
 
-        self._camera_server = await asyncio.start_server(client, endpoint.host, endpoint.port)
-        log.info("camera %dx%d at %g Hz on %s (floor %s)", self.profile.camera.width_px, self.profile.camera.height_px,
-                 self.profile.camera.rate_hz, self.camera_connection, cam.floor.value)
-
-    def _send_frame(self) -> None:
-        if not self._camera_clients or self._fault(FaultKind.CAMERA_DROPOUT) is not None:
-            return
-        t = self.truth
-        cam = self.scenario.camera
-        frozen = self._fault(FaultKind.CAMERA_FROZEN) is not None
-        if frozen and self._frozen_image is not None:
-            image = self._frozen_image
-        elif self._fault(FaultKind.TEXTURELESS) is not None:
-            image = self.camera.uniform(cam.gain)
-        else:
-            rates = (self._euler_rates if cam.exposure_s > 0 else (0.0, 0.0, 0.0))
-            image = self.camera.render_exposure(t.position_ned_m, t.velocity_ned_m_s, t.roll_rad, t.pitch_rad,
-                                                t.yaw_rad, rates, cam.exposure_s, cam.gain)
-        self._frozen_image = image if frozen else None
-        if self._fault(FaultKind.CAMERA_RESIZED) is not None:
-            image = np.ascontiguousarray(image[::2, ::2])
-        packet = encode_frame(self.frames_sent, self.boot_s, image)
-        if self._fault(FaultKind.CAMERA_UNREADABLE) is not None:   # a well-framed packet of an unknown format
-            packet = HEADER.pack(MAGIC, self.frames_sent, self.boot_s, image.shape[1], image.shape[0], UNKNOWN_FORMAT,
-                                 image.size) + self._flood_rng.bytes(image.size)
-        for writer in list(self._camera_clients):
-            if writer.is_closing():
-                continue
-            if not self.lockstep_connection and writer.transport.get_write_buffer_size() > 4 * len(packet):
-                self.frames_dropped += 1   # a slow reader: drop, never queue (in lockstep the reader keeps up)
-                continue
-            writer.write(packet)
-            self.frames_written += 1
-        self.frames_sent += 1
+    @property
+    def frames_dropped(self) -> int:
+        return self.camera.frames_dropped if self.camera is not None else 0
 
     # ---- physics and sensors --------------------------------------------------------------------
     def _tick(self, tick_s: float, substeps: int) -> None:

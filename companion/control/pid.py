@@ -6,6 +6,11 @@
 * Anti-windup: the integral grows only while |ki I| is inside the output limit, or when the error
   drives it back inside.
 * Output: kp e + ki I + kd de, clamped to +-limit.
+* A step shorter than ``MIN_DIFFERENCE_S`` (two control cycles within a millisecond: a timer cycle and a
+  measurement's cycle of the same instant) updates the proportional and integral parts but takes no finite
+  difference: the derivative over it would be the error's noise divided by microseconds (in flight it swung
+  the Pelican's yaw-rate command from one limit to the other). The next difference spans the whole time since
+  the last one taken.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 DERIVATIVE_WEIGHTS = (5.0 / 15.0, 4.0 / 15.0, 3.0 / 15.0, 2.0 / 15.0, 1.0 / 15.0)
+MIN_DIFFERENCE_S = 1e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,6 +34,7 @@ class PidState:
     last_error: float | None = None
     differences: tuple[float, ...] = ()  # newest first, at most five
     output: float = 0.0
+    since_s: float = 0.0                 # time since last_error was taken
 
 
 def filtered_difference(differences: tuple[float, ...]) -> float:
@@ -42,9 +49,16 @@ def pid_step(gains: Gains, limit: float | None, state: PidState, error: float, d
     """Advance the PID by ``dt_s`` with the new ``error``; return the new state and the clamped output."""
     if dt_s <= 0.0:
         return state, state.output
-    differences = state.differences
+    differences, last_error = state.differences, error
+    since_s = state.since_s + dt_s
     if state.last_error is not None:
-        differences = ((error - state.last_error) / dt_s,) + differences[:4]
+        if since_s >= MIN_DIFFERENCE_S:
+            differences = ((error - state.last_error) / since_s,) + differences[:4]
+            since_s = 0.0
+        else:
+            last_error = state.last_error   # too soon for a difference: the next one spans this step too
+    else:
+        since_s = 0.0
     integral = state.integral
     integral_term = gains.ki * integral
     if limit is None or abs(integral_term) < limit or integral_term * gains.ki * error < 0.0:
@@ -52,4 +66,4 @@ def pid_step(gains: Gains, limit: float | None, state: PidState, error: float, d
     output = gains.kp * error + gains.ki * integral + gains.kd * filtered_difference(differences)
     if limit is not None:
         output = max(-limit, min(limit, output))
-    return PidState(integral, error, differences, output), output
+    return PidState(integral, last_error, differences, output, since_s), output

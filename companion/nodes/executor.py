@@ -279,7 +279,8 @@ class Executor:
                                       "blocked propeller, its own cut-out); nothing more is commanded",
                                       Trigger.MOTORS_CUT)
         elif self.driver.mode is not DroneMode.MOVING:
-            self.control.policy.event(f"the vehicle left offboard control (now {self.driver.mode.value})",
+            self.control.policy.event(self.driver.left_control_reason()
+                                      or f"the vehicle left offboard control (now {self.driver.mode.value})",
                                       Trigger.LEFT_OFFBOARD)
         if self.control.policy.response.ends_flight:
             raise _Stopped() if self._ended_by_stop else DriverError(self.control.policy.reason)

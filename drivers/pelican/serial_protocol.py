@@ -183,6 +183,59 @@ class ImuCalc:
     mag_heading_rad: float
 
 
+@dataclass(frozen=True, slots=True)
+class RcData:
+    """RC_DATA: the R/C receiver's channels (raw in, and out bias-free and remapped to 0..4095) and the lock."""
+
+    channels_in: tuple[int, ...]
+    channels_out: tuple[int, ...]
+    lock: bool               # valid R/C reception
+
+    @property
+    def serial_enabled(self) -> bool:
+        """The pilot's channel-5 switch: serial commands act only while it is on (docs/protocols.md B.1)."""
+        return self.lock and self.channels_out[SERIAL_SWITCH_CHANNEL] > SERIAL_SWITCH_THRESHOLD
+
+
+SERIAL_SWITCH_CHANNEL = 4        # R/C channel 5, 0-based
+SERIAL_SWITCH_THRESHOLD = 2048   # channels_out runs 0..4095: the switch's upper half is on
+
+
+def decode_rc_data(payload: bytes) -> RcData:
+    """33 bytes packed, or 34 with the C struct's padding (the length field says which)."""
+    if len(payload) not in (_RC_DATA_HEAD.size, _RC_DATA_HEAD.size + 1):
+        raise ValueError(f"RC_DATA is {_RC_DATA_HEAD.size} or {_RC_DATA_HEAD.size + 1} bytes, got {len(payload)}")
+    f = _RC_DATA_HEAD.unpack_from(payload)
+    return RcData(tuple(f[:8]), tuple(f[8:16]), bool(f[16]))
+
+
+def encode_rc_data(rc: RcData) -> bytes:
+    return _RC_DATA_HEAD.pack(*rc.channels_in, *rc.channels_out, int(rc.lock))
+
+
+def encode_ll_status(status: LlStatus) -> bytes:
+    """LL_STATUS as the AutoPilot sends it (the simulated AutoPilot's side)."""
+    return _LL_STATUS.pack(round(status.battery_1_v * 1e3), round(status.battery_2_v * 1e3), 0, status.cpu_load_hz,
+                           int(status.compass_enabled), max(-128, min(127, status.checksum_errors)),
+                           int(status.flying), int(status.motors_on), status.flight_mode, min(status.up_time_s, 32767))
+
+
+def encode_imu_calcdata(imu: ImuCalc) -> bytes:
+    """IMU_CALCDATA in AscTec's units and axes (the simulated AutoPilot's side); the fields this module does not
+    decode (the accelerations besides the calibrated ones, the magnetometer, the pseudo speeds) are zero."""
+    mdeg = 1e3 / math.radians(1.0)
+    rate = ANGVEL_COUNTS_PER_DEG_S / math.radians(1.0)
+    g = ACC_COUNTS_PER_G / GRAVITY_M_S2
+    yaw = math.degrees(imu.yaw_rad) % 360.0
+    fields = [round(imu.nick_rad * mdeg), round(imu.roll_rad * mdeg), round(yaw * 1e3) % 360000,
+              round(imu.nick_rate_rad_s * rate), round(imu.roll_rate_rad_s * rate), round(imu.yaw_rate_rad_s * rate),
+              *(max(-32768, min(32767, round(a * g))) for a in imu.acc_calib_m_s2), 0, 0, 0,
+              0, 0, 0, 0, 0, 0, round(math.degrees(imu.mag_heading_rad) % 360.0 * 1e3) % 360000, 0, 0, 0,
+              round(imu.height_m * 1e3), round(imu.climb_m_s * 1e3), round(imu.pressure_climb_m_s * 1e3),
+              round(imu.pressure_height_m * 1e3)]
+    return _IMU_CALCDATA.pack(*fields)
+
+
 def decode_ll_status(payload: bytes) -> LlStatus:
     (v1, v2, _status, cpu, compass, chksum_errors, flying, motors, mode, up_time) = _LL_STATUS.unpack(payload)
     return LlStatus(v1 / 1e3, v2 / 1e3, cpu, bool(compass), chksum_errors, bool(flying), bool(motors), mode, up_time)
@@ -199,8 +252,9 @@ def decode_imu_calcdata(payload: bytes) -> ImuCalc:
                    pressure_height_m=f[25] / 1e3)
 
 
-SIZES = {Descriptor.LL_STATUS: _LL_STATUS.size, Descriptor.IMU_CALCDATA: _IMU_CALCDATA.size}
-DECODERS = {Descriptor.LL_STATUS: decode_ll_status, Descriptor.IMU_CALCDATA: decode_imu_calcdata}
+SIZES = {Descriptor.LL_STATUS: _LL_STATUS.size, Descriptor.IMU_CALCDATA: _IMU_CALCDATA.size}   # RC_DATA: 33 or 34
+DECODERS = {Descriptor.LL_STATUS: decode_ll_status, Descriptor.IMU_CALCDATA: decode_imu_calcdata,
+            Descriptor.RC_DATA: decode_rc_data}
 
 
 @dataclass(frozen=True, slots=True)

@@ -65,8 +65,11 @@ def test_sitl_rejects_a_bad_scenario_with_file_key_and_line(tmp_path):
 def test_flight_commands_reject_bad_arguments_before_starting(tmp_path):
     bad_connection = run("run", "--mission", "square", "--connect", "mavlink:udpin:127.0.0.1:notaport")
     assert bad_connection.returncode == 2 and "port 'notaport' is not a number" in bad_connection.stderr
-    no_driver = run("run", "--mission", "square", "--profile", "pelican")   # driver_uri pelican:...: not written yet
-    assert no_driver.returncode == 2 and "the Pelican driver is not written yet" in no_driver.stderr
+    # the Pelican flies on the camera's flow (its profile's odometry): without a camera that is refused first
+    no_camera = run("run", "--mission", "square", "--profile", "pelican")
+    assert no_camera.returncode == 2 and "flow needs --camera" in no_camera.stderr, no_camera.stderr
+    bad_baud = run("run", "--mission", "square", "--connect", "pelican:/dev/ttyUSB0:56000")
+    assert bad_baud.returncode == 2 and "baud rate 56000 is not one of" in bad_baud.stderr, bad_baud.stderr
     # a bare pymavlink string is a MAVLink connection (the fault matrix's restarted companion passes demo's own,
     # udpin:HOST:PORT; f53e6ee once refused it): accepted, so the next check speaks (flow without a camera)
     bare = run("run", "--mission", "square", "--connect", "udpin:127.0.0.1:14999", "--odometry", "flow")

@@ -155,3 +155,47 @@ def test_the_protocol_over_a_real_pty_at_57600_8n1():
     finally:
         os.close(vehicle)
         os.close(host)
+
+
+def test_what_the_simulated_autopilot_encodes_decodes_back_to_the_same_values():
+    from drivers.pelican.serial_protocol import (ImuCalc, RcData, decode_imu_calcdata, decode_ll_status,
+                                                 decode_rc_data, encode_imu_calcdata, encode_ll_status, encode_rc_data)
+    # the fixture's LL_STATUS payload is what the encoder writes for its decode
+    ll_payload = fixture("resp_ll_status.bin")[6:22]
+    assert encode_ll_status(decode_ll_status(ll_payload)) == ll_payload
+    imu = ImuCalc(nick_rad=math.radians(-3.2), roll_rad=math.radians(1.1), yaw_rad=math.radians(350.25),
+                  nick_rate_rad_s=math.radians(-12.0), roll_rate_rad_s=math.radians(4.5), yaw_rate_rad_s=math.radians(30.0),
+                  acc_calib_m_s2=(0.1, -0.2, -9.81), height_m=2.345, climb_m_s=-0.3, pressure_height_m=2.2,
+                  pressure_climb_m_s=-0.25, mag_heading_rad=math.radians(350.25))
+    back = decode_imu_calcdata(encode_imu_calcdata(imu))
+    # the wire's resolution: 1 mdeg for angles, 1/64.8 deg/s for rates, 1 mm and 1 mm/s, 1e-4 g
+    for name in ("nick_rad", "roll_rad", "yaw_rad", "mag_heading_rad"):
+        assert getattr(back, name) == pytest.approx(getattr(imu, name), abs=math.radians(1e-3)), name
+    for name in ("nick_rate_rad_s", "roll_rate_rad_s", "yaw_rate_rad_s"):
+        assert getattr(back, name) == pytest.approx(getattr(imu, name), abs=math.radians(1 / 64.8)), name
+    for name in ("height_m", "climb_m_s", "pressure_height_m", "pressure_climb_m_s"):
+        assert getattr(back, name) == pytest.approx(getattr(imu, name), abs=1e-3), name
+    assert back.acc_calib_m_s2 == pytest.approx(imu.acc_calib_m_s2, abs=1e-3)
+    rc = RcData(tuple(range(8)), (2048, 2048, 0, 2048, 4095, 2048, 2048, 2048), True)
+    assert decode_rc_data(encode_rc_data(rc)) == rc and rc.serial_enabled
+    assert decode_rc_data(encode_rc_data(rc) + b"\x00") == rc            # the padded 34-byte struct
+    off = RcData(rc.channels_in, (2048, 2048, 0, 2048, 0, 2048, 2048, 2048), True)
+    assert not off.serial_enabled and not RcData(rc.channels_in, rc.channels_out, False).serial_enabled   # no lock
+    (frame,) = FrameReader().feed(encode_frame(Descriptor.RC_DATA, encode_rc_data(rc)))
+    assert frame.decode() == rc
+
+
+@pytest.mark.parametrize("text, expected", [("pelican:/dev/ttyUSB0:57600", ("/dev/ttyUSB0", 57600)),
+                                            ("pelican:/dev/ttyUSB0", ("/dev/ttyUSB0", 57600)),
+                                            ("pelican:/tmp/log dir/pelican.tty:115200", ("/tmp/log dir/pelican.tty", 115200))])
+def test_a_pelican_connection_names_the_device_and_the_baud_rate(text, expected):
+    from drivers.pelican.driver import parse_pelican_connection
+    assert parse_pelican_connection(text) == expected
+
+
+@pytest.mark.parametrize("text, says", [("pelican:", "expected pelican:DEVICE"),
+                                        ("pelican:/dev/ttyUSB0:56000", "56000 is not one of")])
+def test_a_bad_pelican_connection_says_what_is_wrong(text, says):
+    from drivers import connection_kind
+    with pytest.raises(ValueError, match=says):
+        connection_kind(text)

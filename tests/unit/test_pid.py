@@ -74,3 +74,19 @@ def test_filtered_derivative_converges_to_the_rate():
     for k in range(300):
         state = filtered_derivative_step(state, 0.5 * k * 0.01, 0.01, 0.3)
     assert state.filtered.output == pytest.approx(0.5, rel=1e-3)
+
+
+def test_a_step_within_a_millisecond_takes_no_difference_and_the_next_spans_both():
+    # A timer cycle and a measurement's cycle of the same instant, 0.1 ms apart, with 3 mrad of noise between them:
+    # the difference over 0.1 ms would be 30 rad/s and, with kd 0.117, the whole yaw-rate limit (the Pelican's
+    # flight swung its yaw command from limit to limit)
+    from companion.control.pid import MIN_DIFFERENCE_S
+    gains = Gains(kp=1.0, ki=0.0, kd=0.117)
+    state, _ = pid_step(gains, 0.7, PidState(), 0.0, 0.02)
+    state, out = pid_step(gains, 0.7, state, 0.003, 1e-4)
+    assert 1e-4 < MIN_DIFFERENCE_S
+    assert out == pytest.approx(0.003)               # proportional only: no difference taken
+    state, out = pid_step(gains, 0.7, state, 0.004, 0.02)
+    # the difference spans both steps: (0.004 - 0.0) / 0.0201
+    assert state.differences[0] == pytest.approx(0.004 / 0.0201)
+    assert out == pytest.approx(0.004 + 0.117 * 0.004 / 0.0201)
