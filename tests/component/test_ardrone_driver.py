@@ -112,7 +112,10 @@ def test_a_wifi_cut_is_link_loss_within_half_a_second_and_the_drone_hovers_on_it
         while driver.link_ok:
             driver.move(target)
             await _sleep(driver, 0.03)
-        assert driver.clock.now_s() - cut <= 0.5 + 0.1   # LINK_TIMEOUT_S, and one navdata period at most
+        # LINK_TIMEOUT_S, one navdata period, and scheduling: paced at 4x on the wall clock, a loop 50 ms of wall late
+        # on a loaded machine is 0.2 s of this clock (CI saw 0.645 s beside a Pelican flight); the exact figure is the
+        # lockstep fault rows' (sitl/faults.yaml: the AR.Drone Wi-Fi cut, flown independent of load)
+        assert driver.clock.now_s() - cut <= 0.5 + 0.3
         await _sleep(driver, 0.03)
         assert driver.status is not None and not driver.status.link_ok   # said within a command period
         await _sleep(driver, 2.5)                        # past general:com_watchdog (2 s)
