@@ -16,6 +16,7 @@ import math
 from pathlib import Path
 
 from companion.config import ConfigError, Problem
+from companion.config.yamlio import read_text_file
 from companion.mission.items import DO_JUMP, MissionItem, item_problem, mission_from_items, mission_to_items
 from companion.mission.mission_file import Mission
 
@@ -34,7 +35,7 @@ def _check(items: list[MissionItem], where) -> list[Problem]:
 
 def read_wpl(path: Path) -> Mission:
     """A QGC WPL 110 file: header line, then INDEX CURRENT FRAME COMMAND P1-P4 X Y Z AUTOCONTINUE (tabs)."""
-    text = Path(path).read_text(errors="replace").splitlines()
+    text = read_text_file(path, errors="replace").splitlines()   # a comment in another encoding is no error
     source = str(path)
     if not text or text[0].strip() != WPL_HEADER:
         raise ConfigError(source, [Problem("", f"first line must be '{WPL_HEADER}'", 1)])
@@ -78,9 +79,11 @@ def read_plan(path: Path) -> Mission:
     """A QGroundControl .plan file's mission items (SimpleItem, local frames)."""
     source = str(path)
     try:
-        data = json.loads(Path(path).read_text())
+        data = json.loads(read_text_file(path))
     except json.JSONDecodeError as exc:
         raise ConfigError(source, [Problem("", f"not JSON: {exc.msg}", exc.lineno)]) from None
+    except RecursionError:
+        raise ConfigError(source, [Problem("", "not JSON this reader takes: nested too deeply")]) from None
     if not isinstance(data, dict) or data.get("fileType") != "Plan":
         raise ConfigError(source, [Problem("fileType", "not a QGroundControl plan (fileType must be 'Plan')")])
     items = data.get("mission", {}).get("items") if isinstance(data.get("mission"), dict) else None

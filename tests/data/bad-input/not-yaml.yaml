@@ -1,0 +1,3 @@
+mission_version: 1
+waypoints:
+	- [0, 0, -2]

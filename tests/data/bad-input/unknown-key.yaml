@@ -1,0 +1,3 @@
+mission_version: 1
+name: unknown
+waypoint: [[0, 0, -2]]

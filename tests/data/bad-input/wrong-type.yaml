@@ -1,0 +1,3 @@
+mission_version: 1
+name: wrong
+waypoints: "north"
