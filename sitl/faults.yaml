@@ -157,16 +157,18 @@ rows:
     odometry: flow
     faults: [{kind: camera_dropout, start_s: 20, duration_s: 2}]
     expect: completed            # the envelope holds the vehicle (no flow: speed 0) until frames come back
-  - name: camera dropout 10 s
-    odometry: flow
-    faults: [{kind: camera_dropout, start_s: 20, duration_s: 10}]
-    expect: completed            # held for 10 s (no flow: speed 0), within flow.lost_land_after_s (15 s)
+  - name: camera dropout 10 s   # with the wind in the EKF (issue 13) the velocity's uncertainty grows with the
+    odometry: flow               # wind's once nothing measures the velocity: about 5 s after the last frame it
+    faults: [{kind: camera_dropout, start_s: 20, duration_s: 10}]   # passes integrity.max_velocity_std_m_s (1 m/s),
+    expect: land                 # before flow.lost_land_after_s (15 s); before the wind states the vehicle held
+    within_s: 6.0                # the 10 s on its prediction and completed
+    says: "velocity uncertainty"
   - name: camera dropout 20 s
     odometry: flow
     faults: [{kind: camera_dropout, start_s: 20, duration_s: 20}]
     expect: land
-    within_s: 16.0               # flow.lost_land_after_s 15 s
-    says: "no good optical flow"
+    within_s: 6.0                # the velocity's uncertainty, as above (flow.lost_land_after_s, 15 s, came first before)
+    says: "velocity uncertainty"
   - name: camera frozen 5 s
     odometry: flow
     faults: [{kind: camera_frozen, start_s: 20, duration_s: 5}]
