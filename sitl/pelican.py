@@ -45,8 +45,6 @@ import asyncio
 import logging
 import math
 import os
-import termios
-import tty
 from collections import deque
 from pathlib import Path
 
@@ -56,6 +54,7 @@ from companion.lockstep import LockstepServer, Tally
 from drivers.pelican.serial_protocol import (THRUST_MAX, Ctrl, CtrlInput, Descriptor, HostReader, ImuCalc,
                                              LlStatus, Packet, Poll, RcData, encode_ack, encode_frame,
                                              encode_imu_calcdata, encode_ll_status, encode_rc_data)
+from drivers.serial_port import make_raw
 from sitl.camera import CameraServer
 from sitl.dynamics import VehicleCommand, VehicleParams, VehicleState, step
 from sitl.scenario import FaultKind
@@ -91,10 +90,7 @@ def open_pty(link: str | Path | None = None) -> tuple[int, str]:
     ``link``: also a symbolic link to that path (as socat's ``link=``), replaced if it exists."""
     master, slave = os.openpty()
     path = os.ttyname(slave)
-    tty.setraw(slave)
-    attrs = termios.tcgetattr(slave)
-    attrs[4] = attrs[5] = termios.B57600
-    termios.tcsetattr(slave, termios.TCSANOW, attrs)
+    make_raw(slave, BAUD)
     os.close(slave)   # the companion opens it by its path; the master keeps the pair alive
     os.set_blocking(master, False)
     if link is not None:

@@ -22,17 +22,14 @@ import os
 import struct
 import termios
 import time
-import tty
 from dataclasses import dataclass
 from pathlib import Path
 
 from drivers.mavlink.conventions import mavlink
+from drivers.serial_port import BAUDS, make_raw
 
 log = logging.getLogger("companion.mavlink")
 
-_BAUDS = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400, 57600: termios.B57600,
-          115200: termios.B115200, 230400: termios.B230400, 460800: getattr(termios, "B460800", termios.B230400),
-          921600: getattr(termios, "B921600", termios.B230400)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,8 +54,8 @@ def parse_connection(text: str) -> Endpoint:
             rate = int(baud) if baud else 57600
         except ValueError:
             raise ValueError(f"connection {text!r}: baud rate {baud!r} is not a number") from None
-        if rate not in _BAUDS:
-            raise ValueError(f"connection {text!r}: unsupported baud rate {rate}; use one of {sorted(_BAUDS)}")
+        if rate not in BAUDS:
+            raise ValueError(f"connection {text!r}: unsupported baud rate {rate}; use one of {sorted(BAUDS)}")
         return Endpoint("serial", device=device, baud=rate)
     kind, _, rest = text.partition(":")
     kind = {"udp": "udpin"}.get(kind, kind)
@@ -138,10 +135,7 @@ class MavlinkLink:
         ep = self.endpoint
         fd = os.open(ep.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         try:
-            tty.setraw(fd)
-            attrs = termios.tcgetattr(fd)
-            attrs[4] = attrs[5] = _BAUDS[ep.baud]
-            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+            make_raw(fd, ep.baud)
         except termios.error:
             pass  # not a tty (a FIFO in tests): raw bytes still work
         self._fd = fd

@@ -40,7 +40,6 @@ import math
 import os
 import termios
 import time
-import tty
 
 from companion.clock import Clock
 from companion.control.pid import Gains, PidState, pid_step
@@ -48,12 +47,12 @@ from companion.messages import AltitudeSample, AttitudeSample, AttitudeTarget, D
 from drivers.base import Capabilities, DriverError, DroneDriver
 from drivers.pelican.serial_protocol import (STICK_MAX, THRUST_MAX, Ack, Ctrl, CtrlInput, Frame, FrameReader, ImuCalc,
                                              LlStatus, Packet, RcData, encode_ctrl_input, encode_poll)
+from drivers.serial_port import make_raw
 
 log = logging.getLogger("companion.driver.pelican")
 
 DEFAULT_BAUD = 57600
-BAUDS = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400, 57600: termios.B57600,
-         115200: termios.B115200, 230400: termios.B230400}
+BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400)   # the host side of HL serial 0 (the firmware: 57600)
 POLL_PERIOD_S = 0.03
 STATUS_EVERY = 4                 # LL_STATUS every fourth poll
 LINK_TIMEOUT_S = 0.5
@@ -80,8 +79,8 @@ def parse_pelican_connection(text: str) -> tuple[str, int]:
         device, baud = rest, DEFAULT_BAUD
     else:
         baud = int(baud_text)
-    if baud not in BAUDS:
-        raise ValueError(f"{text!r}: baud rate {baud} is not one of {', '.join(map(str, BAUDS))} (the AutoPilot's "
+    if baud not in BAUD_RATES:
+        raise ValueError(f"{text!r}: baud rate {baud} is not one of {', '.join(map(str, BAUD_RATES))} (the AutoPilot's "
                          "HL serial 0 runs at 57600)")
     return device, baud
 
@@ -166,11 +165,7 @@ class PelicanDriver(DroneDriver):
         except OSError as exc:
             raise DriverError(f"{self.device}: cannot open it: {exc.strerror}") from None
         try:
-            tty.setraw(fd)
-            attrs = termios.tcgetattr(fd)
-            attrs[4] = attrs[5] = BAUDS[self.baud]
-            attrs[2] = (attrs[2] | termios.CLOCAL | termios.CREAD) & ~termios.CRTSCTS   # no modem lines, no RTS/CTS
-            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+            make_raw(fd, self.baud, local=True)   # no modem lines, no RTS/CTS
         except termios.error as exc:
             os.close(fd)
             raise DriverError(f"{self.device}: not a serial port ({exc})") from None
