@@ -14,13 +14,23 @@ from dataclasses import dataclass, fields
 from companion.geometry import Vec3
 
 
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
 def _check_finite(message: object) -> None:
-    for field in fields(message):  # type: ignore[arg-type]
-        value = getattr(message, field.name)
-        values = value if isinstance(value, tuple) else (value,)
-        for item in values:
-            if isinstance(item, float) and not math.isfinite(item):
-                raise ValueError(f"{type(message).__name__}.{field.name} must be finite, got {value!r}")
+    names = _FIELD_NAMES.get(type(message))
+    if names is None:   # a message type's fields, looked up once (this runs for every message built)
+        names = _FIELD_NAMES[type(message)] = tuple(f.name for f in fields(message))  # type: ignore[arg-type]
+    isfinite = math.isfinite
+    for name in names:
+        value = getattr(message, name)
+        if isinstance(value, float):
+            if not isfinite(value):
+                raise ValueError(f"{type(message).__name__}.{name} must be finite, got {value!r}")
+        elif isinstance(value, tuple):
+            for item in value:
+                if isinstance(item, float) and not isfinite(item):
+                    raise ValueError(f"{type(message).__name__}.{name} must be finite, got {value!r}")
 
 
 class ControlMode(enum.Enum):

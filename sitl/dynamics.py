@@ -12,7 +12,7 @@ and is ``landed`` while resting on it, level and still.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -94,35 +94,51 @@ def climb_thrust_norm(state: VehicleState, velocity_down_m_s: float, params: Veh
     return params.hover_thrust_norm * (1.0 - (accel_down + drag_down) / GRAVITY_M_S2) / tilt_cos
 
 
+def _lag(value: float, target: float, tau_s: float, dt_s: float) -> float:
+    """First-order lag of ``value`` towards ``target`` over ``dt_s``."""
+    return value + (target - value) * (1.0 - math.exp(-dt_s / tau_s))
+
+
 def step(state: VehicleState, command: VehicleCommand, params: VehicleParams, dt_s: float,
          wind_ned_m_s: np.ndarray | None = None) -> VehicleState:
-    """Advance the vehicle by ``dt_s`` (explicit Euler; use dt <= 5 ms)."""
-    lag = lambda value, target, tau: value + (target - value) * (1.0 - math.exp(-dt_s / tau))  # noqa: E731
+    """Advance the vehicle by ``dt_s`` (explicit Euler; use dt <= 5 ms).
+
+    Written out on floats (the SITL integrates at 400 Hz: numpy's per-call cost on 3-vectors was most of the
+    time); the same operations in the same order as the vector form, so the same results to the last bit
+    (|v| as sqrt(x^2 + y^2 + z^2), which numpy's norm of a 3-vector computes too)."""
     tilt = params.max_tilt_rad
-    roll = lag(state.roll_rad, max(-tilt, min(tilt, command.roll_rad)), params.attitude_tau_s)
-    pitch = lag(state.pitch_rad, max(-tilt, min(tilt, command.pitch_rad)), params.attitude_tau_s)
-    yaw_rate = lag(state.yaw_rate_rad_s, command.yaw_rate_rad_s, params.yaw_rate_tau_s)
+    roll = _lag(state.roll_rad, max(-tilt, min(tilt, command.roll_rad)), params.attitude_tau_s, dt_s)
+    pitch = _lag(state.pitch_rad, max(-tilt, min(tilt, command.pitch_rad)), params.attitude_tau_s, dt_s)
+    yaw_rate = _lag(state.yaw_rate_rad_s, command.yaw_rate_rad_s, params.yaw_rate_tau_s, dt_s)
     if command.thrust_norm is not None:
         thrust_cmd = command.thrust_norm
     else:
         thrust_cmd = climb_thrust_norm(state, command.velocity_down_m_s or 0.0, params)
-    thrust = lag(state.thrust_norm, max(0.0, min(1.0, thrust_cmd)), params.thrust_tau_s)
+    thrust = _lag(state.thrust_norm, max(0.0, min(1.0, thrust_cmd)), params.thrust_tau_s, dt_s)
     yaw = state.yaw_rad + yaw_rate * dt_s
 
-    thrust_dir = -rotation_body_to_ned(roll, pitch, yaw)[:, 2]  # -body z in NED
+    # -body z in NED: minus the third column of rotation_body_to_ned(roll, pitch, yaw)
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    tn, te, td = -(cy * sp * cr + sy * sr), -(sy * sp * cr - cy * sr), -(cp * cr)
     specific_force = GRAVITY_M_S2 * thrust / params.hover_thrust_norm
-    air = state.velocity_ned_m_s - (wind_ned_m_s if wind_ned_m_s is not None else 0.0)
-    drag = friction_m_s2(air, params)
-    accel = np.array([0.0, 0.0, GRAVITY_M_S2]) + specific_force * thrust_dir - drag
-    velocity = state.velocity_ned_m_s + accel * dt_s
-    position = state.position_ned_m + velocity * dt_s
-    landed = False
-    if position[2] >= 0.0 and velocity[2] >= 0.0:  # resting on (or hitting) the floor at z = 0
-        position = np.array([position[0], position[1], 0.0]) if not state.landed else state.position_ned_m.copy()
-        velocity = np.zeros(3)
-        accel = np.zeros(3)
-        roll = pitch = yaw_rate = 0.0
-        landed = True
-    return replace(state, position_ned_m=position, velocity_ned_m_s=velocity, roll_rad=roll, pitch_rad=pitch,
-                   yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, thrust_norm=thrust, acceleration_ned_m_s2=accel,
-                   landed=landed)
+    vn, ve, vd = (float(v) for v in state.velocity_ned_m_s)
+    if wind_ned_m_s is not None:
+        an, ae, ad = vn - float(wind_ned_m_s[0]), ve - float(wind_ned_m_s[1]), vd - float(wind_ned_m_s[2])
+    else:
+        an, ae, ad = vn - 0.0, ve - 0.0, vd - 0.0
+    k = params.drag_linear_per_s + params.drag_quadratic_per_m * math.sqrt(an * an + ae * ae + ad * ad)
+    acc_n = (0.0 + specific_force * tn) - k * an
+    acc_e = (0.0 + specific_force * te) - k * ae
+    acc_d = (GRAVITY_M_S2 + specific_force * td) - k * ad
+    vn, ve, vd = vn + acc_n * dt_s, ve + acc_e * dt_s, vd + acc_d * dt_s
+    pn, pe, pd = (float(p) for p in state.position_ned_m)
+    pn, pe, pd = pn + vn * dt_s, pe + ve * dt_s, pd + vd * dt_s
+    if pd >= 0.0 and vd >= 0.0:  # resting on (or hitting) the floor at z = 0
+        position = np.array([pn, pe, 0.0]) if not state.landed else state.position_ned_m.copy()
+        return VehicleState(position_ned_m=position, velocity_ned_m_s=np.zeros(3), roll_rad=0.0, pitch_rad=0.0,
+                            yaw_rad=yaw, yaw_rate_rad_s=0.0, thrust_norm=thrust, acceleration_ned_m_s2=np.zeros(3),
+                            landed=True)
+    return VehicleState(position_ned_m=np.array([pn, pe, pd]), velocity_ned_m_s=np.array([vn, ve, vd]),
+                        roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, thrust_norm=thrust,
+                        acceleration_ned_m_s2=np.array([acc_n, acc_e, acc_d]), landed=False)

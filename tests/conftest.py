@@ -28,6 +28,18 @@ os.environ["XDG_STATE_HOME"] = os.path.join(os.environ["COMPANION_TEST_STATE"],
 os.makedirs(os.environ["XDG_STATE_HOME"], exist_ok=True)
 
 
+def pytest_configure(config) -> None:
+    """With PYTHONDONTWRITEBYTECODE set (as on this project's CI machines) no interpreter caches what it compiles,
+    and the suite starts over 200 (companion, its SITL, the CLI): each compiled the project's modules again,
+    0.1-0.15 s of CPU apiece. Compiled once here instead (the controller, before the workers start); Python still
+    reads a cache it did not write, and checks it against the source's time stamp as usual."""
+    import sys
+    if sys.dont_write_bytecode and not hasattr(config, "workerinput"):
+        import compileall
+        for package in ("companion", "drivers", "sitl", "profiles"):
+            compileall.compile_dir(REPO / package, quiet=1)
+
+
 def pytest_xdist_auto_num_workers(config) -> int:
     """``-n auto`` (pyproject's addopts): one worker per core. Lockstep flights only slow down on a loaded
     machine, but the flights paced on the wall clock (the real-time path, SIGSTOP and SIGKILL rows, the

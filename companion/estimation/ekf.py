@@ -79,8 +79,9 @@ class UpdateResult:
     mahalanobis_sq: float
 
 
+@functools.lru_cache(maxsize=64)
 def chi2_threshold(probability: float, dof: int) -> float:
-    """Chi-square quantile for 1 or 2 degrees of freedom (closed forms; no SciPy needed)."""
+    """Chi-square quantile for 1 or 2 degrees of freedom (closed forms; no SciPy needed; cached)."""
     if dof == 1:
         z = NormalDist().inv_cdf(0.5 + probability / 2.0)
         return z * z
@@ -188,10 +189,19 @@ def update(x: np.ndarray, P: np.ndarray, model: MeasurementModel, z: np.ndarray,
     rejection = model.check(z)
     if rejection is not None:
         return UpdateResult(x, P, rejection, math.nan)
-    H = model.jacobian(x)
     nu = model.residual(z, model.h(x))
-    PHt = P @ H.T
-    S_inv = _inverse(H @ PHt + R)
+    selects = getattr(model, "selects", None)
+    if selects is not None:
+        # H picks state components (times a sign): P H^T and H P H^T are those columns and rows of P, exactly the
+        # products with the 0/1 matrix, without building H or multiplying by it
+        columns, sign = selects
+        PHt = P[:, columns] if sign > 0 else -P[:, columns]
+        HPHt = PHt[columns, :] if sign > 0 else -PHt[columns, :]
+    else:
+        H = model.jacobian(x)
+        PHt = P @ H.T
+        HPHt = H @ PHt
+    S_inv = _inverse(HPHt + R)
     mahalanobis_sq = float(nu @ S_inv @ nu)
     if gate_chi2 is not None and mahalanobis_sq > gate_chi2:
         return UpdateResult(x, P, Rejection.GATED, mahalanobis_sq)

@@ -12,6 +12,7 @@ see a sensor that keeps being rejected.
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from collections import Counter, deque
 from dataclasses import dataclass, field
@@ -32,6 +33,12 @@ from companion.messages import StateEstimate
 
 PAST_STATES = 128     # states kept for delayed measurements: > 0.5 s of predictions and updates at 100+ Hz
 MAX_DELAY_S = 0.5     # older measurements are fused as they are (no past state that old is kept)
+
+
+@functools.lru_cache(maxsize=256)
+def _noise_covariance(dimension: int, sigma: float) -> np.ndarray:
+    """R = sigma^2 I (cached: the same few values all flight; do not modify the returned array)."""
+    return np.eye(dimension) * sigma * sigma
 
 
 class InnovationWindow:
@@ -153,8 +160,7 @@ class Estimator:
             then = self._state_at(stamp_s)
             if then is not None:   # delayed: shift by what the filter predicts has changed since the stamp
                 z = z + model.residual(model.h(self.x), model.h(then))
-        sigma = self.noise_std[model.name] * std_scale
-        R = np.eye(len(z)) * sigma * sigma
+        R = _noise_covariance(len(z), self.noise_std[model.name] * std_scale)
         gate = ekf.chi2_threshold(self.gate_probability, len(z)) if self.gate_probability is not None else None
         result = ekf.update(self.x, self.P, model, z, R, gate)
         if result.rejection is Rejection.GATED:

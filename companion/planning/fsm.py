@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from companion.geometry import Vec3, as_vec3, unit
+from companion.geometry import Vec3, as_vec3, norm, unit
 from companion.messages import ControlMode, FsmState
 from companion.planning.trajectory import TrajectoryPlan, TurnKind, planned_speed_m_s, turn_geometry
 
@@ -135,7 +135,7 @@ TRUE_CHECKPOINT_WINDOW = 16   # waypoints behind the target checked for "reached
 
 
 def _distance(a, b) -> float:
-    return float(np.linalg.norm(np.asarray(a, dtype=float) - np.asarray(b, dtype=float)))
+    return norm([float(x) - float(y) for x, y in zip(a, b)])
 
 
 def _update_true_checkpoint(plan: TrajectoryPlan, memory: FsmMemory, position: np.ndarray) -> FsmMemory:
@@ -160,7 +160,7 @@ def step(plan: TrajectoryPlan, memory: FsmMemory, position_ned_m: Vec3, velocity
          zones: SafetyZones = SafetyZones()) -> tuple[FsmMemory, FsmOutput]:
     """One cycle of the state machine: transitions first, then the references of the resulting state."""
     position = np.asarray(position_ned_m, dtype=float)
-    speed = float(np.linalg.norm(velocity_ned_m_s))
+    speed = norm(velocity_ned_m_s)
     event: str | None = None
     if memory.state in (FsmState.STRAIGHT, FsmState.TURN, FsmState.HOVER) and len(plan) > 0:
         memory = _update_true_checkpoint(plan, memory, position)
@@ -190,7 +190,7 @@ def step(plan: TrajectoryPlan, memory: FsmMemory, position_ned_m: Vec3, velocity
             r = np.asarray(target.direction_in)
             along = float(np.dot(position - p0, r))
             foot = p0 + along * r
-            cross = float(np.linalg.norm(position - foot))
+            cross = norm(position - foot)
             if cross > zones.straight_cross_track_m:
                 memory, event = _hover(memory, as_vec3(foot), f"safety: cross-track error {cross:.2f} m")
                 continue
@@ -227,7 +227,7 @@ def step(plan: TrajectoryPlan, memory: FsmMemory, position_ned_m: Vec3, velocity
             rel = position - centre
             out_of_plane = float(np.dot(rel, normal))
             in_plane = rel - out_of_plane * normal
-            radius = float(np.linalg.norm(in_plane))
+            radius = norm(in_plane)
             start_vec = start - centre
             radial = in_plane / radius if radius > 1e-9 else unit(start_vec)
             swept = math.atan2(float(np.dot(np.cross(start_vec, radial), normal)), float(np.dot(start_vec, radial)))

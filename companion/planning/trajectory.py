@@ -32,7 +32,7 @@ from typing import Generator, Sequence
 
 import numpy as np
 
-from companion.geometry import Vec3, as_vec3
+from companion.geometry import Vec3, as_vec3, norm
 from companion.slices import finish
 
 # Forward-pass early exit: stop looking ahead once the margin exceeds this many braking distances
@@ -472,7 +472,7 @@ def planned_speed_m_s(plan: TrajectoryPlan, target_k: int, point_ned_m: Sequence
             break
         wp = plan.at(k)
         if step == 0:
-            distance = float(np.linalg.norm(np.asarray(wp.position_ned_m) - point))
+            distance = norm(np.asarray(wp.position_ned_m) - point)
         else:
             distance += wp.segment_length_m
         margin = distance - wp.turn_start_m - cfg.t_rv_max_s * speed
@@ -488,7 +488,7 @@ def planned_speed_m_s(plan: TrajectoryPlan, target_k: int, point_ned_m: Sequence
             break
         wp = plan.at(k)
         if step == 0:
-            distance = float(np.linalg.norm(np.asarray(wp.position_ned_m) - point))
+            distance = norm(np.asarray(wp.position_ned_m) - point)
         else:
             distance += plan.at(k + 1).segment_length_m
         margin = distance - wp.turn_start_m

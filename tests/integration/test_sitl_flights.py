@@ -53,8 +53,12 @@ def flight_phase(log_dir: Path) -> str:
     if not path.exists():
         return ""
     with open(path) as f:
-        lines = f.read().splitlines()
-    return lines[-1].split(",")[2] if len(lines) > 1 else ""
+        text = f.read()
+    # only whole rows: the flight writes the file as this reads it, and the last line may be half written
+    # (a suite run once read a last line of two fields)
+    rows = text[:text.rfind("\n") + 1].splitlines()[1:]
+    fields = rows[-1].split(",") if rows else []
+    return fields[2] if len(fields) > 2 else ""
 
 
 @pytest.mark.parametrize("mission", ["square", "hexagon", "octagon"])

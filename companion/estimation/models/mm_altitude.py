@@ -26,6 +26,8 @@ class AltitudeModel:
     maximum_m: float
     name: str = "altitude"
 
+    selects = ([D], -1.0)   # H as the state components it picks and their sign (ekf.update's shortcut)
+
     def h(self, x: np.ndarray) -> np.ndarray:
         return np.array([-x[D]])
 

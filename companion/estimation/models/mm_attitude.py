@@ -16,6 +16,8 @@ class AttitudeModel:
     max_tilt_rad: float = math.radians(80.0)
     name: str = "attitude"
 
+    selects = ([ROLL, PITCH], 1.0)   # H as the state components it picks and their sign (ekf.update's shortcut)
+
     def h(self, x: np.ndarray) -> np.ndarray:
         return np.array([x[ROLL], x[PITCH]])
 

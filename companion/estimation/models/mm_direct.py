@@ -19,6 +19,7 @@ import numpy as np
 
 from companion.estimation.models.base import Rejection
 from companion.estimation.state import DIM, E, N, VE, VN
+from companion.geometry import norm
 
 
 @dataclass(frozen=True, slots=True)
@@ -26,6 +27,11 @@ class DirectModel:
     name: str
     indices: tuple[int, ...]
     limit: float
+
+    @property
+    def selects(self) -> tuple[list[int], float]:
+        """H as the state components it picks and their sign (ekf.update's shortcut)."""
+        return list(self.indices), 1.0
 
     def h(self, x: np.ndarray) -> np.ndarray:
         return np.array([x[i] for i in self.indices])
@@ -42,7 +48,7 @@ class DirectModel:
     def check(self, z: np.ndarray) -> Rejection | None:
         if not np.all(np.isfinite(z)):
             return Rejection.NON_FINITE
-        if float(np.linalg.norm(z)) > self.limit:
+        if norm(z) > self.limit:
             return Rejection.OUT_OF_RANGE
         return None
 

@@ -15,6 +15,8 @@ from companion.geometry import wrap_pi
 class YawModel:
     name: str = "yaw"
 
+    selects = ([YAW], 1.0)   # H as the state components it picks and their sign (ekf.update's shortcut)
+
     def h(self, x: np.ndarray) -> np.ndarray:
         return np.array([x[YAW]])
 
