@@ -28,6 +28,7 @@ import gc
 import logging
 import signal
 
+from companion import service
 from companion.clock import Clock
 from companion.estimation.fusion import ODOMETRY_SOURCES
 from companion.logs import FlightLog
@@ -85,6 +86,7 @@ class Companion:
         if lockstep is not None:
             lockstep.busy, lockstep.wait_idle = self.estimator.busy, self.estimator.wait_idle
         self.ground = None                         # companion.gcs.GroundStationLink, when ground stations are served
+        self.notifier = service.Notifier()         # systemd's NOTIFY_SOCKET (a no-op without it)
 
     # ---- the process --------------------------------------------------------------------------
     async def run(self) -> FlightOutcome:
@@ -104,6 +106,8 @@ class Companion:
             nodes["flow"] = self.estimator.flow_node.run()
         if self.ground is not None:
             nodes["ground"] = self.ground.run()
+        if self.notifier.enabled:
+            nodes["service"] = service.serve(self.notifier, lambda: self.executor.phase.value, self.loop_healthy)
         try:
             async with asyncio.TaskGroup() as tg:
                 helpers = [tg.create_task(guarded(name, coro, self._node_failed), name=name)
@@ -111,6 +115,8 @@ class Companion:
                 if self.lockstep is not None:   # a broken lockstep ends the run: the simulation stops with it
                     helpers.append(tg.create_task(self.lockstep.run(), name="lockstep"))
                 outcome = await tg.create_task(self.executor.execute(), name="executor")
+                # the vehicle is left safe (landed, or held by its autopilot): systemd may stop the service now
+                self.notifier.notify(STOPPING=1, STATUS=f"{self.executor.phase.value}: {outcome.message}")
                 for task in helpers:
                     task.cancel()
             self.estimator.report()
@@ -124,6 +130,11 @@ class Companion:
             if self.flight_log is not None:
                 self.flight_log.close()
         return outcome
+
+    def loop_healthy(self) -> bool:
+        """The control loop keeps time: its last cycle is no later than ``control.max_lateness_s`` past when the
+        next was due (what the service watchdog pings on, companion.service)."""
+        return self.control.behind_s() <= self.profile.control.max_lateness_s
 
     def _node_failed(self, text: str) -> None:
         """A node stopped on an error: in flight the policy lands with it as the reason; on the ground the

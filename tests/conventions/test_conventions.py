@@ -114,6 +114,28 @@ def test_the_systemd_unit_runs_a_valid_command_line():
     assert args.wait_for_start and args.then == "hover" and args.state_dir == "/var/lib/companion"
 
 
+def test_the_systemd_unit_verifies_and_its_exposure_is_below_4(tmp_path):
+    """Issue 17: `systemd-analyze verify` finds nothing wrong with the unit and `systemd-analyze security` rates its
+    sandbox below 4.0 ("OK"); skipped where systemd's tools are not installed."""
+    import shutil
+    import subprocess
+
+    analyze = shutil.which("systemd-analyze")
+    if analyze is None:
+        pytest.skip("systemd-analyze is not installed")
+    companion = shutil.which("companion") or "/usr/bin/true"   # verify wants ExecStart's program to exist
+    unit = tmp_path / "companion.service"
+    unit.write_text((REPO / "systemd" / "companion.service").read_text().replace("/usr/local/bin/companion", companion))
+    verify = subprocess.run([analyze, "verify", str(unit)], capture_output=True, text=True, timeout=60)
+    problems = [line for line in (verify.stdout + verify.stderr).splitlines() if line.strip()]
+    assert verify.returncode == 0 and not problems, problems
+    security = subprocess.run([analyze, "security", "--offline=yes", str(unit)], capture_output=True, text=True,
+                              timeout=60)
+    level = re.search(r"Overall exposure level for companion.service: (\d+\.\d+)", security.stdout)
+    assert level is not None, security.stdout + security.stderr
+    assert float(level.group(1)) < 4.0, security.stdout
+
+
 def test_docs_ground_station_lists_every_parameter():
     from companion.params import PARAMS
     text = (REPO / "docs" / "ground-station.md").read_text()

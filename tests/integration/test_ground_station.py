@@ -45,8 +45,9 @@ class Companion:
     for at each start."""
 
     def __init__(self, root: Path, *run_args: str, speedup: str = "1", ready: str = "waiting", lockstep: bool = False,
-                 sitl_args: tuple[str, ...] = ()):
+                 sitl_args: tuple[str, ...] = (), env: dict | None = None):
         self.root, self.run_args, self.speedup, self.ready = root, run_args, speedup, ready
+        self.env = dict(ENV, **(env or {}))   # the companion's environment
         self.state = root / "state"
         self.port, self.gcs_port = free_port(), free_port()
         self.lockstep = f"127.0.0.1:{free_port(socket.SOCK_STREAM)}" if lockstep else None
@@ -65,7 +66,7 @@ class Companion:
         self.proc = companion_popen("run", "--connect", f"mavlink:udpin:127.0.0.1:{self.port}", "--gcs",
                                     f"udpin:127.0.0.1:{self.gcs_port}", "--state-dir", str(self.state), "--speedup",
                                     self.speedup, "--log-dir", str(self.log_dir), "--no-plots", *self.run_args,
-                                    *(["--lockstep", f"tcp:{self.lockstep}"] if self.lockstep else []), env=ENV,
+                                    *(["--lockstep", f"tcp:{self.lockstep}"] if self.lockstep else []), env=self.env,
                                     stdout=open(self.root / "companion.out", "w"), stderr=subprocess.STDOUT)
         if self.ready:
             self.wait_phase(self.ready, 30)
@@ -630,3 +631,50 @@ def test_a_failsafe_landing_is_told_to_the_ground_station(tmp_path):
     assert landing and landing[0][0] == mavutil.mavlink.MAV_SEVERITY_CRITICAL, texts
     assert landing[0][1].startswith("companion: integrity untrusted:"), texts
     assert (mavutil.mavlink.MAV_SEVERITY_INFO, "companion: landing") in texts, texts
+
+
+def test_the_service_tells_systemd_ready_its_phase_watchdog_pings_and_stopping(tmp_path):
+    """Issue 17: `companion run` under a service manager's NOTIFY_SOCKET (a real unix datagram socket here, as
+    systemd's): READY=1 once waiting on the ground, STATUS= per phase, WATCHDOG=1 every half WATCHDOG_USEC while
+    the control loop keeps time and none while the process is stopped, STOPPING=1 after SIGTERM."""
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify"))
+    notify.settimeout(0.05)
+    got: list[tuple[float, str]] = []
+
+    def drain(seconds: float, until=lambda new: False) -> list[str]:
+        """Datagrams for ``seconds``, or until ``until(the texts received in this call)``."""
+        start, end = len(got), time.monotonic() + seconds
+        while time.monotonic() < end and not until([text for _, text in got[start:]]):
+            try:
+                got.append((time.monotonic(), notify.recv(4096).decode()))
+            except TimeoutError:
+                pass
+        return [text for _, text in got[start:]]
+
+    def pings_after_ready() -> list[float]:
+        texts = [text for _, text in got]
+        ready_t = got[texts.index("READY=1")][0] if "READY=1" in texts else float("inf")
+        return [t for t, text in got if text == "WATCHDOG=1" and t > ready_t]
+
+    c = Companion(tmp_path, "--wait-for-start", ready="",
+                  env={"NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "400000"})
+    try:
+        texts = drain(30.0, until=lambda new: len(pings_after_ready()) >= 6)
+        assert "READY=1" in texts and "STATUS=waiting" in texts, texts
+        assert texts.index("STATUS=connecting") < texts.index("READY=1"), texts
+        # every half interval (0.2 s) while waiting on the ground; a generous bound for a loaded machine
+        assert max(np.diff(pings_after_ready())) < 0.6, np.diff(pings_after_ready())
+        c.proc.send_signal(signal.SIGSTOP)      # the whole process stalls: no pings at all
+        try:
+            assert drain(1.0) == []
+        finally:
+            c.proc.send_signal(signal.SIGCONT)
+        assert "WATCHDOG=1" in drain(3.0, until=lambda new: "WATCHDOG=1" in new), "pings again once it runs"
+        c.proc.send_signal(signal.SIGTERM)
+        last = drain(10.0, until=lambda new: any(text.startswith("STOPPING=1") for text in new))
+        assert any(text.startswith("STOPPING=1") for text in last), last
+        c.proc.wait(20)
+    finally:
+        c.close()
+        notify.close()
