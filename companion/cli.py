@@ -200,13 +200,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
             open_frame_source(args.camera, RealClock(), profile.camera.rate_hz)
         except (ValueError, OSError) as exc:
             raise ConfigError("--camera", [Problem("", str(exc))]) from None
+    state_dir = Path(args.state_dir) if args.state_dir else default_state_dir()
+    gcs_signing = _gcs_signing(args, state_dir) if args.gcs else None
     outcome = run_companion(profile, mission, connection, log_dir, args.speedup, args.on_stop,
                             odometry=odometry, camera=args.camera, gcs=args.gcs, arm_timeout_s=args.arm_timeout,
-                            lockstep=args.lockstep,
-                            state_dir=Path(args.state_dir) if args.state_dir else default_state_dir(),
+                            lockstep=args.lockstep, state_dir=state_dir,
                             wait_for_start=args.wait_for_start, then=args.then,
                             local_int_scale=float(args.local_int_scale), gcs_timeout_s=args.gcs_timeout or None,
-                            record_frames=args.record_frames)
+                            record_frames=args.record_frames, gcs_signing=gcs_signing)
     return _print_outcome(outcome, log_dir, not args.no_plots)
 
 
@@ -215,6 +216,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     for link in args.gcs or []:
         _check_connection(link)
+    gcs_signing = _gcs_signing(args, Path(args.state_dir) if args.state_dir else None) if args.gcs else None
     outcome, log_dir, wall_s = demo(args.profile, args.mission, args.scenario, args.speedup,
                                     Path(args.log_dir) if args.log_dir else None, args.laps, args.autopilot,
                                     args.odometry, gcs=args.gcs, then=args.then, wait_for_start=args.wait_for_start,
@@ -222,7 +224,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                                     local_int_scale=float(args.local_int_scale),
                                     gcs_timeout_s=args.gcs_timeout or None, arm_timeout_s=args.arm_timeout,
                                     lockstep=args.lockstep, record_frames=args.record_frames,
-                                    vehicle=args.vehicle)
+                                    vehicle=args.vehicle, gcs_signing=gcs_signing)
     code = _print_outcome(outcome, log_dir, not args.no_plots)
     print(f"wall-clock time {wall_s:.1f} s")
     return code
@@ -343,6 +345,65 @@ def _describe_mission(mission, out) -> None:
         print(f"{i:>3} {p[0]:9.3f} {p[1]:9.3f} {-p[2]:7.2f} {leg:7.2f}", file=out)
 
 
+def _client_signing(args):
+    """The ground-station tools sign with --signing-key, or the state directory's key when there is one."""
+    from companion.store import default_state_dir
+    from drivers.mavlink.signing import SigningConfig, SigningError
+
+    if args.signing_key == "none":
+        return None
+    path = Path(args.signing_key) if args.signing_key else default_state_dir() / "signing.key"
+    if not args.signing_key and not path.exists():
+        return None
+    try:
+        return SigningConfig.from_key_file(path, link_id=1)
+    except SigningError as exc:
+        raise ConfigError("--signing-key", [Problem("", str(exc))]) from None
+
+
+def _gcs_signing(args, state_dir: Path | None):
+    """run/demo: the --gcs links' signing (--gcs-signing, --signing-key, --gcs-allow); ``state_dir`` None (a demo
+    without --state-dir, whose state directory is new): only a --signing-key can be used."""
+    from drivers.mavlink.signing import SigningError, parse_allow_list, resolve_signing
+
+    try:
+        allowed = parse_allow_list(args.gcs_allow)
+    except ValueError as exc:
+        raise ConfigError("--gcs-allow", [Problem("", str(exc))]) from None
+    if args.signing_key:
+        path = Path(args.signing_key)
+    elif state_dir is not None:
+        path = state_dir / "signing.key"
+    else:
+        path = Path("--state-dir/signing.key")   # a demo's new state directory has no key: auto is off
+    try:
+        return resolve_signing(args.gcs_signing, path, allowed)
+    except SigningError as exc:
+        raise ConfigError("--signing-key" if "--gcs-allow" not in str(exc) else "--gcs-allow",
+                          [Problem("", str(exc))]) from None
+
+
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    from companion.store import default_state_dir
+    from drivers.mavlink.signing import SigningError, new_passphrase, write_key_file
+
+    path = Path(args.key) if args.key else (Path(args.state_dir) if args.state_dir else default_state_dir()) / "signing.key"
+    passphrase = sys.stdin.readline().strip() if args.passphrase_stdin else new_passphrase()
+    try:
+        write_key_file(path, passphrase, force=args.force)
+    except SigningError as exc:
+        raise ConfigError(str(path), [Problem("", str(exc))]) from None
+    print(f"wrote {path} (mode 0600). The companion now requires signing on its --gcs links (--gcs-signing auto).")
+    if not args.passphrase_stdin:
+        print("Give every ground station this passphrase (it is in the file only; it is not logged):\n"
+              f"  {passphrase}\n"
+              f"  MAVProxy:       signing key {passphrase}\n"
+              "  QGroundControl: the same passphrase as its MAVLink 2 signing key (docs/security.md)\n"
+              "  companion mission/param/command on another machine: that machine's own 'companion keygen "
+              "--passphrase-stdin'")
+    return EXIT_OK
+
+
 def _client_call(args, work):
     """Run ``work(client)`` against the companion at --connect, printing progress; exit 1 on failure."""
     import asyncio
@@ -352,7 +413,8 @@ def _client_call(args, work):
 
     async def main():
         async with GroundClient(args.connect, args.target_system, args.target_component, timeout_s=args.timeout,
-                                progress=lambda text: print(text, file=sys.stderr)) as client:
+                                progress=lambda text: print(text, file=sys.stderr),
+                                signing=_client_signing(args)) as client:
             return await work(client)
 
     try:
@@ -478,6 +540,9 @@ def _add_client_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--target-system", type=int, default=1, help="the companion's system id (default 1)")
     p.add_argument("--target-component", type=int, default=191, help="the companion's component id (default 191)")
     p.add_argument("--timeout", type=_positive(float), default=5.0, help="seconds to wait for answers (default 5)")
+    p.add_argument("--signing-key", metavar="PATH",
+                   help="sign with this key file and accept only signed answers (default: "
+                        "~/.local/state/companion/signing.key when it exists; 'none': unsigned)")
 
 
 def _positive(kind, allow_zero: bool = False):
@@ -533,6 +598,15 @@ def _add_service_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs-timeout", type=_positive(float, allow_zero=True), default=60.0, metavar="S",
                    help="hovering with nothing to do (after the route with --then hover, paused, in position mode) "
                         "and no ground station heard for S seconds of flight: land (default 60; 0 = never)")
+    p.add_argument("--gcs-signing", choices=["auto", "require", "off"], default="auto",
+                   help="MAVLink 2 signing on the --gcs links (docs/security.md): require = only frames signed with "
+                        "the key are handled, the rest dropped and counted, and what the companion sends is signed; "
+                        "auto (default) = require when the key file exists ('companion keygen'), else off; off = "
+                        "anyone who reaches the link can command the vehicle")
+    p.add_argument("--signing-key", metavar="PATH",
+                   help="the key file (default STATE_DIR/signing.key, written by 'companion keygen')")
+    p.add_argument("--gcs-allow", metavar="SYSIDS",
+                   help="with signing: only these ground-station system ids, comma-separated (e.g. 255,250)")
     p.add_argument("--local-int-scale", choices=["1e4", "1e7"], default="1e4",
                    help="MISSION_ITEM_INT local x/y scaling: 1e4 (MAVLink spec, default) or 1e7 (MAVProxy's "
                         "default, which scales every positional command like latitude)")
@@ -757,6 +831,25 @@ def build_parser() -> argparse.ArgumentParser:
                                                    "./flow_replay.csv); statistics and plot beside it (.json, .png)")
     flow.add_argument("--no-plots", "--no-plot", dest="no_plot", action="store_true", help="no PNG")
     flow.set_defaults(func=_cmd_flow)
+
+    keygen = sub.add_parser(
+        "keygen", help="write the MAVLink 2 signing key for ground-station links (docs/security.md)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Writes a random passphrase to STATE_DIR/signing.key (mode 0600) and prints it once, with how "
+                    "to give it to MAVProxy and QGroundControl. From then on 'companion run' requires every frame on "
+                    "its --gcs links to be signed with it (--gcs-signing auto), signs what it sends there, and "
+                    "'companion mission/param/command' on this machine sign with it too. The key is the SHA-256 "
+                    "of the passphrase, as MAVProxy and QGroundControl derive it.",
+        epilog="examples:\n"
+               "  companion keygen                      # on the vehicle: a new key, its passphrase printed\n"
+               "  echo PASSPHRASE | companion keygen --passphrase-stdin   # on the laptop: the same key\n"
+               "  mavproxy.py --master udpout:VEHICLE:14551  then: signing key PASSPHRASE\n")
+    keygen.add_argument("--state-dir", help="where the key goes (default ~/.local/state/companion)")
+    keygen.add_argument("--key", metavar="PATH", help="write the key file here instead")
+    keygen.add_argument("--passphrase-stdin", action="store_true",
+                        help="read the passphrase (ASCII, one line) from stdin instead of drawing a random one")
+    keygen.add_argument("--force", action="store_true", help="replace an existing key")
+    keygen.set_defaults(func=_cmd_keygen)
 
     report = sub.add_parser("report", help="Table 1 metrics and plots of a flight log directory",
                             description="Reads LOGDIR (flight.csv, meta.json, truth.csv when simulated) and "

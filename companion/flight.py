@@ -111,8 +111,12 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
                   meta_extra: dict | None = None, odometry: str | None = None, camera: str | None = None, *,
                   gcs: list[str] | None = None, state_dir: Path | None = None, wait_for_start: bool = False,
                   then: str = "land", local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0,
-                  arm_timeout_s: float = 90.0, lockstep: str | None = None, record_frames: bool = False):
+                  arm_timeout_s: float = 90.0, lockstep: str | None = None, record_frames: bool = False,
+                  gcs_signing=None):
     """Fly ``mission`` against the autopilot at ``connection``; returns the FlightOutcome.
+
+    ``gcs_signing`` (drivers.mavlink.signing.SigningConfig): the ``gcs`` links require MAVLink 2 signing with its
+    key and sign what they send; what each dropped is logged at the end and kept in meta.json ``gcs_links``.
 
     ``on_stop``: "land" or "hold" (also "hover", its former name) overrides the profile's
     ``integrity.on_stop_requested``: what the flight does when it is stopped on request (SIGINT, SIGTERM).
@@ -196,7 +200,17 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
                     else (lambda: driver.link.sent))
             held_link = driver.hold() if ardrone or pelican else driver.link.hold()
             client = LockstepClient(lockstep, clock, held_link, sent, None, source)
-        links = [MavlinkLink(c, 1, 191, TlogWriter(Path(log_dir) / f"gcs{i}.tlog")) for i, c in enumerate(gcs or [])]
+        links = [MavlinkLink(c, 1, 191, TlogWriter(Path(log_dir) / f"gcs{i}.tlog"), signing=gcs_signing)
+                 for i, c in enumerate(gcs or [])]
+        for link in links:
+            if link.signing is None and link.endpoint.host not in ("127.0.0.1", "localhost", "::1"):
+                log.warning("ground-station link %s is not signed: anyone who can reach it can upload missions, set "
+                            "parameters and command the vehicle ('companion keygen' sets up signing; "
+                            "docs/security.md)", link.connection)
+            elif link.signing is not None:
+                allowed = gcs_signing.allowed_systems
+                log.info("ground-station link %s requires MAVLink 2 signing%s", link.connection,
+                         f" from systems {sorted(allowed)}" if allowed else "")
         try:
             await driver.open()   # listening before the SITL's first step (in lockstep nothing may be lost)
             for link in links:
@@ -221,6 +235,14 @@ def run_companion(profile, mission, connection: str, log_dir: Path, speedup: flo
             driver.close()
             for link in links:
                 link.close()
+            if links:
+                summary = {}
+                for link in links:
+                    summary[link.connection] = ({"signing": True, **link.signing.summary()} if link.signing is not None
+                                                else {"signing": False})
+                    if link.signing is not None:
+                        log.info("ground-station link %s: %s", link.connection, link.signing.describe())
+                flight_log.update_meta(gcs_links=summary)
 
     held: dict = {}
     outcome = asyncio.run(main())
@@ -388,7 +410,7 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | N
          laps: int | None, autopilot: str | None = None, odometry: str | None = None, *, gcs: list[str] | None = None,
          then: str = "land", wait_for_start: bool = False, state_dir: Path | None = None,
          local_int_scale: float = 1e4, gcs_timeout_s: float | None = 60.0, arm_timeout_s: float = 90.0,
-         lockstep: bool = True, record_frames: bool = False, vehicle: str = "mavlink"):
+         lockstep: bool = True, record_frames: bool = False, vehicle: str = "mavlink", gcs_signing=None):
     """Start the SITL as a second process, fly the mission over MAVLink/UDP loopback, land, report.
     ``lockstep`` (the default): the two step together as fast as they can, or at most at ``speedup``, the
     same flight for the same seed whatever the machine's load; else both run paced at ``speedup`` (default 5).
@@ -446,7 +468,7 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | N
                                 odometry=odometry, camera=f"tcp:127.0.0.1:{camera_port}" if camera_port else None,
                                 gcs=gcs, state_dir=state_dir or log_dir / "state", wait_for_start=wait_for_start,
                                 then=then, local_int_scale=local_int_scale, gcs_timeout_s=gcs_timeout_s,
-                                arm_timeout_s=arm_timeout_s, record_frames=record_frames)
+                                arm_timeout_s=arm_timeout_s, record_frames=record_frames, gcs_signing=gcs_signing)
     finally:
         stop_process(proc, exits_by_itself_s=5.0 if lockstep else 0.0)
     return outcome, log_dir, time.monotonic() - wall0

@@ -62,6 +62,7 @@ class FlightReport:
     timing: dict | None = None  # control-loop timing in trajectory mode (timing_stats); None for an older log
     integrity: dict | None = None  # the integrity monitor over the whole flight (integrity_summary); None: older log
     wind: dict | None = None       # the wind estimate (wind_summary); None: a log without it
+    ground_links: dict | None = None  # per --gcs link: signed or not, what signing accepted and dropped (meta.json)
 
 
 def _percentiles(values: np.ndarray) -> dict | None:
@@ -324,7 +325,8 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
                           min_time_ratio=duration / min_time if min_time > 0 else math.nan, completed=completed,
                           run=run, runs=max(len(runs), 1), timing=timing_stats(arrays["timing"]),
                           integrity=integrity_summary(arrays["integrity"]),
-                          wind=wind_summary(arrays["wind"], arrays.get("truth_wind")))
+                          wind=wind_summary(arrays["wind"], arrays.get("truth_wind")),
+                          ground_links=meta.get("gcs_links") or None)
     if report.integrity is not None:
         report.integrity["nis_tolerance_x"] = profile.integrity.nis_tolerance_x
     return report, arrays
@@ -373,6 +375,13 @@ def format_report(report: FlightReport) -> str:
         if stats:
             lines.append(f"{label:24} p50 {stats['p50']:6.2f} ms, p99 {stats['p99']:6.2f} ms, max {stats['max']:6.2f} ms "
                          f"({stats['n']} cycles)")
+    for connection, link in (report.ground_links or {}).items():
+        if link.get("signing"):
+            lines.append(f"ground-station link {connection}: signed; {link['accepted']} frames accepted, dropped "
+                         f"{link['unsigned']} unsigned, {link['bad_signature']} with a bad signature, "
+                         f"{link['replayed']} replayed, {link['not_allowed']} from systems not allowed")
+        else:
+            lines.append(f"ground-station link {connection}: NOT signed (docs/security.md)")
     i = report.integrity
     if i and i["cycles"]:
         ratio = f"; worst NIS / its bound: p99 {i['nis_ratio_p99']:.2f}, max {i['nis_ratio_max']:.2f}" \

@@ -29,8 +29,9 @@ class ClientError(RuntimeError):
 
 class GroundClient:
     def __init__(self, connection: str, target_system: int = 1, target_component: int = COMPANION_COMPONENT_ID,
-                 timeout_s: float = 5.0, retries: int = 5, progress=None):
-        self.link = MavlinkLink(connection, GCS_SYSTEM, GCS_COMPONENT)
+                 timeout_s: float = 5.0, retries: int = 5, progress=None, signing=None):
+        """``signing`` (drivers.mavlink.signing.SigningConfig): sign what is sent, accept only signed answers."""
+        self.link = MavlinkLink(connection, GCS_SYSTEM, GCS_COMPONENT, signing=signing)
         self.target = (target_system, target_component)
         self.timeout_s, self.retries = timeout_s, retries
         self.progress = progress or (lambda text: None)
@@ -43,9 +44,24 @@ class GroundClient:
         await self.link.open()
         self._tasks = [asyncio.get_running_loop().create_task(self._pump()),
                        asyncio.get_running_loop().create_task(self._heartbeat())]
-        await self._expect(lambda m: m.get_type() == "HEARTBEAT", self.timeout_s,
-                           f"no heartbeat from {self.target[0]}/{self.target[1]} on {self.link.connection}")
+        try:
+            await self._expect(lambda m: m.get_type() == "HEARTBEAT", self.timeout_s,
+                               f"no heartbeat from {self.target[0]}/{self.target[1]} on {self.link.connection}")
+        except ClientError as exc:
+            raise ClientError(f"{exc}{self._signing_hint()}") from None
         return self
+
+    def _signing_hint(self) -> str:
+        signing = self.link.signing
+        if signing is None:
+            return (" (a companion that requires signing answers only signed frames: --signing-key KEYFILE, "
+                    "docs/security.md)")
+        if signing.dropped["unsigned"]:
+            return (f" ({signing.dropped['unsigned']} unsigned frames came and were dropped: that companion does not "
+                    "sign; --signing-key none talks to it unsigned)")
+        if signing.dropped["bad_signature"]:
+            return f" ({signing.dropped['bad_signature']} frames signed with another key came and were dropped)"
+        return ""
 
     async def __aexit__(self, *exc) -> None:
         for task in self._tasks:

@@ -30,6 +30,10 @@ from drivers.serial_port import BAUDS, make_raw
 
 log = logging.getLogger("companion.mavlink")
 
+MAX_PEERS = 16     # UDP peers answered on a udpin link (the oldest forgotten beyond)
+MAX_PARSERS = 16   # parsers kept, one per source address (the oldest forgotten beyond: a stream of spoofed
+                   # source addresses must not grow the process)
+
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,10 +92,17 @@ class MavlinkLink:
     """A MAVLink connection: ``send(msg)`` packs and writes; received messages are put on ``messages``."""
 
     def __init__(self, connection: str, source_system: int, source_component: int,
-                 tlog: TlogWriter | None = None, queue_size: int = 2000):
+                 tlog: TlogWriter | None = None, queue_size: int = 2000, signing=None):
+        """``signing``: a drivers.mavlink.signing.SigningConfig: sign what is sent, accept only frames signed with
+        its key (the others are dropped and counted in ``self.signing``), and on UDP answer only peers that
+        sent one."""
         self.endpoint = parse_connection(connection)
         self.connection = connection
         self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self.signing = None
+        if signing is not None:
+            from drivers.mavlink.signing import LinkSigning
+            self.signing = LinkSigning(signing, self.mav)
         self.tlog = tlog
         self.messages: asyncio.Queue = asyncio.Queue(maxsize=queue_size)
         self.bad_packets = 0
@@ -169,12 +180,16 @@ class MavlinkLink:
             writer.close()
 
     # ---- receiving ---------------------------------------------------------------------------
-    def feed(self, data: bytes, peer: object) -> None:
-        """Parse bytes from ``peer``; complete messages go to the queue (oldest dropped when full)."""
+    def feed(self, data: bytes, peer: object) -> int:
+        """Parse bytes from ``peer``; complete messages go to the queue (oldest dropped when full). Returns how many
+        were accepted (on a signing link, only correctly signed ones are)."""
         parser = self._parsers.get(peer)
         if parser is None:
+            if len(self._parsers) >= MAX_PARSERS:   # one per source address: forget the oldest source's
+                self._parsers.pop(next(iter(self._parsers)))
             parser = self._parsers[peer] = mavlink.MAVLink(None)
             parser.robust_parsing = True
+        accepted = 0
         try:
             messages = parser.parse_buffer(data) or []
         except mavlink.MAVError:
@@ -190,6 +205,12 @@ class MavlinkLink:
             if msg.get_type() == "BAD_DATA":
                 self.bad_packets += 1
                 continue
+            if self.signing is not None and (why := self.signing.check(msg)) is not None:
+                if self.signing.dropped[why] in (1, 10, 100, 1000, 10000):
+                    log.warning("%s: %s %s from %s dropped (%s so far): the link requires signing", self.connection,
+                                why.replace("_", " "), msg.get_type(), peer, self.signing.dropped[why])
+                continue
+            accepted += 1
             self.received += 1
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf())
@@ -197,6 +218,7 @@ class MavlinkLink:
                 self.held.put(msg)
             else:
                 self._enqueue(msg)
+        return accepted
 
     def _enqueue(self, msg) -> None:
         if self.messages.full():
@@ -223,6 +245,8 @@ class MavlinkLink:
         """Pack ``msg`` with this link's system/component id and sequence number and write it to every peer."""
         if not self._closed:
             self._write(msg.pack(self.mav))
+            if self.signing is not None:
+                self.signing.sent()
 
     def send_frame(self, build) -> None:
         """Write a frame this link's pymavlink dialect cannot pack (PX4's EVENT): ``build(seq)`` returns its
@@ -267,6 +291,11 @@ class MavlinkLink:
             except (BlockingIOError, ConnectionError, OSError) as exc:
                 log.debug("send to %s failed: %s", key, exc)
 
+    def _remember_peer(self, addr) -> None:
+        if len(self._peers) >= MAX_PEERS:  # forget the oldest peer
+            self._peers.pop(next(iter(self._peers)))
+        self._peers[addr] = None
+
     def inject(self, buf: bytes, frames: int = 0) -> None:
         """Bytes that are not a frame of this link (the SITL's mavlink_flood fault): written to every peer as they
         are, not logged; ``frames``: how many messages a parser will deliver from them (counted as sent, for the
@@ -277,6 +306,8 @@ class MavlinkLink:
 
     def close(self) -> None:
         self._closed = True
+        if self.signing is not None:
+            self.signing.close()
         if self._transport is not None:
             self._transport.close()
         if self._server is not None:
@@ -303,11 +334,13 @@ class _Udp(asyncio.DatagramProtocol):
         self.link = link
 
     def datagram_received(self, data: bytes, addr) -> None:
-        if self.link.endpoint.kind == "udpin" and addr not in self.link._peers:
-            if len(self.link._peers) >= 16:  # forget the oldest peer
-                self.link._peers.pop(next(iter(self.link._peers)))
-            self.link._peers[addr] = None
-        self.link.feed(data, addr)
+        link = self.link
+        new = link.endpoint.kind == "udpin" and addr not in link._peers
+        if new and link.signing is None:
+            link._remember_peer(addr)
+        accepted = link.feed(data, addr)
+        if new and link.signing is not None and accepted:
+            link._remember_peer(addr)   # signing: only a peer that has sent a signed frame is answered
 
     def error_received(self, exc) -> None:  # ICMP port unreachable on loopback when the peer is not up yet
         log.debug("udp: %s", exc)

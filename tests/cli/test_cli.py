@@ -171,3 +171,23 @@ def test_report_covers_each_mission_run_of_a_flight(tmp_path):
     assert one.returncode == 0 and "(mission run 1 of runs 0-1" in one.stdout and "run 0 of" not in one.stdout
     bad = run("report", str(log), "--run", "5")
     assert bad.returncode == 2 and "no mission run 5" in bad.stderr
+
+
+def test_keygen_writes_a_private_key_once_and_a_key_others_can_read_is_refused(tmp_path):
+    import os
+    import stat
+
+    first = run("keygen", "--state-dir", str(tmp_path))
+    key = tmp_path / "signing.key"
+    assert first.returncode == 0 and "signing key " in first.stdout, first.stderr
+    assert stat.S_IMODE(key.stat().st_mode) == 0o600
+    passphrase = key.read_text().strip()
+    assert len(passphrase) >= 32 and passphrase in first.stdout
+    again = run("keygen", "--state-dir", str(tmp_path))
+    assert again.returncode == 2 and "a key exists already" in again.stderr and key.read_text().strip() == passphrase
+    os.chmod(key, 0o644)
+    refused = run("param", "get", "R_CONF", "--signing-key", str(key), "--timeout", "0.5")
+    assert refused.returncode == 2 and "readable by others" in refused.stderr, refused.stderr
+    no_key = run("run", "--mission", "square", "--gcs", "udpin::14551", "--gcs-signing", "require",
+                 "--state-dir", str(tmp_path / "empty"))
+    assert no_key.returncode == 2 and "--signing-key" in no_key.stderr, no_key.stderr

@@ -143,3 +143,30 @@ def test_tlog_is_readable_by_pymavlink(tmp_path, free_port):
     while (msg := log.recv_match()) is not None:
         types.append(msg.get_type())
     assert types == ["HEARTBEAT", "ATTITUDE"]
+
+
+def test_parser_state_is_bounded_per_source_address(free_port):
+    # One pymavlink parser per source address: a stream of datagrams from ever new (spoofable) addresses must not
+    # grow the process. 200 real UDP senders, each its own port: the link keeps the 16 newest, answers them all.
+    import socket
+
+    from drivers.mavlink.link import MAX_PARSERS, MAX_PEERS
+
+    async def scenario():
+        link = await MavlinkLink(f"udpin:127.0.0.1:{free_port}", 1, 191).open()
+        frame = heartbeat().pack(mavlink.MAVLink(None, srcSystem=255, srcComponent=190))
+        senders = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(200)]
+        try:
+            for s in senders:
+                s.sendto(frame, ("127.0.0.1", free_port))
+                await asyncio.sleep(0)
+            for _ in range(200):
+                await asyncio.wait_for(link.recv(), 2.0)
+            return len(link._parsers), len(link._peers)
+        finally:
+            for s in senders:
+                s.close()
+            link.close()
+
+    parsers, peers = asyncio.run(scenario())
+    assert parsers == MAX_PARSERS and peers == MAX_PEERS

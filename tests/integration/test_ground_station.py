@@ -268,14 +268,16 @@ def test_mission_and_params_persist_across_a_restart(companion, tmp_path):
     assert "R_CONF = 0.4" in cli_run("param", "get", "R_CONF", "--connect", companion.gcs).stdout
 
 
-def mavproxy(c: Companion, commands: list[tuple[str, str | None]], cwd: Path, timeout_s: float = 30.0) -> str:
+def mavproxy(c: Companion, commands: list[tuple[str, str | None]], cwd: Path, timeout_s: float = 30.0,
+             extra: tuple[str, ...] = ()) -> str:
     """Drive MAVProxy (from PyPI) through its command prompt on stdin, as a user types: after each command,
-    wait for the line it should print (None: a second's pause, for commands that print nothing)."""
+    wait for the line it should print (None: a second's pause, for commands that print nothing). ``extra``:
+    more of its command-line options (e.g. --cmd for commands it runs at start)."""
     import threading
 
     proc = subprocess.Popen([sys.executable, "-m", "MAVProxy.mavproxy", "--master", c.gcs, "--target-system", "1",
                              "--target-component", "191", "--source-system", "250", "--nodtr",
-                             "--state-basedir", str(cwd)], cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                             "--state-basedir", str(cwd), *extra], cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=ENV)
     output: list[str] = []
     reader = threading.Thread(target=lambda: output.extend(iter(proc.stdout.readline, "")), daemon=True)
@@ -630,3 +632,61 @@ def test_a_failsafe_landing_is_told_to_the_ground_station(tmp_path):
     assert landing and landing[0][0] == mavutil.mavlink.MAV_SEVERITY_CRITICAL, texts
     assert landing[0][1].startswith("companion: integrity untrusted:"), texts
     assert (mavutil.mavlink.MAV_SEVERITY_INFO, "companion: landing") in texts, texts
+
+
+PASSPHRASE = "a-passphrase-only-the-tests-know"
+
+
+def test_a_signing_companion_answers_mavproxy_and_the_cli_with_the_key_and_drops_everything_else(tmp_path):
+    """Issue 17: `--gcs-signing require`, the key from `companion keygen`: MAVProxy with `signing key` and the CLI with
+    the key file are answered; an unsigned CLI, a wrong key and a signed sender off the allow-list are not, and
+    the flight's log counts each; the signing timestamp is saved and a restart signs past it."""
+    import json
+
+    keygen = subprocess.run([sys.executable, "-m", "companion.cli", "keygen", "--state-dir", str(tmp_path / "state"),
+                             "--passphrase-stdin"], input=PASSPHRASE + "\n", capture_output=True, text=True, env=ENV)
+    assert keygen.returncode == 0, keygen.stderr
+    key_file = tmp_path / "state" / "signing.key"
+    c = Companion(tmp_path, "--wait-for-start", "--gcs-signing", "require", "--gcs-allow", "250,255")
+    try:
+        assert "requires MAVLink 2 signing from systems [250, 255]" in c.events()
+        signed = cli_run("param", "get", "R_CONF", "--connect", c.gcs, "--signing-key", str(key_file))
+        assert "R_CONF = 0.25" in signed.stdout, signed.stderr
+        unsigned = cli_run("param", "get", "R_CONF", "--connect", c.gcs, "--signing-key", "none", "--timeout", "2")
+        assert unsigned.returncode == 1 and "requires signing" in unsigned.stderr, unsigned.stderr
+        out = mavproxy(c, [("param fetch", f"Received {len(PARAMS)} parameters")], tmp_path,
+                       extra=("--cmd", f"signing key {PASSPHRASE}"))
+        assert f"Received {len(PARAMS)} parameters" in out, out
+        # pymavlink senders: the right key from a system off the allow-list, and a wrong key
+        os.environ["MAVLINK20"] = "1"
+        try:
+            mavutil.set_dialect("ardupilotmega")
+            for system, passphrase in ((42, PASSPHRASE), (255, "not the key")):
+                conn = mavutil.mavlink_connection(c.gcs, source_system=system, dialect="ardupilotmega")
+                conn.setup_signing(__import__("hashlib").sha256(passphrase.encode()).digest(), sign_outgoing=True)
+                for _ in range(3):
+                    conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                    conn.mav.param_request_read_send(1, 191, b"R_CONF", -1)
+                assert conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.5) is None, system
+                conn.close()
+        finally:
+            del os.environ["MAVLINK20"]
+            mavutil.set_dialect("ardupilotmega")
+        saved_before = int((tmp_path / "state" / "signing.timestamp").read_text())
+        c.stop()
+        meta = json.loads((c.log_dir / "meta.json").read_text())
+        counts = meta["gcs_links"][f"udpin:127.0.0.1:{c.gcs_port}"]
+        assert counts["signing"] and counts["accepted"] > 0, counts
+        assert counts["unsigned"] > 0 and counts["bad_signature"] >= 6 and counts["not_allowed"] >= 6, counts
+        said = (tmp_path / "companion.out").read_text()
+        assert "signed accepted; dropped:" in said, said
+        saved = int((tmp_path / "state" / "signing.timestamp").read_text())
+        assert saved >= saved_before
+        # restarted, the companion signs past the timestamp it saved
+        c.start()
+        again = cli_run("param", "get", "R_CONF", "--connect", c.gcs, "--signing-key", str(key_file))
+        assert "R_CONF = 0.25" in again.stdout, again.stderr
+        c.stop()
+        assert int((tmp_path / "state" / "signing.timestamp").read_text()) > saved
+    finally:
+        c.close()
