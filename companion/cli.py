@@ -120,9 +120,8 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     for c in connections:
         if c != "pelican:":   # a pty with no link to it
             _check_connection(c)
-    if any(c.startswith("ardrone:") for c in connections) and (len(connections) > 1 or args.camera):
-        raise ConfigError("--connect", [Problem("", "the simulated AR.Drone (ardrone:...) takes one --connect and "
-                                                    "no --camera yet")])
+    if any(c.startswith("ardrone:") for c in connections) and len(connections) > 1:
+        raise ConfigError("--connect", [Problem("", "the simulated AR.Drone (ardrone:...) takes one --connect")])
     if any(c.startswith("pelican:") for c in connections) and len(connections) > 1:
         raise ConfigError("--connect", [Problem("", "the simulated Pelican (pelican:[LINK]) takes one --connect")])
     for extra in (args.camera, args.lockstep):

@@ -266,7 +266,7 @@ def run_sitl(profile, scenario, connections: list[str], speedup: float | None, t
     if connections and connections[0].startswith("pelican:"):   # pelican: alone is a pty with no link to it
         return _run_pelican_sitl(profile, scenario, connections[0], speedup, truth_path, duration_s, camera, lockstep)
     if connections and connection_kind(connections[0]) == "ardrone":
-        return _run_ardrone_sitl(profile, scenario, connections[0], speedup, truth_path, duration_s, lockstep)
+        return _run_ardrone_sitl(profile, scenario, connections[0], speedup, truth_path, duration_s, lockstep, camera)
     sitl = Sitl(profile, scenario, connections, speedup, truth_path, camera_connection=camera,
                 lockstep_connection=lockstep)
     wall = _run_until_signal(lambda: sitl.run(duration_s))
@@ -314,15 +314,16 @@ def _fly_simulator(simulator, lockstep: str | None, duration_s: float | None, st
 
 
 def _run_ardrone_sitl(profile, scenario, connection: str, speedup: float | None, truth_path: Path | None,
-                      duration_s: float | None, lockstep: str | None = None) -> float:
+                      duration_s: float | None, lockstep: str | None = None, camera: str | None = None) -> float:
     """The simulated AR.Drone 2.0 (sitl/ardrone.py) on the ports ``ardrone:HOST:AT_PORT:NAVDATA_PORT`` names,
-    paced at ``speedup`` or in lockstep, in the scenario's wind, odometry errors, Wi-Fi cuts and seed."""
+    paced at ``speedup`` or in lockstep, in the scenario's wind, odometry errors, Wi-Fi cuts and seed; ``camera``
+    (``tcpin:HOST:PORT``): its video port (PaVE, H.264), as TCP 5555 on the drone."""
     from drivers.ardrone.driver import parse_ardrone_connection
     from sitl.ardrone import SimulatedArdrone
 
     host, at_port, navdata_port = parse_ardrone_connection(connection)
     drone = SimulatedArdrone(profile, host, at_port, navdata_port, speedup=speedup or 1.0, truth_path=truth_path,
-                             scenario=scenario)
+                             scenario=scenario, camera=camera)
 
     wall, achieved = _fly_simulator(drone, lockstep, duration_s)
     log.info("simulated AR.Drone stopped after %.1f s simulated in %.1f s (%.2fx real time); %d commands run, "
@@ -332,7 +333,9 @@ def _run_ardrone_sitl(profile, scenario, connection: str, speedup: float | None,
         Path(truth_path).with_name("sitl_stats.json").write_text(json.dumps(
             {"simulated_s": drone.t_s, "wall_s": wall, "requested_speedup": speedup, "achieved_speedup": achieved,
              "vehicle": "ardrone2", "commands_run": drone.commands_run, "malformed_commands": drone.problems,
-             "out_of_sequence_commands": drone.gate.ignored, "datagrams_lost": drone.datagrams_lost}, indent=2))
+             "out_of_sequence_commands": drone.gate.ignored, "datagrams_lost": drone.datagrams_lost,
+             "frames_sent": drone.camera.frames_sent if drone.camera is not None else 0,
+             "frames_dropped": drone.camera.frames_dropped if drone.camera is not None else 0}, indent=2))
     return achieved
 
 
@@ -434,11 +437,7 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | N
                                                             "fly it in lockstep (the default)")])
         odometry = "flow"
     if ardrone:
-        if odometry == "flow":
-            from companion.config import ConfigError, Problem
-            raise ConfigError("--odometry", [Problem("", "the simulated AR.Drone does not stream its camera yet: "
-                                                         "fly it on its own odometry (--odometry vehicle)")])
-        odometry = "vehicle"
+        odometry = odometry if odometry == "flow" else "vehicle"   # its own body velocity, or its camera's flow
     if not lockstep and speedup is None:
         speedup = 5.0
     odometry = odometry or profile.estimation.odometry_source.value
@@ -465,7 +464,9 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | N
                                 speedup or 1.0, meta_extra={"scenario": scenario, "simulated": True,
                                                             "sitl_autopilot": autopilot, "sitl_vehicle": vehicle},
                                 lockstep=f"tcp:127.0.0.1:{lockstep_port}" if lockstep_port else None,
-                                odometry=odometry, camera=f"tcp:127.0.0.1:{camera_port}" if camera_port else None,
+                                odometry=odometry,
+                                camera=(None if not camera_port else f"ardrone:127.0.0.1:{camera_port}" if ardrone
+                                        else f"tcp:127.0.0.1:{camera_port}"),
                                 gcs=gcs, state_dir=state_dir or log_dir / "state", wait_for_start=wait_for_start,
                                 then=then, local_int_scale=local_int_scale, gcs_timeout_s=gcs_timeout_s,
                                 arm_timeout_s=arm_timeout_s, record_frames=record_frames, gcs_signing=gcs_signing)

@@ -66,6 +66,14 @@ def unit(vector: np.ndarray) -> np.ndarray:
     return vector / length
 
 
+def euler_rates_to_body(roll_rad: float, pitch_rad: float, roll_rate: float, pitch_rate: float,
+                        yaw_rate: float) -> tuple[float, float, float]:
+    """Body rates (p, q, r) of the rates of change of the ZYX Euler angles, at that roll and pitch."""
+    return (roll_rate - yaw_rate * math.sin(pitch_rad),
+            pitch_rate * math.cos(roll_rad) + yaw_rate * math.cos(pitch_rad) * math.sin(roll_rad),
+            -pitch_rate * math.sin(roll_rad) + yaw_rate * math.cos(pitch_rad) * math.cos(roll_rad))
+
+
 def as_vec3(vector: np.ndarray) -> Vec3:
     """Convert a length-3 array to the plain float tuple used in messages."""
     return (float(vector[0]), float(vector[1]), float(vector[2]))

@@ -34,7 +34,7 @@ from drivers.ardrone.navdata import (ControlState, State, Tag, encode_demo, enco
                                      encode_raw_measures, encode_time)
 from sitl.dynamics import VehicleCommand, VehicleParams, VehicleState, step
 from sitl.scenario import FaultKind
-from sitl.server import ou_step
+from sitl.server import euler_rates, ou_step
 from sitl.truth import TruthLog
 
 log = logging.getLogger("sitl.ardrone")
@@ -105,10 +105,14 @@ class SimulatedArdrone:
 
     def __init__(self, profile, host: str = "127.0.0.1", at_port: int = 5556, navdata_port: int = 5554,
                  seed: int = 0, speedup: float = 1.0, velocity_noise_m_s: float = 0.02, height_noise_m: float = 0.01,
-                 pressure_noise_m: float = 0.15, wind_ned_m_s=(0.0, 0.0, 0.0), truth_path=None, scenario=None):
+                 pressure_noise_m: float = 0.15, wind_ned_m_s=(0.0, 0.0, 0.0), truth_path=None, scenario=None,
+                 camera: str | None = None):
         """``scenario`` (sitl/scenario.py), when given, sets the seed, the wind (mean and gusts), the odometry's
         errors (noise, scale, bias, drift) and the faults the drone honours (``link_cut``: the Wi-Fi drops every
-        datagram both ways) over the keyword defaults."""
+        datagram both ways) over the keyword defaults. ``camera`` (``tcpin:HOST:PORT``, needs ``scenario``): the
+        drone's video port, as TCP 5555 on the drone: PaVE frames of H.264 (companion.flow.pave.PaveEncoder), the
+        bottom camera's view of the scenario's floor with ``video:video_channel`` 1, the front camera's (no
+        floor: a uniform picture) with 0, its default; stamped with the drone's clock (its navdata time) in ms."""
         if scenario is not None:
             seed, velocity_noise_m_s = scenario.seed, scenario.odometry.noise_m_s
             wind_ned_m_s = scenario.wind.mean_ned_m_s
@@ -149,6 +153,10 @@ class SimulatedArdrone:
         self.navdata_sent = 0
         self._inputs: deque | None = None   # in lockstep: datagrams wait here for the step they belong to
         self._truth_file = TruthLog(truth_path) if truth_path is not None else None
+        self.camera_connection = camera
+        self.camera = None               # sitl.camera.CameraServer once started
+        self._next_frame_s = 0.0
+        self._before = self.truth
 
     # ---- sockets ----------------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -159,6 +167,19 @@ class SimulatedArdrone:
                                                            local_addr=(self.host, self.navdata_port))
         self.at_port = self._at.get_extra_info("sockname")[1]
         self.navdata_port = self._nav.get_extra_info("sockname")[1]
+        if self.camera_connection is not None:
+            from companion.flow.pave import PaveEncoder
+            from sitl.camera import CameraServer
+
+            if self.scenario is None:
+                raise ValueError("the simulated AR.Drone's camera renders the scenario's floor: give a scenario")
+            rate_hz = self.profile.camera.rate_hz
+            self.camera = CameraServer(self.profile, self.scenario, self.camera_connection,
+                                       lambda kind: True if self._fault_now(kind) else None,
+                                       np.random.default_rng(self.scenario.seed + 7), lockstep=False,
+                                       encoder=lambda: PaveEncoder(rate_hz))
+            await self.camera.open()
+            log.info("simulated AR.Drone 2.0: video (PaVE, H.264) on tcp %s", self.camera_connection)
         log.info("simulated AR.Drone 2.0: AT commands on udp %s:%d, navdata on udp %s:%d", self.host, self.at_port,
                  self.host, self.navdata_port)
 
@@ -166,6 +187,8 @@ class SimulatedArdrone:
         for transport in (self._at, self._nav):
             if transport is not None:
                 transport.close()
+        if self.camera is not None:
+            self.camera.close()
         if self._truth_file is not None:
             self._truth_file.close()
             self._truth_file = None
@@ -337,6 +360,7 @@ class SimulatedArdrone:
         command = self._command()
         if command is None:   # motors off: the vehicle falls or rests
             command = VehicleCommand(roll_rad=0.0, pitch_rad=0.0, yaw_rate_rad_s=0.0, thrust_norm=0.0)
+        self._before = self.truth
         self.truth = step(self.truth, command, self.params, TICK_S, self.wind)
         if not self.truth.landed:
             self.battery_pct = max(self.battery_pct - TICK_S / 7.2, 0.0)   # ~12 min of flight
@@ -345,6 +369,17 @@ class SimulatedArdrone:
         if self._truth_file is not None and self._ticks % 2 == 0:
             self._write_truth()
         self._send_navdata()
+        self._send_frame()
+
+    def _send_frame(self) -> None:
+        """The video port's next frame when one is due (the profile's camera rate), unless the Wi-Fi is cut."""
+        if self.camera is None or self.t_s + 1e-9 < self._next_frame_s:
+            return
+        self._next_frame_s += 1.0 / self.profile.camera.rate_hz
+        if self.wifi_cut:
+            return
+        self.camera.send(self.t_s, self.truth, euler_rates(self._before, self.truth, TICK_S),
+                         floor=self.config.video_channel == 1)
 
     def state_bits(self) -> State:
         bits = State.ALTITUDE_CONTROL | State.CAMERA_READY | State.PIC_VERSION_OK | State.ATCODEC_THREAD | \
@@ -401,6 +436,8 @@ class SimulatedArdrone:
         until it is down, as a real one would."""
         server = LockstepServer(connection)
         self._inputs = deque()
+        if self.camera is not None:
+            self.camera.lockstep = True   # every frame written: the companion reads them all
         await server.accept()
         waiting = False
         try:
@@ -411,7 +448,7 @@ class SimulatedArdrone:
                     break
                 while self._inputs:
                     self._deliver(*self._inputs.popleft())
-                server.announce(self.t_s, self.navdata_sent)
+                server.announce(self.t_s, self.navdata_sent, self.camera.frames_sent if self.camera is not None else 0)
                 waiting = True
             else:
                 return

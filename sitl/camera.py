@@ -215,9 +215,14 @@ class CameraServer:
     frame is written, as the companion reads them all."""
 
     def __init__(self, profile, scenario, connection: str, fault, garbage_rng: np.random.Generator,
-                 lockstep: bool = False):
+                 lockstep: bool = False, encoder=None):
+        """``encoder``: a factory of per-client encoders with ``encode(seq, timestamp_ms, image) -> bytes`` (the
+        simulated AR.Drone's PaVE + H.264, companion.flow.pave.PaveEncoder: each client's stream starts with its
+        own key frame); None: the project's raw frames (companion.flow.frames.encode_frame)."""
         self.profile, self.scenario, self.connection = profile, scenario, connection
         self.fault, self.garbage_rng, self.lockstep = fault, garbage_rng, lockstep
+        self.encoder = encoder
+        self._encoders: dict = {}
         self.camera: GroundCamera | None = None
         self.clients: list = []
         self._server = None
@@ -237,6 +242,8 @@ class CameraServer:
                                    np.random.default_rng(self.scenario.seed + 1), cam.zones)
 
         async def client(reader, writer):
+            if self.encoder is not None:
+                self._encoders[writer] = self.encoder()
             self.clients.append(writer)
             try:
                 await reader.read()  # until the client goes away
@@ -244,6 +251,7 @@ class CameraServer:
                 pass
             finally:
                 self.clients.remove(writer)
+                self._encoders.pop(writer, None)
                 writer.close()
 
         self._server = await asyncio.start_server(client, endpoint.host, endpoint.port)
@@ -254,9 +262,10 @@ class CameraServer:
         for client in self.clients:
             client.close()
 
-    def send(self, stamp_s: float, truth, euler_rates) -> None:
+    def send(self, stamp_s: float, truth, euler_rates, floor: bool = True) -> None:
         """One frame of the vehicle at ``truth`` (sitl.dynamics.VehicleState), stamped ``stamp_s``; ``euler_rates``
-        blur it over the scenario's exposure."""
+        blur it over the scenario's exposure. ``floor`` False: a camera that does not look at the floor (the
+        AR.Drone's front camera, its default video channel): a uniform picture."""
         from companion.flow.frames import HEADER, MAGIC, encode_frame
         from sitl.scenario import FaultKind
 
@@ -266,7 +275,7 @@ class CameraServer:
         frozen = self.fault(FaultKind.CAMERA_FROZEN) is not None
         if frozen and self._frozen_image is not None:
             image = self._frozen_image
-        elif self.fault(FaultKind.TEXTURELESS) is not None:
+        elif self.fault(FaultKind.TEXTURELESS) is not None or not floor:
             image = self.camera.uniform(cam.gain)
         else:
             rates = euler_rates if cam.exposure_s > 0 else (0.0, 0.0, 0.0)
@@ -275,16 +284,32 @@ class CameraServer:
         self._frozen_image = image if frozen else None
         if self.fault(FaultKind.CAMERA_RESIZED) is not None:
             image = np.ascontiguousarray(image[::2, ::2])
-        packet = encode_frame(self.frames_sent, stamp_s, image)
-        if self.fault(FaultKind.CAMERA_UNREADABLE) is not None:   # a well-framed packet of an unknown format
-            packet = HEADER.pack(MAGIC, self.frames_sent, stamp_s, image.shape[1], image.shape[0], UNKNOWN_FORMAT,
-                                 image.size) + self.garbage_rng.bytes(image.size)
+        unreadable = self.fault(FaultKind.CAMERA_UNREADABLE) is not None
+        packet = None
+        if self.encoder is None:
+            packet = encode_frame(self.frames_sent, stamp_s, image)
+            if unreadable:   # a well-framed packet of an unknown format
+                packet = HEADER.pack(MAGIC, self.frames_sent, stamp_s, image.shape[1], image.shape[0],
+                                     UNKNOWN_FORMAT, image.size) + self.garbage_rng.bytes(image.size)
         for writer in list(self.clients):
             if writer.is_closing():
                 continue
+            if self.encoder is not None:
+                packet = self._encoded(writer, stamp_s, image, unreadable)
             if not self.lockstep and writer.transport.get_write_buffer_size() > 4 * len(packet):
                 self.frames_dropped += 1   # a slow reader: drop, never queue (in lockstep the reader keeps up)
                 continue
             writer.write(packet)
             self.frames_written += 1
         self.frames_sent += 1
+
+    def _encoded(self, writer, stamp_s: float, image: np.ndarray, unreadable: bool) -> bytes:
+        """A client's next frame through its own encoder; ``unreadable``: a well-framed PaVE frame of garbage."""
+        from companion.flow.pave import FRAME_P, encode_header
+
+        timestamp_ms = round(stamp_s * 1000)
+        if unreadable:
+            garbage = self.garbage_rng.bytes(image.size // 8)
+            return encode_header(self.frames_sent, timestamp_ms, len(garbage), FRAME_P,
+                                 size=(image.shape[1], image.shape[0])) + garbage
+        return self._encoders[writer].encode(self.frames_sent, timestamp_ms, image)

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.clock import RealClock
+from companion.geometry import euler_rates_to_body as body_rates_of_euler
 from companion.lockstep import LockstepServer, Tally
 from drivers.mavlink.conventions import (AUTOPILOT_COMPONENT_ID, FlightMode, custom_from_set_mode_params,
                                          euler_to_quaternion, mavlink, mode_from_custom, mode_to_custom, statustexts)
@@ -100,11 +101,7 @@ def euler_rates(before: VehicleState, after: VehicleState, dt_s: float) -> tuple
 
 def euler_rates_to_body(before: VehicleState, after: VehicleState, dt_s: float) -> np.ndarray:
     """Body rates (p, q, r) from the change of the ZYX Euler angles over ``dt_s``."""
-    roll, pitch = after.roll_rad, after.pitch_rad
-    droll, dpitch, dyaw = euler_rates(before, after, dt_s)
-    return np.array([droll - dyaw * math.sin(pitch),
-                     dpitch * math.cos(roll) + dyaw * math.cos(pitch) * math.sin(roll),
-                     -dpitch * math.sin(roll) + dyaw * math.cos(pitch) * math.cos(roll)])
+    return np.array(body_rates_of_euler(after.roll_rad, after.pitch_rad, *euler_rates(before, after, dt_s)))
 
 
 class Sitl:

@@ -382,7 +382,7 @@ def open_frame_source(spec: str, clock, rate_hz: float):
       ``cv:ANYTHING``: any OpenCV VideoCapture URL or GStreamer pipeline;
     - ``dir:PATH``: the images of a directory at their capture times (ImageSequence), else at the camera rate;
     - ``ardrone:HOST[:PORT]``: the AR.Drone 2.0's video on TCP 5555: PaVE parsed by ``companion.flow.pave``,
-      the H.264 (or MPEG-4) payloads decoded by OpenCV's FFmpeg from the first key frame on.
+      the H.264 (or MPEG-4) payloads decoded by PyAV from the first key frame on, stamped with the drone's clock.
     """
     kind, _, rest = spec.partition(":")
     if kind == "tcp":

@@ -1,4 +1,5 @@
-"""PaVE, the AR.Drone 2.0's video framing on TCP 5555 (protocols.md A.4). Pure parsing.
+"""PaVE, the AR.Drone 2.0's video framing on TCP 5555 (protocols.md A.4): parsing, and decoding and encoding
+its payloads with PyAV.
 
 Each frame is a PaVE header (64 bytes, or 68 on firmware 2.4.x: ``header_size`` says) followed by
 ``payload_size`` bytes of codec data (H.264 Annex-B by default; MPEG-4 part 2 with the MP4_360P
@@ -9,8 +10,11 @@ resynchronises on the next "PaVE" signature, counting what it skipped.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import struct
 from dataclasses import dataclass
+
+log = logging.getLogger("companion.flow")
 
 SIGNATURE = b"PaVE"
 _FIXED = struct.Struct("<4sBBHIHHHHIIBBBB")   # up to frame_type/control (32 bytes)
@@ -90,90 +94,142 @@ class PaveParser:
             del self._buffer[:end]
 
 
-class PaveSource:
-    """Frames from an AR.Drone 2.0 video port (TCP 5555): PaVE parsed here, the codec payloads (from the first
-    key frame on) piped through a FIFO into OpenCV's FFmpeg decoder, which runs in its own thread. Frames are
-    stamped on the companion's clock when decoded; only the newest few wait (older ones are dropped)."""
+class PaveDecoder:
+    """PaVE payloads to grey images with PyAV (FFmpeg's decoders, in memory): H.264 or MPEG-4 part 2, from the
+    first key frame on. A payload that does not decode is a frame with a problem, and so is every frame after it
+    until the next key frame (a P-frame on a broken reference would give a smeared image, and a wrong flow): from
+    the first key frame on, each frame in is a frame out, with an image or the reason it has none."""
 
-    def __init__(self, host: str, port: int, clock, queue_frames: int = 2):
-        self.host, self.port, self.clock = host, port, clock
+    def __init__(self):
+        self._context = None
+        self._codec: str | None = None
+        self.waiting_for_key = True
+        self.started = False       # a key frame came on this stream (frames before it are not the stream's yet)
+        self.decoded = self.errors = self.skipped_before_key = 0
+
+    def _open(self, codec: str):
+        import av
+        from av.codec.context import Flags
+
+        context = av.CodecContext.create(codec, "r")
+        context.flags = int(Flags.low_delay)   # a frame out for each frame in (no reordering delay)
+        context.thread_count = 1               # frame threading delays output by a frame per thread
+        self._context, self._codec = context, codec
+        return context
+
+    def decode(self, frame: PaveFrame):
+        """(image, problem): a grey image, or None and why not; (None, None) for a frame before the first key
+        frame (not a frame of the stream yet)."""
+        import av
+
+        if frame.codec not in ("h264", "mpeg4"):
+            return None, f"undecodable: PaVE codec {frame.codec} (set video:video_codec to H264_360P)"
+        if self.waiting_for_key:
+            if frame.frame_type not in (FRAME_IDR, FRAME_I):
+                self.skipped_before_key += 1
+                if not self.started:
+                    return None, None   # not a frame of this stream yet
+                return None, "undecodable: waiting for a key frame after an undecodable one"
+            self.waiting_for_key = False
+            self.started = True
+        context = self._context if self._context is not None and self._codec == frame.codec else self._open(frame.codec)
+        try:
+            images = context.decode(av.Packet(frame.payload))
+        except (av.error.FFmpegError, ValueError) as exc:
+            self.errors += 1
+            self.waiting_for_key = True
+            self._context = None     # a fresh decoder from the next key frame
+            return None, f"undecodable: {exc}"
+        if not images:
+            self.errors += 1
+            return None, "undecodable: the decoder gave no image for the frame"
+        self.decoded += 1
+        return images[-1].to_ndarray(format="gray"), None
+
+
+class PaveEncoder:
+    """Grey images to PaVE frames of H.264 (PyAV's libx264: no B-frames, zero latency, a key frame with SPS and PPS
+    every ``key_every`` frames and at a size change): what the simulated AR.Drone 2.0 streams."""
+
+    def __init__(self, rate_hz: float, key_every: int = 30, quality_crf: int = 18):
+        self.rate_hz, self.key_every, self.quality_crf = rate_hz, key_every, quality_crf
+        self._context = None
+        self._size: tuple[int, int] | None = None
+        self._count = 0
+
+    def _open(self, width: int, height: int):
+        import fractions
+
+        import av
+
+        context = av.CodecContext.create("libx264", "w")
+        context.width, context.height, context.pix_fmt = width, height, "yuv420p"
+        context.time_base = fractions.Fraction(1, 1000)
+        context.framerate = fractions.Fraction(round(self.rate_hz * 1000), 1000)
+        context.gop_size, context.max_b_frames = self.key_every, 0
+        # one thread: the simulator shares the machine with the companion it feeds (x264's own threads took cores
+        # from it), and a frame is small
+        context.options = {"preset": "ultrafast", "tune": "zerolatency", "crf": str(self.quality_crf), "threads": "1"}
+        context.open()
+        self._context, self._size = context, (width, height)
+
+    def encode(self, frame_number: int, timestamp_ms: int, image) -> bytes:
+        import av
+
+        height, width = image.shape
+        if self._size != (width, height):
+            self._open(width, height)
+        picture = av.VideoFrame.from_ndarray(image, format="gray").reformat(format="yuv420p")
+        picture.pts = self._count
+        self._count += 1
+        packets = self._context.encode(picture)
+        payload = b"".join(bytes(p) for p in packets)
+        key = any(p.is_keyframe for p in packets)
+        return encode_header(frame_number, timestamp_ms, len(payload), FRAME_IDR if key else FRAME_P, codec=4,
+                             size=(width, height)) + payload
+
+
+class PaveSource:
+    """Frames from an AR.Drone 2.0 video port (TCP 5555): PaVE parsed here, the payloads decoded by PyAV
+    (PaveDecoder) in a worker thread, from the first key frame on. Each frame is stamped with its PaVE timestamp
+    (milliseconds of the drone's clock, the base of its navdata time, so derotation finds the attitude at capture);
+    a frame that does not decode is yielded without an image (the flow node counts and skips it). A stream that
+    goes quiet for ``timeout_s`` (node-ar-drone's 1 s) or breaks is reconnected, the decoder restarted."""
+
+    def __init__(self, host: str, port: int, clock, timeout_s: float = 1.0):
+        self.host, self.port, self.clock, self.timeout_s = host, port, clock, timeout_s
+        self.decoder = PaveDecoder()
         self.parser = PaveParser()
-        self.decoded = self.dropped = self.skipped_before_key = 0
-        self.queue_frames = queue_frames
+        self.reconnects = 0
 
     async def frames(self):
         import asyncio
-        import os
-        import queue
-        import shutil
-        import tempfile
-        import threading
 
-        import cv2
-
-        from companion.flow.frames import Frame, to_grey
+        from companion.flow.frames import Frame
 
         loop = asyncio.get_running_loop()
-        directory = tempfile.mkdtemp(prefix="pave-")
-        fifo = os.path.join(directory, "video")
-        os.mkfifo(fifo)
-        payloads: queue.Queue = queue.Queue(maxsize=256)
-        out: asyncio.Queue = asyncio.Queue(maxsize=self.queue_frames)
-
-        def put_latest(item):
-            if out.full():
-                out.get_nowait()
-                self.dropped += 1
-            out.put_nowait(item)
-
-        def write_fifo():
-            with open(fifo, "wb") as f:
-                while (chunk := payloads.get()) is not None:
-                    try:
-                        f.write(chunk)
-                        f.flush()
-                    except BrokenPipeError:
-                        return
-
-        def decode():
-            capture = cv2.VideoCapture(fifo, cv2.CAP_FFMPEG)
+        while True:
             try:
-                while capture.isOpened():
-                    ok, image = capture.read()
-                    if not ok:
+                reader, writer = await asyncio.open_connection(self.host, self.port)
+            except OSError:
+                await asyncio.sleep(0.2)
+                continue
+            self.parser, self.decoder.waiting_for_key, self.decoder.started = PaveParser(), True, False
+            try:
+                while True:
+                    async with asyncio.timeout(self.timeout_s):
+                        data = await reader.read(65536)
+                    if not data:
                         break
-                    loop.call_soon_threadsafe(put_latest, to_grey(image))
-            finally:
-                capture.release()
-                loop.call_soon_threadsafe(put_latest, None)
-
-        async def receive():
-            reader, writer = await asyncio.open_connection(self.host, self.port)
-            started = False
-            try:
-                while data := await reader.read(65536):
                     for frame in self.parser.feed(data):
-                        if not started and frame.frame_type not in (FRAME_IDR, FRAME_I):
-                            self.skipped_before_key += 1
-                            continue
-                        started = True
-                        await loop.run_in_executor(None, payloads.put, frame.payload)
+                        image, problem = await loop.run_in_executor(None, self.decoder.decode, frame)
+                        if image is None and problem is None:
+                            continue   # before the first key frame
+                        yield Frame(frame.frame_number, frame.timestamp_ms / 1000.0, image, problem=problem)
+            except (TimeoutError, ConnectionError):
+                pass
             finally:
                 writer.close()
-                payloads.put(None)
-
-        threads = [threading.Thread(target=write_fifo, daemon=True), threading.Thread(target=decode, daemon=True)]
-        for t in threads:
-            t.start()
-        receiving = loop.create_task(receive())
-        try:
-            while (image := await out.get()) is not None:
-                self.decoded += 1
-                yield Frame(self.decoded, self.clock.now_s(), image, companion_clock=True)
-        finally:
-            receiving.cancel()
-            try:
-                payloads.put_nowait(None)
-            except queue.Full:
-                pass
-            shutil.rmtree(directory, ignore_errors=True)
+            self.reconnects += 1
+            log.warning("AR.Drone video %s:%d: the stream stopped; reconnecting", self.host, self.port)
+            await asyncio.sleep(0.2)

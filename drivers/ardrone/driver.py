@@ -5,7 +5,8 @@ Connecting: bind a UDP socket, send the navdata trigger (``01 00 00 00``) to the
 100 ms until a packet arrives (node-ar-drone re-triggers after 100 ms of silence). Configuring: reset the ACK
 bit, then, one CONFIG at a time with its acknowledgement (drivers/ardrone/handshake.py):
 ``general:navdata_demo`` FALSE (every option at 200 Hz: the attitude the flow derotates with, and the
-ultrasound echo; demo mode gives 15 Hz), ``control:outdoor`` first and then ``control:euler_angle_max``,
+ultrasound echo; demo mode gives 15 Hz), ``video:video_channel`` 1 (the bottom camera on the video port, TCP
+5555: ``--camera ardrone:HOST`` flies on its flow), ``control:outdoor`` first and then ``control:euler_angle_max``,
 ``control:control_vz_max``, ``control:control_yaw`` and ``control:altitude_max`` (they are stored into the
 indoor or outdoor set the current ``outdoor`` selects). A key not acknowledged is a DriverError naming it:
 the PCMD scaling would be wrong.
@@ -25,9 +26,11 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from dataclasses import dataclass
 
 from companion.clock import Clock
+from companion.geometry import euler_rates_to_body
 from companion.messages import (AltitudeSample, AttitudeSample, AttitudeTarget, BodyVelocitySample, DroneMode,
                                 VehicleStatus)
 from drivers.ardrone.at import AtEncoder, AtError, PcmdLimits, datagram, pcmd_fractions
@@ -136,6 +139,7 @@ class ArdroneDriver(DroneDriver):
         self._emergency_bit = False
         self._pcmd: tuple[float, float, float, float] | None = None   # None: the drone's own hover
         self._published_s: float | None = None
+        self._published_attitude: AttitudeSample | None = None
         self.held = None                  # companion.lockstep.Held in lockstep
         self.sent_datagrams = 0
         self.bad_commands = 0
@@ -196,6 +200,7 @@ class ArdroneDriver(DroneDriver):
     async def configure(self, uses_thrust_stage: bool = True) -> None:
         """Full navdata and the limits the PCMD scaling assumes, each acknowledged by the drone."""
         self.handshake.put("general:navdata_demo", False)
+        self.handshake.put("video:video_channel", 1)   # the bottom camera on the video port: the flow's camera
         for key, value in self.limits.config():
             self.handshake.put(key, value)
         deadline = self.clock.now_s() + 10.0
@@ -283,9 +288,22 @@ class ArdroneDriver(DroneDriver):
         stamp = packet.time_s if packet.time_s is not None else now
         if self._published_s is not None and 0.0 <= stamp - self._published_s < SAMPLE_PERIOD_S:
             return
+        rates = (0.0, 0.0, 0.0)
+        before = self._published_attitude
+        if before is not None and packet.time_s is not None and before.vehicle_time_s is not None and \
+                packet.time_s > before.vehicle_time_s:
+            # navdata carries no rates: the attitude's change over the interval, as body rates (the flow derotates
+            # with them: without, a pitching drone's image motion read as speed)
+            dt = packet.time_s - before.vehicle_time_s
+            rates = euler_rates_to_body(demo.roll_rad, demo.pitch_rad, (demo.roll_rad - before.roll_rad) / dt,
+                                        (demo.pitch_rad - before.pitch_rad) / dt,
+                                        math.remainder(demo.yaw_rad - before.yaw_rad, 2 * math.pi) / dt)
         self._published_s = stamp
-        self.publish(AttitudeSample(stamp_s=now, roll_rad=demo.roll_rad, pitch_rad=demo.pitch_rad,
-                                    yaw_rad=demo.yaw_rad, vehicle_time_s=packet.time_s, source="navdata"))
+        self._published_attitude = sample = AttitudeSample(
+            stamp_s=now, roll_rad=demo.roll_rad, pitch_rad=demo.pitch_rad, yaw_rad=demo.yaw_rad,
+            roll_rate_rad_s=rates[0], pitch_rate_rad_s=rates[1], yaw_rate_rad_s=rates[2],
+            vehicle_time_s=packet.time_s, source="navdata")
+        self.publish(sample)
         forward, right, _ = demo.velocity_body_m_s
         self.publish(BodyVelocitySample(stamp_s=now, forward_m_s=forward, right_m_s=right,
                                         std_m_s=self.velocity_std_m_s, source="navdata"))

@@ -37,3 +37,20 @@ def test_saturate_norm_keeps_direction():
     assert np.linalg.norm(v) == pytest.approx(1.0)
     assert v[1] / v[0] == pytest.approx(4.0 / 3.0)
     assert np.allclose(saturate_norm(np.array([0.1, 0.1]), 1.0), [0.1, 0.1])
+
+
+def test_euler_rates_to_body_rates_agree_with_the_rotation_they_integrate_to():
+    # level: the Euler rates are the body rates; at any attitude, turning the body by (p, q, r) dt changes the
+    # ZYX angles by the rates the function inverts (checked through rotation matrices, to first order in dt)
+    from companion.geometry import euler_rates_to_body
+    from sitl.dynamics import rotation_body_to_ned
+
+    assert euler_rates_to_body(0.0, 0.0, 0.1, -0.2, 0.3) == (0.1, -0.2, 0.3)
+    roll, pitch, yaw, dt = 0.3, -0.2, 1.0, 1e-6
+    rates = (0.4, -0.7, 0.25)
+    p, q, r = euler_rates_to_body(roll, pitch, *rates)
+    before = rotation_body_to_ned(roll, pitch, yaw)
+    after = rotation_body_to_ned(roll + rates[0] * dt, pitch + rates[1] * dt, yaw + rates[2] * dt)
+    omega = (before.T @ (after - before)) / dt      # the body-frame angular velocity's skew matrix
+    assert np.allclose([omega[2, 1], omega[0, 2], omega[1, 0]], [p, q, r], atol=1e-5)
+    assert math.isclose(p, 0.4 - 0.25 * math.sin(pitch))

@@ -42,63 +42,28 @@ def test_bad_headers_are_named():
 
 
 # ---- a live stream through PaveSource: an AR.Drone-like video server on loopback --------------------------
-# This OpenCV build encodes MPEG-4 part 2 (the AR.Drone 2.0's MP4_360P codec) but not H.264, so the stream
-# is MPEG-4; the PaVE parsing, key-frame wait, FIFO and FFmpeg decoding are the same as for H.264.
+# H.264 as the drone streams it (H264_360P, its default), encoded by PaveEncoder (PyAV's libx264), in PaVE
+# frames with 68-byte headers as firmware 2.4 sends them.
 
-def _mp4_samples(mp4: bytes) -> tuple[bytes, list[bytes]]:
-    """The decoder config (VOS/VOL) and the samples of the single video track of an MP4 file."""
-    import struct
+def _stream(images, dt, header_size=68, corrupt=None):
+    from companion.flow.pave import PaveEncoder, PaveParser
 
-    def find(path, start, end):
-        i = start
-        while i + 8 <= end:
-            size, kind = struct.unpack(">I4s", mp4[i:i + 8])
-            if size < 8:
-                return None
-            if kind.decode("latin1") == path[0]:
-                if len(path) == 1:
-                    return i + 8, i + size
-                skip = {"stsd": 8, "mp4v": 78}.get(path[0], 0)
-                found = find(path[1:], i + 8 + skip, i + size)
-                if found:
-                    return found
-            i += size
-        return None
-
-    stbl = find(["moov", "trak", "mdia", "minf", "stbl"], 0, len(mp4))
-    s, _ = find(["stsz"], *stbl)
-    fixed, count = struct.unpack(">4xII", mp4[s:s + 12])
-    sizes = [fixed] * count if fixed else list(struct.unpack(f">{count}I", mp4[s + 12:s + 12 + 4 * count]))
-    s, _ = find(["stco"], *stbl)
-    n = struct.unpack(">4xI", mp4[s:s + 8])[0]
-    offsets = struct.unpack(f">{n}I", mp4[s + 8:s + 8 + 4 * n])
-    s, _ = find(["stsc"], *stbl)
-    m = struct.unpack(">4xI", mp4[s:s + 8])[0]
-    stsc = [struct.unpack(">III", mp4[s + 8 + 12 * k:s + 20 + 12 * k]) for k in range(m)]
-    samples, k = [], 0
-    for chunk, offset in enumerate(offsets, start=1):
-        per_chunk = [spc for first, spc, _ in stsc if first <= chunk][-1]
-        for _ in range(per_chunk):
-            samples.append(mp4[offset:offset + sizes[k]])
-            offset += sizes[k]
-            k += 1
-    s, e = find(["stsd", "mp4v", "esds"], *stbl)
-    esds = mp4[s:e]
-    q = esds.find(b"\x05") + 1  # DecoderSpecificInfo
-    length = 0
-    while True:
-        b = esds[q]
-        q += 1
-        length = (length << 7) | (b & 0x7F)
-        if not b & 0x80:
-            break
-    return esds[q:q + length], samples
+    encoder = PaveEncoder(1.0 / dt, key_every=10)
+    frames = PaveParser().feed(b"".join(encoder.encode(i, round(i * dt * 1000), image)
+                                        for i, image in enumerate(images)))
+    out = b""
+    for frame in frames:
+        payload = frame.payload
+        if corrupt is not None and frame.frame_number == corrupt:
+            payload = bytes(len(payload))   # zeroed: no start code, nothing the decoder can use
+        out += encode_header(frame.frame_number, frame.timestamp_ms, len(payload), frame.frame_type,
+                             size=frame.encoded_size, header_size=header_size) + payload
+    return out
 
 
-def test_pave_source_decodes_a_live_stream(tmp_path):
+def test_pave_source_decodes_h264_reconnects_and_skips_a_corrupt_frame_to_the_next_key_frame():
     import asyncio
 
-    import cv2
     import numpy as np
 
     from companion.clock import RealClock
@@ -111,25 +76,16 @@ def test_pave_source_decodes_a_live_stream(tmp_path):
     dt = 1.0 / profile.camera.rate_hz
     renderer = GroundCamera(profile.camera, "gravel", seed=2, noise_std=2.0)
     images = [renderer.render(np.array([1.0 * k * dt, 0.0, -3.0]), 0.0, 0.0, 0.0) for k in range(40)]
-    path = tmp_path / "clip.mp4"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), profile.camera.rate_hz,
-                             (profile.camera.width_px, profile.camera.height_px), False)
-    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 100)
-    for image in images:
-        writer.write(image)
-    writer.release()
-    config, samples = _mp4_samples(path.read_bytes())
-    # PaVE framing as the drone sends it: 68-byte headers; two P-frames before the first key frame
-    # (dropped by the source), the decoder config in front of the key frame.
-    stream = b"".join(encode_header(i, 0, len(s), FRAME_P, codec=3, size=(320, 240), header_size=68) + s
-                      for i, s in enumerate(samples[1:3]))
-    for i, sample in enumerate(samples):
-        payload = (config + sample) if i == 0 else sample
-        stream += encode_header(i, int(i * dt * 1000), len(payload), FRAME_IDR if i == 0 else FRAME_P, codec=3,
-                                size=(320, 240), header_size=68) + payload
+    # first connection: a real P-frame of an AR.Drone (no key frame before it: skipped), the 40 frames with
+    # frame 15 corrupted; then the server hangs up. Second connection: the stream again, from its key frame.
+    real_p_frame = (FIXTURES / "pave_first_frame_2696B.bin").read_bytes()
+    first, second = real_p_frame + _stream(images, dt, corrupt=15), _stream(images[:10], dt)
 
     async def run():
+        connections = [first, second]
+
         async def serve(reader, writer):
+            stream = connections.pop(0) if connections else b""
             for i in range(0, len(stream), 1400):  # in TCP-sized pieces
                 writer.write(stream[i:i + 1400])
                 await writer.drain()
@@ -138,21 +94,33 @@ def test_pave_source_decodes_a_live_stream(tmp_path):
         server = await asyncio.start_server(serve, "127.0.0.1", 0)
         port = server.sockets[0].getsockname()[1]
         source = open_frame_source(f"ardrone:127.0.0.1:{port}", RealClock(), 30.0)
-        source.queue_frames = 64  # keep every decoded frame for this check
-        estimator, velocities, decoded = FlowEstimator(profile.camera, profile.flow), [], []
+        got = []
         async with asyncio.timeout(30):
             async for frame in source.frames():
-                decoded.append(frame.image)
+                got.append(frame)
+                if len(got) == 40 + 10:
+                    break
         server.close()
-        for k, image in enumerate(decoded):
-            s = estimator.process(image, k * dt, FrameMotion(0.0, 0.0, (0.0, 0.0, 0.0), 3.0, 3.0))
-            if s is not None:
-                velocities.append((s.forward_m_s, s.right_m_s))
-        return source, decoded, velocities
+        return source, got
 
-    source, decoded, velocities = asyncio.run(run())
-    assert source.skipped_before_key == 2
-    assert len(decoded) == len(samples)
-    assert np.abs(decoded[5].astype(int) - images[5]).mean() < 6.0  # the same picture, after MPEG-4 coding
+    source, got = asyncio.run(run())
+    assert source.reconnects == 1
+    numbers = [f.seq for f in got]
+    assert numbers == list(range(40)) + list(range(10)), numbers   # the real P-frame before any key frame: not one
+    bad = [f for f in got if f.image is None]
+    # frame 15 does not decode; 16-19 wait for the key frame at 20 (each yielded without an image, and why)
+    assert [f.seq for f in bad] == [15, 16, 17, 18, 19], bad
+    assert all(f.problem.startswith("undecodable") for f in bad) and "waiting for a key frame" in bad[1].problem
+    # stamped with the PaVE timestamps (ms of the drone's clock), not on arrival
+    assert [f.vehicle_time_s for f in got[:3]] == [0.0, round(dt * 1000) / 1000, round(2 * dt * 1000) / 1000]
+    good = [f for f in got[:35] if f.image is not None]
+    assert np.abs(good[5].image.astype(int) - images[good[5].seq]).mean() < 3.0  # the same picture, after H.264
+    estimator, velocities = FlowEstimator(profile.camera, profile.flow), []
+    for f in got[:15]:
+        s = estimator.process(f.image, f.vehicle_time_s, FrameMotion(0.0, 0.0, (0.0, 0.0, 0.0), 3.0, 3.0))
+        if s is not None:
+            velocities.append((s.forward_m_s, s.right_m_s))
     errors = np.array(velocities) - [1.0, 0.0]
+    # the flow through the codec as without it on these renders (benchmarks/flow.py: 0.01-0.02 m/s RMS), and
+    # the millisecond stamps: at most 0.5 ms in 33 ms, 1.5 % of 1 m/s
     assert np.sqrt(np.mean(np.sum(errors ** 2, axis=1))) <= 0.05
