@@ -246,7 +246,7 @@ def _cmd_flow(args: argparse.Namespace) -> int:
     from profiles import load_profile
     from profiles.schema import Profile
 
-    source = Path(args.source.partition(":")[2] if args.source.startswith(("dir:", "video:")) else args.source)
+    source = Path(args.source.partition(":")[2] if args.source.startswith(("dir:", "video:", "pave:")) else args.source)
     log_dir = source if (source / "meta.json").is_file() else None
     try:
         if log_dir is not None:
@@ -270,7 +270,14 @@ def _cmd_flow(args: argparse.Namespace) -> int:
         truth = Truth(truth_path) if truth_path is not None and truth_path.is_file() else None
         if args.truth and truth is None:
             raise ReplayError(f"{args.truth}: no such file")
-        if frames_at.is_dir():
+        if args.source.startswith("pave:"):
+            from companion.flow.pave import PaveFile
+            capture = PaveFile(frames_at)
+            frames, total, restarted = capture, capture.frame_count, frozenset()
+            origin = (f"{frames_at} ({capture.frame_count} PaVE frames from the first key frame, "
+                      f"{capture.before_key} before it; capture times from the PaVE timestamps)")
+            name_of = lambda f: f"{frames_at.name}#{f.seq}"   # noqa: E731
+        elif frames_at.is_dir():
             sequence = ImageSequence(frames_at, args.rate)
             frames, total, restarted = sequence, len(sequence), sequence.restarted
             origin = f"{frames_at} ({total} frames, capture times from {sequence.origin})"
@@ -814,11 +821,15 @@ def build_parser() -> argparse.ArgumentParser:
                "  companion demo --odometry flow --record-frames --log-dir /tmp/f\n"
                "  companion flow /tmp/f                      # reproduces the flight's samples, errors against truth.csv\n"
                "  companion flow dir:frames/ --motion motion.csv --truth truth.csv --profile ardrone2\n"
-               "  companion flow video:bottom.mp4 --motion flight.tlog --profile pelican\n\n"
+               "  companion flow video:bottom.mp4 --motion flight.tlog --profile pelican\n"
+               "  nc 192.168.1.1 5555 > bottom.pave   # an AR.Drone 2.0's video, as it streams it\n"
+               "  companion flow pave:bottom.pave --motion motion.csv --profile ardrone2\n\n"
                "motion CSV columns: t_s, roll_rad, pitch_rad, p_rad_s, q_rad_s, r_rad_s, height_m (on the frames' "
                "time base)\ntruth CSV columns: t_s, forward_m_s, right_m_s, or the SITL's truth.csv")
     flow.add_argument("source", help="a flight log directory flown with --record-frames, dir:PATH (images: capture "
-                                     "times from timestamps.csv, the file names or --rate) or video:FILE")
+                                     "times from timestamps.csv, the file names or --rate), video:FILE, or pave:FILE "
+                                     "(a capture of an AR.Drone 2.0's video port: PaVE frames of H.264 or MPEG-4, "
+                                     "capture times from their PaVE timestamps, the drone's clock)")
     flow.add_argument("--motion", metavar="FILE",
                       help="attitude, gyro and height per frame: a flight log's flow.csv (as flown), a motion CSV "
                            "or a MAVLink .tlog (ATTITUDE, DISTANCE_SENSOR or LOCAL_POSITION_NED); default: the log's")

@@ -233,3 +233,49 @@ class PaveSource:
             self.reconnects += 1
             log.warning("AR.Drone video %s:%d: the stream stopped; reconnecting", self.host, self.port)
             await asyncio.sleep(0.2)
+
+
+MAX_CAPTURE_BYTES = 1024 ** 3   # held in memory while replayed: some 30 minutes of the drone's 360p stream
+
+
+class PaveFile:
+    """A recorded AR.Drone 2.0 video stream: the bytes of TCP 5555 as they came (``nc 192.168.1.1 5555 >
+    flight.pave``), for ``companion flow pave:FILE``. Its frames, decoded as in flight (PaveDecoder: from the first
+    key frame on, an undecodable one and those until the next key frame without an image), stamped with their
+    PaVE timestamps (the drone's clock, in ms). Raises ValueError naming the file when it holds no PaVE frame or
+    no key frame."""
+
+    def __init__(self, path):
+        from pathlib import Path
+
+        import stat
+
+        self.path = Path(path)
+        info = self.path.stat()
+        if not stat.S_ISREG(info.st_mode):   # a device or a FIFO could be read for ever
+            raise ValueError(f"{self.path}: not a regular file")
+        size = info.st_size
+        if size > MAX_CAPTURE_BYTES:
+            raise ValueError(f"{self.path}: {size} bytes, over the {MAX_CAPTURE_BYTES} a capture may have")
+        parser = PaveParser()
+        with open(self.path, "rb") as f:
+            frames = []
+            while chunk := f.read(1 << 20):
+                frames += parser.feed(chunk)
+        if not frames:
+            raise ValueError(f"{self.path}: no PaVE frame in {size} bytes (a capture of the AR.Drone's TCP 5555?)")
+        first_key = next((i for i, frame in enumerate(frames) if frame.frame_type in (FRAME_IDR, FRAME_I)), None)
+        if first_key is None:
+            raise ValueError(f"{self.path}: {len(frames)} PaVE frames and no key frame: nothing can be decoded")
+        self.frames, self.skipped_bytes, self.before_key = frames, parser.skipped_bytes, first_key
+        self.frame_count = len(frames) - first_key
+
+    def __iter__(self):
+        from companion.flow.frames import Frame
+
+        decoder = PaveDecoder()
+        for frame in self.frames:
+            image, problem = decoder.decode(frame)
+            if image is None and problem is None:
+                continue   # before the first key frame
+            yield Frame(frame.frame_number, frame.timestamp_ms / 1000.0, image, problem=problem)

@@ -21,6 +21,7 @@ from companion.flow.velocity import FlowEstimator, FrameMotion, FrameSizeError
 from profiles import load_profile
 from sitl.camera import GroundCamera
 from tests.conftest import companion_run
+from tests.datafiles import data_file
 
 PROFILE = load_profile("ardrone2")      # 320x240, 30 fps
 DT = 1.0 / PROFILE.camera.rate_hz
@@ -317,6 +318,41 @@ def test_companion_flow_on_a_directory_with_a_motion_csv_and_truth(tmp_path):
     assert len(rows) == 29 and all(abs(float(r["forward_m_s"]) - 1.0) < 0.2 for r in rows)
     stats = json.loads(out.with_suffix(".json").read_text())
     assert stats["error"]["rms_m_s"] <= RMS_LIMIT_M_S and out.with_suffix(".png").stat().st_size > 10_000
+
+
+def test_companion_flow_on_an_ardrone_video_capture(tmp_path):
+    # pave:FILE: the bytes of an AR.Drone 2.0's TCP 5555 as they came: a real P-frame of a drone (before any key
+    # frame: not decodable, left out), then H.264 in PaVE frames (PyAV's libx264), stamped 5.0 s on in ms
+    from companion.flow.pave import PaveEncoder
+
+    encoder = PaveEncoder(1.0 / DT)
+    capture = data_file("ardrone/pave_first_frame_2696B.bin").read_bytes() + b"".join(
+        encoder.encode(k, round((5.0 + k * DT) * 1000), image) for k, image in enumerate(render(30)))
+    (tmp_path / "bottom.pave").write_bytes(capture)
+    with open(tmp_path / "motion.csv", "w") as f:
+        f.write("t_s,roll_rad,pitch_rad,p_rad_s,q_rad_s,r_rad_s,height_m\n")
+        for t in np.arange(4.9, 6.2, 0.01):
+            f.write(f"{t:.3f},0,0,0,0,0,{HEIGHT_M}\n")
+    (tmp_path / "truth.csv").write_text("t_s,forward_m_s,right_m_s\n4.0,1.0,0.0\n7.0,1.0,0.0\n")
+    out = tmp_path / "replay.csv"
+    proc = cli("flow", f"pave:{tmp_path / 'bottom.pave'}", "--motion", str(tmp_path / "motion.csv"), "--truth",
+               str(tmp_path / "truth.csv"), "--profile", "ardrone2", "--out", str(out), "--no-plot")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "30 PaVE frames from the first key frame, 1 before it" in proc.stdout, proc.stdout
+    assert "29 samples from 30 frames" in proc.stdout, proc.stdout
+    stats = json.loads(out.with_suffix(".json").read_text())
+    # the same bound as the lossless images above: H.264 at the encoder's quality costs nothing measurable here,
+    # and the millisecond time stamps at most 0.5 ms in 33 ms (1.5 % of 1 m/s)
+    assert stats["error"]["rms_m_s"] <= RMS_LIMIT_M_S, stats
+    only_p = tmp_path / "p.pave"
+    only_p.write_bytes(data_file("ardrone/pave_first_frame_2696B.bin").read_bytes())
+    refused = cli("flow", f"pave:{only_p}", "--motion", str(tmp_path / "motion.csv"))
+    assert refused.returncode == 2 and "no key frame" in refused.stderr, refused.stderr
+    (tmp_path / "not.pave").write_bytes(b"x" * 1000)
+    refused = cli("flow", f"pave:{tmp_path / 'not.pave'}", "--motion", str(tmp_path / "motion.csv"))
+    assert refused.returncode == 2 and "no PaVE frame" in refused.stderr, refused.stderr
+    refused = cli("flow", "pave:/dev/zero", "--motion", str(tmp_path / "motion.csv"))   # never read: not a file
+    assert refused.returncode == 2 and "pave:/dev/zero" in refused.stderr and "Traceback" not in refused.stderr
 
 
 @pytest.mark.parametrize("args, message", [
