@@ -132,11 +132,26 @@ def _clamp(value: float, limit: float) -> float:
     return max(-limit, min(limit, value))
 
 
+def _restarted(state: ControllerState, mode: ControlMode) -> ControllerState:
+    """The loops restarted for a new control mode. Into trajectory mode (the route starts from a hover settled on
+    its first waypoint, executor.to_start) the integrals that hold that hover's steady disturbance carry over: the
+    speed loop's (world frame: the tilt that holds the vehicle against the wind) and the thrust stage's (a
+    payload's hover thrust). Thrown away, a tailwind blew the vehicle 0.3 m/s ahead of the plan at the start of the
+    route (6 m/s of wind: 2.27 m/s on truth against v_at_max 2.0). Out of trajectory mode the vehicle is braking,
+    its integrals hold that transient, not the wind: carried into the hold after the route, it landed 0.24 m off
+    the last waypoint in calm air (0.06 m otherwise)."""
+    carried = mode is ControlMode.TRAJECTORY
+    return ControllerState(vx=PidState(integral=state.vx.integral) if carried else PidState(),
+                           vy=PidState(integral=state.vy.integral) if carried else PidState(),
+                           climb=PidState(integral=state.climb.integral) if carried else PidState(),
+                           pitch_filter=state.pitch_filter, roll_filter=state.roll_filter, mode=mode)
+
+
 def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint, estimate: StateEstimate,
             dt_s: float) -> tuple[ControllerState, AttitudeTarget, ControlDebug]:
     """One controller cycle: setpoint + estimate -> attitude target. Integrators reset on mode changes."""
     if state.mode is not setpoint.mode:
-        state = ControllerState(pitch_filter=state.pitch_filter, roll_filter=state.roll_filter, mode=setpoint.mode)
+        state = _restarted(state, setpoint.mode)
     cfg = config
     mode = setpoint.mode
     pos = estimate.position_ned_m
