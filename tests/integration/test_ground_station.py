@@ -418,6 +418,9 @@ def test_a_new_mission_and_speed_parameters_uploaded_while_hovering_are_flown(tm
     assert "phase holding -> returning" in events and "phase returning -> landing" in events
     first, second = analyse(log_dir, run=0)[0], analyse(log_dir, run=1)[0]
     assert first.mission == "square" and second.mission == "uploaded"
+    # the report says what the ground-station link was: no key in this flight's state directory, so unsigned
+    assert list(first.ground_links.values()) == [{"signing": False}], first.ground_links
+    assert ": NOT signed (docs/security.md)" in out, out
     # The new V_AT_MAX caps the along-track speed: measured 1.87 m/s on the square (V_AT_MAX 2.0), 0.80 m/s on
     # the new route (0.8; benchmarks/ground_station.py); 0.25 m/s of margin for what the cross-track loop may add.
     assert first.truth.v_max_m_s > 1.5, first
