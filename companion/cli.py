@@ -376,17 +376,14 @@ def _gcs_signing(args, state_dir: Path | None):
         allowed = parse_allow_list(args.gcs_allow)
     except ValueError as exc:
         raise ConfigError("--gcs-allow", [Problem("", str(exc))]) from None
-    if args.signing_key:
-        path = Path(args.signing_key)
-    elif state_dir is not None:
-        path = state_dir / "signing.key"
-    else:
-        path = Path("--state-dir/signing.key")   # a demo's new state directory has no key: auto is off
+    path = Path(args.signing_key) if args.signing_key else state_dir / "signing.key" if state_dir else None
     try:
-        return resolve_signing(args.gcs_signing, path, allowed)
+        signing = resolve_signing(args.gcs_signing, path, allowed)
     except SigningError as exc:
-        raise ConfigError("--signing-key" if "--gcs-allow" not in str(exc) else "--gcs-allow",
-                          [Problem("", str(exc))]) from None
+        raise ConfigError("--signing-key", [Problem("", str(exc))]) from None
+    if allowed and signing is None:
+        raise ConfigError("--gcs-allow", [Problem("", "needs signing: a system id is only known for a signed frame")])
+    return signing
 
 
 def _cmd_keygen(args: argparse.Namespace) -> int:

@@ -52,6 +52,7 @@ class DroneDriver(abc.ABC):
     """Base class: mode state machine, command timeout, telemetry queue."""
 
     capabilities: Capabilities
+    link_timeout_s: float | None = None   # heard from less recently than this: the link is down (None: not judged)
 
     def __init__(self, clock: Clock, command_timeout_s: float = 0.5, telemetry_queue: int = 1000):
         self.clock = clock
@@ -63,11 +64,15 @@ class DroneDriver(abc.ABC):
         self.dropped_telemetry = 0
         self._last_command_s: float | None = None
         self.timeouts = 0
+        self.last_heard_s: float | None = None   # this clock, at the vehicle's last message (set by the driver)
 
     @property
     def link_ok(self) -> bool:
-        """False when the vehicle has not been heard from for the driver's link timeout."""
-        return True
+        """False when the vehicle has not been heard from for the driver's ``link_timeout_s``."""
+        if self.link_timeout_s is None:
+            return True
+        age = self.telemetry_age_s()
+        return age is not None and age <= self.link_timeout_s
 
     # ---- public interface ------------------------------------------------------------------------
     @abc.abstractmethod
@@ -105,7 +110,7 @@ class DroneDriver(abc.ABC):
     def telemetry_age_s(self) -> float | None:
         """Seconds since the vehicle's last telemetry message of any kind, whatever its content (None: unknown):
         a flight that loses its attitude knows whether the link or the values failed."""
-        return None
+        return None if self.last_heard_s is None else self.clock.now_s() - self.last_heard_s
 
     def left_control_reason(self) -> str | None:
         """Why the vehicle is no longer the companion's to command, when the vehicle says (the Pelican's pilot took

@@ -149,7 +149,7 @@ def _restarted(state: ControllerState, mode: ControlMode) -> ControllerState:
 
 def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint, estimate: StateEstimate,
             dt_s: float) -> tuple[ControllerState, AttitudeTarget, ControlDebug]:
-    """One controller cycle: setpoint + estimate -> attitude target. Integrators reset on mode changes."""
+    """One controller cycle: setpoint + estimate -> attitude target. A mode change restarts the loops (_restarted)."""
     if state.mode is not setpoint.mode:
         state = _restarted(state, setpoint.mode)
     cfg = config

@@ -146,6 +146,16 @@ class PaveDecoder:
         self.decoded += 1
         return images[-1].to_ndarray(format="gray"), None
 
+    def frame(self, frame: PaveFrame):
+        """The PaVE frame as a flow frame (companion.flow.frames.Frame) stamped with its PaVE timestamp, with its image
+        or why it has none; None before the first key frame."""
+        from companion.flow.frames import Frame
+
+        image, problem = self.decode(frame)
+        if image is None and problem is None:
+            return None
+        return Frame(frame.frame_number, frame.timestamp_ms / 1000.0, image, problem=problem)
+
 
 class PaveEncoder:
     """Grey images to PaVE frames of H.264 (PyAV's libx264: no B-frames, zero latency, a key frame with SPS and PPS
@@ -205,8 +215,6 @@ class PaveSource:
     async def frames(self):
         import asyncio
 
-        from companion.flow.frames import Frame
-
         loop = asyncio.get_running_loop()
         while True:
             try:
@@ -221,11 +229,10 @@ class PaveSource:
                         data = await reader.read(65536)
                     if not data:
                         break
-                    for frame in self.parser.feed(data):
-                        image, problem = await loop.run_in_executor(None, self.decoder.decode, frame)
-                        if image is None and problem is None:
-                            continue   # before the first key frame
-                        yield Frame(frame.frame_number, frame.timestamp_ms / 1000.0, image, problem=problem)
+                    for pave_frame in self.parser.feed(data):
+                        frame = await loop.run_in_executor(None, self.decoder.frame, pave_frame)
+                        if frame is not None:   # None: before the first key frame
+                            yield frame
             except (TimeoutError, ConnectionError):
                 pass
             finally:
@@ -271,11 +278,8 @@ class PaveFile:
         self.frame_count = len(frames) - first_key
 
     def __iter__(self):
-        from companion.flow.frames import Frame
-
         decoder = PaveDecoder()
-        for frame in self.frames:
-            image, problem = decoder.decode(frame)
-            if image is None and problem is None:
-                continue   # before the first key frame
-            yield Frame(frame.frame_number, frame.timestamp_ms / 1000.0, image, problem=problem)
+        for pave_frame in self.frames:
+            frame = decoder.frame(pave_frame)
+            if frame is not None:   # None: before the first key frame
+                yield frame

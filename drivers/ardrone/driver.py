@@ -121,6 +121,7 @@ class _Navdata(asyncio.DatagramProtocol):
 class ArdroneDriver(DroneDriver):
     capabilities = Capabilities(takes_thrust=False, reports_body_velocity=True, reports_range=True, has_camera=True,
                                 min_command_rate_hz=1.0 / COMMAND_PERIOD_S)
+    link_timeout_s = LINK_TIMEOUT_S
 
     def __init__(self, connection: str, clock: Clock, limits: ArdroneLimits, *, command_timeout_s: float = 0.5,
                  velocity_std_m_s: float | None = None):
@@ -133,7 +134,6 @@ class ArdroneDriver(DroneDriver):
         self.handshake = ConfigHandshake(self.encoder)
         self.reader = NavdataReader()
         self.navdata: Navdata | None = None
-        self.last_navdata_s: float | None = None
         self._at = self._nav = None
         self._takeoff_bit = False
         self._emergency_bit = False
@@ -145,13 +145,6 @@ class ArdroneDriver(DroneDriver):
         self.bad_commands = 0
 
     # ---- link --------------------------------------------------------------------------------------------
-    @property
-    def link_ok(self) -> bool:
-        return self.last_navdata_s is not None and self.clock.now_s() - self.last_navdata_s <= LINK_TIMEOUT_S
-
-    def telemetry_age_s(self) -> float | None:
-        return None if self.last_navdata_s is None else self.clock.now_s() - self.last_navdata_s
-
     def sources(self) -> dict[str, str]:
         return {"attitude": "navdata demo (AR.Drone IMU)", "altitude": "ultrasound below 6 m, pressure above",
                 "horizontal velocity": "navdata demo vx, vy (the drone's own visual odometry)"}
@@ -254,7 +247,7 @@ class ArdroneDriver(DroneDriver):
             else:
                 commands.append(self.encoder.pcmd(*self._pcmd))
             self._send(commands)
-            if self.last_navdata_s is not None and not self.link_ok and self.status is not None and self.status.link_ok:
+            if self.last_heard_s is not None and not self.link_ok and self.status is not None and self.status.link_ok:
                 self._publish_status()   # the link is lost: said at once
             self.check_command_timeout()
             await self.clock.sleep_until(self.clock.now_s() + COMMAND_PERIOD_S)
@@ -271,7 +264,7 @@ class ArdroneDriver(DroneDriver):
                 log.warning("navdata packet rejected (%d so far): %s", self.reader.rejected, self.reader.last_problem)
             return
         now = self.clock.now_s()
-        self.navdata, self.last_navdata_s = packet, now
+        self.navdata, self.last_heard_s = packet, now
         if packet.state & State.EMERGENCY and self.mode not in (DroneMode.IDLE, DroneMode.EMERGENCY):
             self._emergency_seen()
         demo = packet.demo

@@ -240,11 +240,12 @@ def parse_allow_list(text: str | None) -> frozenset[int] | None:
     return frozenset(ids)
 
 
-def resolve_signing(mode: str, key_path: Path, allowed: frozenset[int] | None = None) -> SigningConfig | None:
+def resolve_signing(mode: str, key_path: Path | None, allowed: frozenset[int] | None = None) -> SigningConfig | None:
     """The signing of ground-station links: ``off``; ``require`` (the key file must be usable); ``auto`` (require
-    when the key file exists, else off). Raises SigningError for a key file that cannot be used."""
-    if mode == "off" or (mode == "auto" and not key_path.exists()):
-        if allowed:
-            raise SigningError("--gcs-allow needs signing: a system id is only known for a signed frame")
+    when the key file exists, else off). ``key_path`` None: no key file is known. Raises SigningError for a key
+    file that cannot be used, or none where one is required."""
+    if mode == "off" or (mode == "auto" and (key_path is None or not key_path.exists())):
         return None
+    if key_path is None:
+        raise SigningError("no key file: give --signing-key (or --state-dir with its signing.key)")
     return SigningConfig.from_key_file(key_path, allowed)

@@ -92,6 +92,7 @@ def _clamp_count(value: float, limit: int) -> int:
 class PelicanDriver(DroneDriver):
     capabilities = Capabilities(takes_thrust=True, reports_body_velocity=False, reports_range=False, has_camera=False,
                                 min_command_rate_hz=1.0 / POLL_PERIOD_S)
+    link_timeout_s = LINK_TIMEOUT_S
 
     def __init__(self, connection: str, clock: Clock, profile, *, command_timeout_s: float = 0.5):
         super().__init__(clock, command_timeout_s)
@@ -110,7 +111,6 @@ class PelicanDriver(DroneDriver):
         self.imu: ImuCalc | None = None
         self.ll: LlStatus | None = None
         self.rc: RcData | None = None
-        self.last_heard_s: float | None = None
         self.ground_height_m: float | None = None   # the fused height while on the ground (the height's zero)
         self.estimate = None                # the companion's estimate (attach_estimate)
         self.commanding = False             # CTRL_INPUT goes out
@@ -131,13 +131,6 @@ class PelicanDriver(DroneDriver):
         """The companion's estimate (a callable returning a StateEstimate or None): the Pelican's take-off, hover
         and landing are flown on it."""
         self.estimate = estimate
-
-    @property
-    def link_ok(self) -> bool:
-        return self.last_heard_s is not None and self.clock.now_s() - self.last_heard_s <= LINK_TIMEOUT_S
-
-    def telemetry_age_s(self) -> float | None:
-        return None if self.last_heard_s is None else self.clock.now_s() - self.last_heard_s
 
     def sources(self) -> dict[str, str]:
         return {"attitude": "IMU_CALCDATA (AscTec AutoPilot)",
