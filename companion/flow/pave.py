@@ -242,7 +242,7 @@ class PaveSource:
             await asyncio.sleep(0.2)
 
 
-MAX_CAPTURE_BYTES = 1024 ** 3   # held in memory while replayed: some 30 minutes of the drone's 360p stream
+MAX_CAPTURE_BYTES = 1024 ** 3   # the whole capture is held in memory while it is replayed
 
 
 class PaveFile:
