@@ -33,8 +33,8 @@ from drivers.ardrone.at import REF_EMERGENCY, REF_TAKEOFF, SequenceGate, parse_d
 from drivers.ardrone.navdata import (ControlState, State, Tag, encode_demo, encode_kalman_pressure, encode_packet,
                                      encode_raw_measures, encode_time)
 from sitl.dynamics import VehicleCommand, VehicleParams, VehicleState, step
-from sitl.scenario import FaultKind
-from sitl.server import euler_rates, ou_step
+from sitl.scenario import FaultKind, ImuSettings
+from sitl.server import AttitudeError, euler_rates, ou_step
 from sitl.truth import TruthLog
 
 log = logging.getLogger("sitl.ardrone")
@@ -148,6 +148,7 @@ class SimulatedArdrone:
         self.wind = self.mean_wind.copy()
         self.gust = np.zeros(2)
         self.velocity_drift = np.zeros(2)
+        self.attitude_error = AttitudeError(scenario.imu if scenario is not None else ImuSettings(), self.rng)
         self.datagrams_lost = 0           # to the Wi-Fi cut (link_cut faults), both ways
         self.received = Tally()          # datagrams received on both ports (the lockstep's count of the companion's)
         self.navdata_sent = 0
@@ -348,6 +349,7 @@ class SimulatedArdrone:
         self.wind = self.mean_wind + np.array([self.gust[0], self.gust[1], 0.0])
         if od.drift_std_m_s > 0.0:
             self.velocity_drift = ou_step(self.velocity_drift, self.rng, TICK_S, od.drift_std_m_s, od.drift_tau_s)
+        self.attitude_error.step(TICK_S)
 
     def tick(self) -> None:
         """One 5 ms step: the drone's state machine, its inner loops, the physics, then navdata."""
@@ -410,9 +412,11 @@ class SimulatedArdrone:
             below = self.height_m <= ULTRASOUND_MAX_M
             height = self.height_m + (self.height_noise_m if below else self.pressure_noise_m) * \
                 self.rng.standard_normal()
+            roll, pitch, yaw = self.attitude_error.reported(self.truth.roll_rad, self.truth.pitch_rad,
+                                                            self.truth.yaw_rad)
             t = self.truth
             options.append((Tag.DEMO, encode_demo(int(self.control_state), self.minor, round(self.battery_pct),
-                                                  t.pitch_rad, t.roll_rad, math.remainder(t.yaw_rad, 2 * math.pi),
+                                                  pitch, roll, yaw,
                                                   max(height, 0.0) if below else 0.0,
                                                   (float(velocity[0]), float(velocity[1]), 0.0))))
             if demo_mode:

@@ -196,20 +196,20 @@ def judge(row: Row, log_dir: Path) -> RowResult:
     start_s = stop_started_s(cycles, row.start_s) if row.stop else row.start_s
     landing = [float(r["t_s"]) for r in cycles
                if r["phase"] in ("landing", "landed", "aborted", "handed_over") and float(r["t_s"]) >= start_s]
+    stats_path = log_dir / "sitl_stats.json"
+    stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
+    switched_off_s = stats.get("switched_off_s")   # the Pelican's serial switch went off (the pilot took over)
     if row.expect == "cut":   # the vehicle falls: what counts is that nothing is commanded after the cut
         sent = [float(r["cmd_sent_s"]) for r in cycles if r["cmd_sent_s"] and float(r["t_s"]) >= start_s]
         result.action_after_s = (max(sent) - start_s) if sent else 0.0
+    elif switched_off_s is not None:   # the pilot has the vehicle: what counts is the last command the simulated
+        # AutoPilot received after its switch went off (its own count), not when the companion's log says landing
+        result.action_after_s = max((t - switched_off_s for t in stats.get("commands_while_switch_off", [])),
+                                    default=0.0)
     elif landing and not result.completed:
         result.action_after_s = landing[0] - start_s
     elif outcome.get("phase") == "handed_over" and cycles and float(cycles[-1]["t_s"]) >= start_s:
         result.action_after_s = float(cycles[-1]["t_s"]) - start_s   # nothing commanded after: the last cycle
-    stats_path = log_dir / "sitl_stats.json"
-    stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
-    if stats.get("switched_off_s") is not None and row.within_s is not None:   # the Pelican's serial switch
-        late = [t - stats["switched_off_s"] for t in stats.get("commands_while_switch_off", [])]
-        if late and max(late) > row.within_s:
-            result.problems.append(f"commands came {max(late):.3f} s after the serial switch went off (at most "
-                                   f"{row.within_s:g} s)")
     truth = _rows(log_dir / "truth.csv")
     end = truth[-1]
     result.landed_disarmed = end["landed"] == "1" and end["armed"] == "0"
@@ -226,7 +226,8 @@ def judge(row: Row, log_dir: Path) -> RowResult:
             problems.append("expected a landing before the end; the mission was completed")
         elif result.action_after_s is None or result.action_after_s > row.within_s:
             when = "never" if result.action_after_s is None else f"after {result.action_after_s:.2f} s"
-            problems.append(f"expected the landing within {row.within_s:g} s of the fault; it came {when}")
+            what = "the last command" if switched_off_s is not None else "the landing"
+            problems.append(f"expected {what} within {row.within_s:g} s of the fault; it came {when}")
     if row.expect == "handed_over" and row.within_s is not None and (result.action_after_s is None
                                                                      or result.action_after_s > row.within_s):
         when = "never" if result.action_after_s is None else f"after {result.action_after_s:.2f} s"

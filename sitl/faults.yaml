@@ -11,7 +11,8 @@
 # vehicle watched for held_s more; paced at 3x), `demo_args` for the flight, and what must happen:
 #   expect: completed  - the mission is completed and the vehicle lands
 #   expect: land       - the companion ends the flight and lands within within_s of the fault's start, saying
-#                        `says` (a part of the outcome message)
+#                        `says` (a part of the outcome message); when the Pelican's serial switch goes off (the
+#                        pilot lands), within_s bounds the last command its AutoPilot received after the switch
 #   expect: refused    - the companion refuses to take off, saying `says`; the vehicle never leaves the ground
 #   expect: returned   - the companion flies back to the take-off point and lands within 1.5 m of it, saying `says`
 #   expect: handed_over - the autopilot keeps the vehicle (armed in its own mode, or landed), saying `says`: the

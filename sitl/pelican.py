@@ -58,7 +58,7 @@ from drivers.serial_port import make_raw
 from sitl.camera import CameraServer
 from sitl.dynamics import VehicleCommand, VehicleParams, VehicleState, step
 from sitl.scenario import FaultKind
-from sitl.server import euler_rates, euler_rates_to_body, ou_step
+from sitl.server import AttitudeError, euler_rates, euler_rates_to_body, ou_step
 from sitl.truth import TruthLog
 
 log = logging.getLogger("sitl.pelican")
@@ -110,6 +110,7 @@ class SimulatedPelican:
         self.params = VehicleParams.from_sim(profile.sim, scenario.payload_kg)
         self.truth = VehicleState(position_ned_m=np.zeros(3), velocity_ned_m_s=np.zeros(3), landed=True)
         self.rng = np.random.default_rng(scenario.seed)
+        self.attitude_error = AttitudeError(scenario.imu, self.rng)
         self.wind = np.array(scenario.wind.mean_ned_m_s, dtype=float)
         self.gust = np.zeros(2)
         self.height_drift_m = 0.0
@@ -273,14 +274,12 @@ class SimulatedPelican:
                                              int(self.up_time_s)))
         if descriptor == Descriptor.IMU_CALCDATA:
             p, q, r = self.body_rates
-            noise = self.scenario.imu.attitude_noise_rad
-            roll = t.roll_rad + noise * self.rng.standard_normal()
-            pitch = t.pitch_rad + noise * self.rng.standard_normal()
+            roll, pitch, yaw = self.attitude_error.reported(t.roll_rad, t.pitch_rad, t.yaw_rad)
             gyro = self.scenario.imu.gyro_noise_rad_s
             height = -float(t.position_ned_m[2])
             climb = -float(t.velocity_ned_m_s[2])
             return encode_imu_calcdata(ImuCalc(
-                nick_rad=-pitch, roll_rad=-roll, yaw_rad=t.yaw_rad % (2 * math.pi),
+                nick_rad=-pitch, roll_rad=-roll, yaw_rad=yaw % (2 * math.pi),
                 nick_rate_rad_s=-(q + gyro * self.rng.standard_normal()),
                 roll_rate_rad_s=-(p + gyro * self.rng.standard_normal()),
                 yaw_rate_rad_s=r + gyro * self.rng.standard_normal(),
@@ -368,6 +367,7 @@ class SimulatedPelican:
         if w.gust_std_m_s > 0.0:
             self.gust = ou_step(self.gust, self.rng, TICK_S, w.gust_std_m_s, w.gust_tau_s)
         self.wind = np.array(w.mean_ned_m_s, dtype=float) + np.array([self.gust[0], self.gust[1], 0.0])
+        self.attitude_error.step(TICK_S)
         self.height_drift_m = float(ou_step(np.array([self.height_drift_m]), self.rng, TICK_S, HEIGHT_DRIFT_STD_M,
                                             HEIGHT_DRIFT_TAU_S)[0])
         self._update_switch()

@@ -80,7 +80,13 @@ class OdometrySettings:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class ImuSettings:
-    attitude_noise_rad: float = spec(0.0, unit="deg", minimum=0.0, maximum=10.0, doc="roll/pitch/yaw noise")
+    attitude_noise_rad: float = spec(0.0, unit="deg", minimum=0.0, maximum=10.0,
+                                     doc="white noise on each reported roll/pitch/yaw (recorded: PX4 SIH 0.01-0.02)")
+    attitude_error_rad: float = spec(0.0, unit="deg", minimum=0.0, maximum=10.0,
+                                     doc="slowly varying, smooth error of the reported attitude per axis "
+                                         "(recorded: PX4 SIH 0.85, ArduCopter SITL 0.05-0.07)")
+    attitude_error_tau_s: float = spec(5.0, unit="s", minimum=0.1, maximum=600.0,
+                                       doc="correlation time of that error (recorded: PX4 SIH 3-6 s, ArduCopter 8-13 s)")
     gyro_noise_rad_s: float = spec(0.0, unit="deg/s", minimum=0.0, maximum=100.0, doc="gyro noise per axis")
     accel_noise_m_s2: float = spec(0.05, unit="m/s^2", minimum=0.0, maximum=10.0, doc="accelerometer noise per axis")
     baro_noise_m: float = spec(0.1, unit="m", minimum=0.0, maximum=10.0, doc="barometric altitude noise (HIGHRES_IMU)")

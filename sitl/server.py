@@ -93,6 +93,36 @@ def ou_step(value: np.ndarray, rng: np.random.Generator, dt_s: float, std: float
     return value * a + std * math.sqrt(1.0 - a * a) * rng.standard_normal(value.shape)
 
 
+class AttitudeError:
+    """The error of the attitude an autopilot reports (scenario.imu), as the recorded logs show it: a slowly
+    varying error with the stationary std ``attitude_error_deg`` and correlation time ``attitude_error_tau_s``,
+    smooth (white noise through two first-order lags, so that the attitude's change between two samples still
+    follows the gyro: in tests/data/px4-sih-sitl and tests/data/ardupilot-copter-sitl successive ATTITUDE
+    samples differ from their own rates times dt by 0.3-0.6 and 0.05 mrad RMS), and white noise of
+    ``attitude_noise_deg`` on each sample. Measured in those logs against the simulators' truth
+    (HIL_STATE_QUATERNION, SIMSTATE): PX4 SIH 0.85 deg with 4-10 s, ArduCopter SITL 0.05-0.07 deg with about
+    10 s (roll and pitch; docs/sitl.md)."""
+
+    def __init__(self, imu, rng: np.random.Generator):
+        self.imu, self.rng = imu, rng
+        self._drive = np.zeros(3)   # the first lag's output (std sqrt(2) times the error's)
+        self.error_rad = np.zeros(3)   # roll, pitch, yaw
+
+    def step(self, dt_s: float) -> None:
+        std, tau = self.imu.attitude_error_rad, self.imu.attitude_error_tau_s
+        if std > 0.0:
+            self._drive = ou_step(self._drive, self.rng, dt_s, std * math.sqrt(2.0), tau)
+            self.error_rad = self.error_rad + (self._drive - self.error_rad) * (1.0 - math.exp(-dt_s / tau))
+
+    def reported(self, roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float]:
+        """The attitude as reported: the truth, the slow error and one sample's white noise (always drawn, so
+        that a scenario without attitude noise draws the same random numbers as before)."""
+        white = self.imu.attitude_noise_rad * self.rng.standard_normal(3)
+        e = self.error_rad
+        return (roll_rad + float(e[0] + white[0]), pitch_rad + float(e[1] + white[1]),
+                math.remainder(yaw_rad + float(e[2] + white[2]), 2 * math.pi))
+
+
 def euler_rates(before: VehicleState, after: VehicleState, dt_s: float) -> tuple[float, float, float]:
     """Rates of change of the ZYX Euler angles (roll, pitch, yaw) over ``dt_s``."""
     return ((after.roll_rad - before.roll_rad) / dt_s, (after.pitch_rad - before.pitch_rad) / dt_s,
@@ -130,6 +160,7 @@ class Sitl:
         self.lockstep_max_speedup = speedup   # None: unbounded
         self.truth_path = truth_path
         self.rng = np.random.default_rng(scenario.seed)
+        self.attitude_error = AttitudeError(scenario.imu, self.rng)
         start = np.array(scenario.start_ned_m, dtype=float)
         self.truth = VehicleState(position_ned_m=start, velocity_ned_m_s=np.zeros(3), yaw_rad=scenario.start_yaw_rad,
                                   landed=start[2] >= 0.0)
@@ -411,6 +442,7 @@ class Sitl:
         od = self.scenario.odometry
         if od.drift_std_m_s > 0.0:
             self.velocity_drift = ou_step(self.velocity_drift, self.rng, tick_s, od.drift_std_m_s, od.drift_tau_s)
+        self.attitude_error.step(tick_s)
         if self.autopilot.position_source is PositionSource.FLOW:
             self.estimated_ne_m = self.estimated_ne_m + self.estimated_velocity_ned()[:2] * tick_s
 
@@ -489,14 +521,11 @@ class Sitl:
             sequence = (self._event_sequence - 1) % 65536
             for link in self.links:
                 link.send_frame(lambda seq: encode_current_sequence(sequence, seq, self.system_id))
-        noise_att = sc.imu.attitude_noise_rad
-        roll = t.roll_rad + noise_att * rng.standard_normal()
+        roll, pitch, yaw = self.attitude_error.reported(t.roll_rad, t.pitch_rad, t.yaw_rad)
         if self._fault(FaultKind.ATTITUDE_NAN) is not None:
             roll = math.nan
         elif (bad := self._fault(FaultKind.ATTITUDE_OUT_OF_RANGE)) is not None:
             roll = bad.value
-        pitch = t.pitch_rad + noise_att * rng.standard_normal()
-        yaw = math.remainder(t.yaw_rad + noise_att * rng.standard_normal(), 2 * math.pi)
         gyro = self.body_rates + sc.imu.gyro_noise_rad_s * rng.standard_normal(3)
         attitude_valid = ap.ready(self.t_s)
         if attitude_valid and self._due(M.MAVLINK_MSG_ID_ATTITUDE):

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from companion.flow.velocity import FlowEstimator, FrameMotion, FrameSizeError
+from companion.geometry import euler_rates_to_body
 from companion.messages import AttitudeSample, FlowSample
 
 log = logging.getLogger("companion.flow")
@@ -76,6 +77,30 @@ class AttitudeHistory:
         """(roll, pitch) at a vehicle time, interpolated."""
         v = self._values(vehicle_time_s, ("roll_rad", "pitch_rad"))
         return None if v is None else (float(v[0]), float(v[1]))
+
+    def _yaw_at(self, t: float) -> float:
+        """The yaw at a vehicle time, interpolated across the +-pi wrap."""
+        times = self._t
+        i = bisect.bisect_left(times, t)
+        if i <= 0 or i >= len(times):
+            return self._samples[0 if i <= 0 else -1].yaw_rad
+        a, b = self._samples[i - 1], self._samples[i]
+        w = (t - times[i - 1]) / (times[i] - times[i - 1])
+        return a.yaw_rad + w * math.remainder(b.yaw_rad - a.yaw_rad, 2 * math.pi)
+
+    def rotation_rates(self, t0_s: float, t1_s: float) -> tuple[float, float, float]:
+        """Mean body rates over [t0, t1] from the attitude's change between them: the rotation the camera made
+        between two frames, exactly, where the gyro's samples give it with their noise and their timing (at 7 m of
+        height a rate error of 0.03 rad/s is 0.2 m/s of flow; a SITL flight's gyro rates matched the true
+        rotation best 5 ms late, and flying on them the hexagon's legs at 5.5-8.5 m oscillated at 2.5 Hz)."""
+        if not self._t or t1_s <= t0_s:
+            return (0.0, 0.0, 0.0)
+        roll0, pitch0 = self.attitude_at(t0_s)
+        roll1, pitch1 = self.attitude_at(t1_s)
+        dt = t1_s - t0_s
+        yaw_rate = math.remainder(self._yaw_at(t1_s) - self._yaw_at(t0_s), 2 * math.pi) / dt
+        return euler_rates_to_body(0.5 * (roll0 + roll1), 0.5 * (pitch0 + pitch1), (roll1 - roll0) / dt,
+                                   (pitch1 - pitch0) / dt, yaw_rate)
 
     def mean_rates(self, t0_s: float, t1_s: float) -> tuple[float, float, float]:
         """Mean body rates over [t0, t1] (vehicle time)."""
@@ -229,7 +254,7 @@ class FlowNode:
                 # up to 4 cm) reads as expansion of the image, spreading the features' velocities and biasing
                 # their mean (a SITL flight's samples: p50 error 0.038 -> 0.025 m/s, `companion flow`).
                 h0 = height - climb * (t - t0)
-            motion = FrameMotion(roll0, pitch0, self.history.mean_rates(t0, t), h0, height)
+            motion = FrameMotion(roll0, pitch0, self.history.rotation_rates(t0, t), h0, height)
         self._previous = (t, attitude[0], attitude[1], height)
         self.last_motion, self.last_frame_time_s = motion, t
         # Intervals on the vehicle's clock (capture times); only the result moves to the companion's clock

@@ -117,6 +117,88 @@ def _truth(msg) -> tuple[float, float, float, float, float] | None:
     return None
 
 
+def _truth_attitude(msg) -> tuple[float, float] | None:
+    """(roll, pitch) in rad from the simulator's truth message, if ``msg`` carries the attitude: ArduPilot
+    SITL's SIMSTATE, PX4 SIH's HIL_STATE_QUATERNION (a quaternion, w first)."""
+    kind = msg.get_type()
+    if kind == "SIMSTATE":
+        return float(msg.roll), float(msg.pitch)
+    if kind == "HIL_STATE_QUATERNION":
+        w, x, y, z = msg.attitude_quaternion
+        return math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)), math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    return None
+
+
+@dataclass(frozen=True)
+class AttitudeErrorStats:
+    """The reported attitude's (ATTITUDE) errors in a recorded session, per axis (roll, pitch), in rad:
+    against the simulator's truth, its mean, its standard deviation and its correlation time (the lag at
+    which its autocorrelation falls to 1/e); and from ATTITUDE alone, how far successive samples differ from
+    their own rates' trapezoid times dt (``residual_rad``), split by the residuals' lag-1 correlation into
+    white noise on the attitude (``white_rad``: pure attitude noise gives -0.5) and noise on the rates
+    (``rate_noise_rad_s``: +0.5). The SITL's attitude model (sitl.server.AttitudeError) is set from these."""
+
+    samples: int
+    mean_rad: tuple[float, float]
+    std_rad: tuple[float, float]
+    tau_s: tuple[float, float]
+    residual_rad: tuple[float, float]
+    white_rad: tuple[float, float]
+    rate_noise_rad_s: tuple[float, float]
+    period_s: float
+
+
+def _correlation_time_s(e: np.ndarray, period_s: float) -> float:
+    e = e - e.mean()
+    var = float(np.dot(e, e))
+    for lag in range(1, len(e) // 2):
+        if float(np.dot(e[:-lag], e[lag:])) < var / math.e:
+            return lag * period_s
+    return len(e) // 2 * period_s
+
+
+def attitude_error_stats(path: Path) -> AttitudeErrorStats:
+    """The reported attitude's errors in the recorded session at ``path`` (see AttitudeErrorStats). The truth
+    is matched to the attitude at the truth message's receipt time (interpolated): the simulators' truth
+    messages carry no usable time stamp (HIL_STATE_QUATERNION's time_usec is 0 in the PX4 recording)."""
+    att_rx, att, truth_rx, truth = [], [], [], []
+    for stamp, msg in read_tlog(path):
+        if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID:
+            continue
+        if msg.get_type() == "ATTITUDE":
+            att_rx.append(stamp)
+            att.append((msg.time_boot_ms / 1000.0, msg.roll, msg.pitch, msg.rollspeed, msg.pitchspeed))
+        elif (ra := _truth_attitude(msg)) is not None:
+            truth_rx.append(stamp)
+            truth.append(ra)
+    if len(att) < 10 or len(truth) < 10:
+        raise ValueError(f"{path}: {len(att)} ATTITUDE and {len(truth)} truth attitudes: too few to compare")
+    a, rx, tr, trx = np.array(att), np.array(att_rx), np.array(truth), np.array(truth_rx)
+    inside = (trx > rx[0]) & (trx < rx[-1])
+    err = np.stack([np.interp(trx[inside], rx, a[:, 1 + i]) - tr[inside, i] for i in range(2)], axis=1)
+    period = float(np.median(np.diff(trx)))
+    fresh = np.r_[True, np.diff(a[:, 0]) > 0]   # a repeated time stamp is the same sample sent again
+    a = a[fresh]
+    dt = np.diff(a[:, 0])
+    steady = (dt > 0) & (dt < 0.05)
+    residual, white, rate = [], [], []
+    for i in range(2):
+        d = (np.diff(a[:, 1 + i]) - 0.5 * (a[1:, 3 + i] + a[:-1, 3 + i]) * dt)[steady]
+        d = d - d.mean()
+        var, cov1 = float(np.mean(d * d)), float(np.mean(d[:-1] * d[1:]))
+        # residual = (n1 - n0) + (w0 + w1) dt / 2: var = 2 a + b, lag-1 covariance = -a + b / 2
+        att_var = max((var - 2 * cov1) / 4, 0.0)
+        rate_var = max(2 * (cov1 + att_var), 0.0)
+        residual.append(math.sqrt(var))
+        white.append(math.sqrt(att_var))
+        rate.append(math.sqrt(rate_var) / float(np.median(dt[steady])))
+    return AttitudeErrorStats(samples=int(inside.sum()), mean_rad=tuple(float(v) for v in err.mean(axis=0)),
+                              std_rad=tuple(float(v) for v in err.std(axis=0)),
+                              tau_s=tuple(_correlation_time_s(err[:, i], period) for i in range(2)),
+                              residual_rad=tuple(residual), white_rad=tuple(white), rate_noise_rad_s=tuple(rate),
+                              period_s=period)
+
+
 def _north_east_m(lat: float, lon: float, lat0: float, lon0: float) -> tuple[float, float]:
     """Local flat-earth north/east offsets (metres) of a truth position from the first one."""
     return (math.radians(lat - lat0) * EARTH_RADIUS_M,

@@ -7,6 +7,7 @@ figures the tolerances come from are in each folder's README and in docs/results
 
 import itertools
 import logging
+import math
 
 import numpy as np
 import pytest
@@ -151,3 +152,35 @@ def test_px4_refusals_come_from_its_event_messages(replays):
     assert "Failsafe activated, triggering fallback_posctrl" in texts
     assert "Armed by command_external" in texts and "Disarmed by auto_disarm_land" in texts
     assert not r.statustexts   # PX4 1.14 sent no STATUSTEXT at all
+
+
+def test_the_px4_sih_scenarios_attitude_errors_are_the_recorded_px4s():
+    """The scenario's attitude model (sitl.server.AttitudeError) against PX4 SIH's recorded estimate."""
+    from companion.replay.autopilot_log import attitude_error_stats
+    from sitl.scenario import load_scenario
+
+    stats, imu = attitude_error_stats(data_file(PX4)), load_scenario("px4-sih").imu
+    assert stats.samples > 1000
+    # the recording: 0.85 deg per axis, correlated over 3.3 (roll) to 5.7 s (pitch), white 0.18-0.37 mrad
+    assert min(stats.std_rad) * 0.9 <= imu.attitude_error_rad <= max(stats.std_rad) * 1.1
+    assert min(stats.tau_s) <= imu.attitude_error_tau_s <= max(stats.tau_s)
+    assert min(stats.white_rad) <= imu.attitude_noise_rad <= max(stats.white_rad)
+    # smooth, as the model assumes: the per-sample white noise is a tiny part of the slow error
+    assert max(stats.white_rad) < 0.05 * min(stats.std_rad)
+    assert math.degrees(max(stats.std_rad)) < 1.0
+
+
+@pytest.mark.parametrize("scenario", ["wind-moderate", "wind-strong"])
+def test_the_wind_scenarios_attitude_errors_are_the_recorded_arducopters(scenario):
+    from companion.replay.autopilot_log import attitude_error_stats
+    from sitl.scenario import load_scenario
+
+    imu = load_scenario(scenario).imu
+    stats = [attitude_error_stats(data_file(name)) for name in (AP_GPS, AP_FLOW)]
+    # the recordings: 0.053-0.073 deg, correlated over 7.5-13 s, no white part measurable
+    std = [v for s in stats for v in s.std_rad]
+    tau = [v for s in stats for v in s.tau_s]
+    assert math.degrees(max(std)) < 0.1 and min(tau) > 5.0
+    assert max(v for s in stats for v in s.white_rad) < 1e-4
+    assert min(std) <= imu.attitude_error_rad <= max(std)
+    assert min(tau) <= imu.attitude_error_tau_s <= max(tau) and imu.attitude_noise_rad == 0.0

@@ -312,3 +312,25 @@ def test_each_pixel_shows_the_floor_where_its_lens_ray_meets_the_ground():
                 + fx * fy * at(x0 + 1, y0 + 1))
     seen = image[pixels[:, 1].astype(int), pixels[:, 0].astype(int)].astype(float)
     assert np.max(np.abs(seen - expected)) <= 1.0 + 1e-9, np.max(np.abs(seen - expected))
+
+
+def test_the_rotation_between_two_frames_comes_from_the_attitude_at_their_capture_times():
+    # Derotation's rates (AttitudeHistory.rotation_rates): the attitude's change between the two capture times as
+    # mean body rates, interpolated between samples and across yaw's +-pi wrap; the gyro's own (noisy) rates in
+    # the samples are not used.
+    import math
+
+    from companion.flow.node import AttitudeHistory
+    from companion.geometry import euler_rates_to_body
+    from companion.messages import AttitudeSample
+
+    history = AttitudeHistory()
+    for k in range(11):   # 100 Hz; roll and pitch ramps, yaw through +pi; the gyro says something else
+        t = 10.0 + 0.01 * k
+        history.add(AttitudeSample(stamp_s=t, roll_rad=0.1 + 0.5 * (t - 10.0), pitch_rad=-0.2 * (t - 10.0),
+                                   yaw_rad=math.remainder(3.1 + 1.0 * (t - 10.0), 2 * math.pi),
+                                   roll_rate_rad_s=9.0, pitch_rate_rad_s=9.0, yaw_rate_rad_s=9.0, vehicle_time_s=t))
+    t0, t1 = 10.015, 10.048   # between samples
+    roll0, roll1 = 0.1 + 0.5 * 0.015, 0.1 + 0.5 * 0.048
+    expected = euler_rates_to_body(0.5 * (roll0 + roll1), -0.2 * 0.5 * (0.015 + 0.048), 0.5, -0.2, 1.0)
+    assert history.rotation_rates(t0, t1) == pytest.approx(expected, abs=1e-9)

@@ -207,3 +207,33 @@ def test_payload_raises_the_true_hover_thrust():
     assert heavy.hover_thrust_norm == pytest.approx(1.25 * sim.hover_thrust_norm)
     s = fly(airborne(), VehicleCommand(0.0, 0.0, 0.0, thrust_norm=sim.hover_thrust_norm), 1.0, params=heavy)
     assert s.velocity_ned_m_s[2] > 1.0  # the nominal hover thrust no longer holds it: it sinks
+
+
+def test_reported_attitude_error_is_slow_smooth_and_of_the_scenarios_size():
+    from sitl.scenario import ImuSettings
+    from sitl.server import AttitudeError
+
+    imu = ImuSettings(attitude_error_rad=math.radians(0.85), attitude_error_tau_s=5.0,
+                      attitude_noise_rad=math.radians(0.02))
+    model = AttitudeError(imu, np.random.default_rng(3))
+    dt, reported = 0.033, []   # one camera frame interval
+    for _ in range(60_000):    # 2000 s: 400 correlation times
+        model.step(dt)
+        reported.append(model.reported(0.1, -0.2, 3.1))
+    r = np.array(reported) - [0.1, -0.2, 3.1]
+    r[:, 2] = np.remainder(r[:, 2] + np.pi, 2 * np.pi) - np.pi
+    # the smoothed error decorrelates over about 2 tau: 200 independent samples give its std to about +-7 %
+    # (1 / sqrt(200)); 15 % allowed
+    assert np.allclose(r.std(axis=0), math.radians(0.85), rtol=0.15)
+    # smooth: from one frame to the next the change is the white noise's (sqrt(2) x 0.02 deg) and the slow
+    # error's own (a few mdeg), not a random walk's (0.85 deg x sqrt(2 x 0.033 s / 5 s) = 0.1 deg)
+    assert np.diff(r[:, :2], axis=0).std() < math.radians(0.04)
+
+
+def test_without_attitude_errors_the_truth_is_reported():
+    from sitl.scenario import ImuSettings
+    from sitl.server import AttitudeError
+
+    model = AttitudeError(ImuSettings(), np.random.default_rng(0))
+    model.step(0.01)
+    assert model.reported(0.1, -0.2, 3.5) == (0.1, -0.2, math.remainder(3.5, 2 * math.pi))
