@@ -38,8 +38,8 @@ def judge(report, v_at_max_m_s: float, path_m: float, polyline_m: float, complet
     truth = report.truth
     if not completed:
         problems.append("not completed")
-    if truth.v_max_m_s > OVER_V_AT_MAX * v_at_max_m_s:
-        problems.append(f"v_max {truth.v_max_m_s:.2f} m/s over {OVER_V_AT_MAX:g} x v_at_max")
+    if truth.v_along_xy_max_m_s > OVER_V_AT_MAX * v_at_max_m_s:   # along-track, horizontal: what v_at_max limits
+        problems.append(f"v_max {truth.v_along_xy_max_m_s:.2f} m/s over {OVER_V_AT_MAX:g} x v_at_max")
     if path_m > PATH_OVER_POLYLINE * polyline_m:
         problems.append(f"planned path {path_m:.1f} m over {PATH_OVER_POLYLINE:g} x the polyline {polyline_m:.1f} m")
     if not report.min_time_s < report.duration_s:
@@ -77,12 +77,12 @@ def main() -> int:
                             "report": asdict(report), "log_dir": str(log_dir)})
             print(f"  {'pass' if not problems else 'FAIL: ' + '; '.join(problems)}", flush=True)
     path = write_result("routes", {"profile": args.profile, "scenarios": scenarios, "results": results})
-    print("\n| route | wind | completed | v_max truth [m/s] | d_mean / d_max truth [m] | v_mean truth [m/s] | "
+    print("\n| route | wind | completed | along-track horizontal v_max truth [m/s] | d_mean / d_max truth [m] | v_mean truth [m/s] | "
           "path / polyline | flown / bound [s] | drift | result |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         rep, t = r["report"], r["report"]["truth"]
-        print(f"| {r['route']} | {r['scenario']} | {'yes' if r['completed'] else 'no'} | {t['v_max_m_s']:.2f} | "
+        print(f"| {r['route']} | {r['scenario']} | {'yes' if r['completed'] else 'no'} | {t['v_along_xy_max_m_s']:.2f} | "
               f"{t['d_mean_m']:.2f} / {t['d_max_m']:.2f} | {t['v_mean_m_s']:.2f} | {r['path_m'] / r['polyline_m']:.3f} | "
               f"{rep['duration_s']:.1f} / {rep['min_time_s']:.1f} | {rep['drift_pct']:.2f} % | "
               f"{'pass' if not r['problems'] else 'FAIL: ' + '; '.join(r['problems'])} |")

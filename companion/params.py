@@ -37,7 +37,7 @@ PARAMS: tuple[Param, ...] = (
     Param("V_Z_MAX", "envelope.v_z_max_m_s", "vertical speed command limit (>= V_AT_Z_MAX + V_CT_Z_MAX), m/s"),
     Param("R_CONF", "envelope.r_conf_m", "R_conf: turn clearance and waypoint merge distance, m"),
     Param("V_STALL_TURN", "envelope.v_stall_turn_m_s", "speed at a stall turn, m/s"),
-    Param("T_RV_MAX", "envelope.t_rv_max_s", "speed-loop response time (braking margin), s"),
+    Param("T_RV_MAX", "envelope.t_rv_max_s", "speed-loop 95 % response time (the planner brakes its lag early), s"),
     Param("A_XY_MAX", "envelope.a_xy_max_m_s2", "along-track acceleration limit, m/s^2"),
     Param("A_TURN_MAX", "envelope.a_turn_max_m_s2", "centripetal acceleration limit in turns, m/s^2 (0 = A_XY_MAX)"),
     Param("FLOW_MARGIN", "flow.envelope_margin_norm", "fraction of the flow's measurable speed to fly at, 0..1"),

@@ -39,6 +39,11 @@ class TrackMetrics:
     d_max_m: float
     v_mean_m_s: float
     v_max_m_s: float
+    # the speeds the envelope limits: the horizontal speed along the path's horizontal direction (v_at_max) and
+    # the vertical speed (v_at_z_max); v_max above is the paper's, along the 3-D tangent, which on a climbing leg
+    # rightly exceeds v_at_max (a leg's limit is the 3-D speed whose parts keep both limits)
+    v_along_xy_max_m_s: float = math.nan
+    v_z_max_m_s: float = math.nan
 
 
 @dataclass
@@ -221,7 +226,11 @@ def track_metrics(positions: np.ndarray, velocities: np.ndarray, path: np.ndarra
                   ) -> tuple[TrackMetrics, np.ndarray, np.ndarray]:
     dist, tangent = path_distance_and_tangent(positions, path, t_s, velocities)
     along = np.einsum("ij,ij->i", velocities, tangent)
-    return TrackMetrics(float(np.mean(dist)), float(np.max(dist)), float(np.mean(along)), float(np.max(along))), dist, along
+    horizontal = np.linalg.norm(tangent[:, :2], axis=1)
+    heading = np.where(horizontal[:, None] > 1e-9, tangent[:, :2] / np.maximum(horizontal, 1e-9)[:, None], 0.0)
+    along_xy = np.einsum("ij,ij->i", velocities[:, :2], heading)
+    return TrackMetrics(float(np.mean(dist)), float(np.max(dist)), float(np.mean(along)), float(np.max(along)),
+                        float(np.max(along_xy)), float(np.max(np.abs(velocities[:, 2])))), dist, along
 
 
 def load_flight(log_dir: Path) -> dict:
@@ -349,6 +358,10 @@ def format_report(report: FlightReport) -> str:
     if paper:
         lines.append(f"{'paper Table 1':22}{paper['d_mean_m']:10.2f}{paper['d_max_m']:10.2f}{paper['v_mean_m_s']:12.2f}"
                      f"{paper['v_max_m_s']:11.2f}{paper['leg_mean_m']:8.2f}{paper['duration_s']:8.1f}")
+    limits = [f"{name} {m.v_along_xy_max_m_s:.2f} / {m.v_z_max_m_s:.2f} m/s"
+              for name, m in (("estimate", report.estimate), ("truth", report.truth)) if m is not None]
+    lines.append("largest along-track horizontal / vertical speed (the envelope's v_at_max, v_at_z_max): "
+                 + ", ".join(limits))
     if report.drift_m is not None and report.distance_flown_m >= 1.0:
         lines.append(f"estimate drift at the end: {report.drift_m:.2f} m = {report.drift_pct:.2f} % of "
                      f"{report.distance_flown_m:.1f} m flown")

@@ -62,6 +62,13 @@ class Envelope:
         return out
 
 
+class BrakingMargin(enum.Enum):
+    """How far ahead of a turn the speed planner starts braking, beyond the braking distance itself."""
+
+    LAG = "lag"                      # t_rv_max / 3 x v: the lag of the speed loop behind the planned deceleration
+    RESPONSE_TIME = "response_time"  # t_rv_max x v: the paper's (and the original code's) whole response time
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class PlannerSettings:
     """Trajectory state machine settings (original code: Controller_SM_Trajectory_v2)."""
@@ -74,6 +81,10 @@ class PlannerSettings:
                                      doc="inner angles above this are flown straight through (no arc)")
     lookahead_waypoints: int = spec(5, minimum=1, maximum=50,
                                     doc="waypoints considered by each pass of the speed planner")
+    braking_margin: BrakingMargin = spec(BrakingMargin.LAG,
+                                         doc="lag: brake t_rv_max / 3 x v early, the lag of a speed loop with the "
+                                             "95 % response time t_rv_max behind the planned uniform deceleration; "
+                                             "response_time: t_rv_max x v, the paper's margin")
     straight_safety_cross_track_m: float = spec(1.0, unit="m", minimum=0.05, maximum=50.0,
                                                 doc="cross-track error beyond which STRAIGHT falls back to HOVER")
     straight_safety_behind_start_m: float = spec(1.0, unit="m", minimum=0.05, maximum=50.0,

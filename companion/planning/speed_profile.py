@@ -38,11 +38,11 @@ def _plan_arrays(plan: TrajectoryPlan):
 def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays) -> np.ndarray:
     """Planned speed at distance ``s`` along the straight towards unwrapped checkpoint ``k`` (per sample), as the
     vehicle flying exactly at it would be planned by :func:`planned_speed_m_s`: each pass's speed limit is
-    evaluated at the speed it gives (the fixed point of the t_rv_max margin, solved in closed form)."""
+    evaluated at the speed it gives (the fixed point of the braking-lag margin, solved in closed form)."""
     cfg = plan.config
     n = len(plan)
     _, direction_in, _, length, _, turn_start, turn_speed, _, _, _ = arrays
-    a, t_rv = cfg.a_xy_max_m_s2, cfg.t_rv_max_s
+    a, t_rv = cfg.a_xy_max_m_s2, cfg.braking_lag_s
     idx = (k % n) if plan.periodic else np.clip(k, 0, n - 1)
     limit_at = segment_speed_limits_m_s(direction_in, cfg.v_at_max_m_s, cfg.v_at_z_max_m_s)
     v = limit_at[idx].copy()
@@ -145,7 +145,7 @@ def time_optimal_duration_s(profile: SpeedProfile, a_along_m_s2: float, start_m_
     stall turn, 0 at an open route's end) and |dv/dt| <= a_along, from ``start_m_s`` to ``end_m_s``.
 
     The classic forward/backward pass over that speed limit curve: a lower bound for any speed plan that keeps
-    the same limits on this path (it has none of the response-time margin that ``t_rv_max`` adds, so
+    the same limits on this path (it has none of the braking margin the speed loop's lag adds, so
     :func:`speed_profile`'s duration is never shorter). The curvature of the samples is not used: at a waypoint without
     an arc the sampled path has a kink of near-infinite curvature, and a bound that slowed for those kinks (a
     dense route has hundreds) was longer than the flight it should bound (issue 13).

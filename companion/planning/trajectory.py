@@ -14,7 +14,7 @@ passed at most at sqrt(R_c a_turn_max), R_c the circle through them and their ne
 Arcs are flown at V_turn = min(sqrt(R a_turn_max), segment speed limits).
 
 The planned speed on a straight is the minimum over a forward pass (braking towards the next turns,
-with the ``t_rv_max`` response-time margin) and a backward pass (accelerating away from the previous
+with the speed loop's lag as a margin: :func:`braking_lag_s`) and a backward pass (accelerating away from the previous
 turns), each a uniform-acceleration profile sqrt(V_turn^2 + 2 a_xy_max d).
 
 Non-periodic routes: the original code planned every route as periodic and relied on the position
@@ -57,6 +57,20 @@ class PlanStatus(enum.Enum):
     EMPTY = "empty"
 
 
+def braking_lag_s(t_rv_max_s: float, margin) -> float:
+    """The time the speed planner's forward pass brakes early, at the current speed, for the speed loop's lag
+    (``margin``: profiles.schema.BrakingMargin).
+
+    The paper (section 4.4) adds t_rv_max v, the distance flown during the speed loop's response time, to every
+    braking distance: what a step of the reference needs. But the planner never asks for a step: it plans a
+    uniform deceleration, and a first-order loop follows a ramp with a constant lag of its time constant, which
+    for a 95 % response time t_rv_max is t_rv_max / 3 (this project's filters define a response time so:
+    original-code-notes section 4). Braking t_rv_max v early counts the loop's response three times over; on
+    the Table 1 polygons it made the plan 1.18-1.30 times the time-optimal lap (docs/results.md)."""
+    from profiles.schema import BrakingMargin
+    return t_rv_max_s / 3.0 if margin is BrakingMargin.LAG else t_rv_max_s
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class PlannerConfig:
     """Parameters of the planner, in SI units. Build from a profile with :meth:`from_profile`."""
@@ -70,7 +84,7 @@ class PlannerConfig:
     v_stall_turn_m_s: float
     a_xy_max_m_s2: float
     a_turn_max_m_s2: float
-    t_rv_max_s: float
+    braking_lag_s: float       # the forward pass brakes this long early at the current speed (see from_profile)
     lookahead_waypoints: int = 5
 
     @classmethod
@@ -86,7 +100,7 @@ class PlannerConfig:
             v_stall_turn_m_s=env.v_stall_turn_m_s,
             a_xy_max_m_s2=env.a_xy_max_m_s2,
             a_turn_max_m_s2=env.a_turn_m_s2,
-            t_rv_max_s=env.t_rv_max_s,
+            braking_lag_s=braking_lag_s(env.t_rv_max_s, planner.braking_margin),
             lookahead_waypoints=planner.lookahead_waypoints,
         )
 
@@ -475,7 +489,7 @@ def planned_speed_m_s(plan: TrajectoryPlan, target_k: int, point_ned_m: Sequence
             distance = norm(np.asarray(wp.position_ned_m) - point)
         else:
             distance += wp.segment_length_m
-        margin = distance - wp.turn_start_m - cfg.t_rv_max_s * speed
+        margin = distance - wp.turn_start_m - cfg.braking_lag_s * speed
         v_plan = min(v_plan, profile(wp.turn_speed_m_s, margin))
         if margin > exit_margin_m:
             break

@@ -29,7 +29,8 @@ def logged_planner_config() -> PlannerConfig:
                          turn_radius_min_m=turn_radius_m(math.radians(75.0), 0.25),
                          turn_radius_max_m=turn_radius_m(math.radians(171.0), 0.25),
                          v_at_max_m_s=1.5, v_at_z_max_m_s=0.75, v_stall_turn_m_s=0.25,
-                         a_xy_max_m_s2=0.5, a_turn_max_m_s2=0.5, t_rv_max_s=1.7, lookahead_waypoints=5)
+                         a_xy_max_m_s2=0.5, a_turn_max_m_s2=0.5, braking_lag_s=1.7,   # speed_tr, t_rv x v
+                         lookahead_waypoints=5)
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ def test_each_polygon_is_flown_through_the_ardrone_protocol(mission, odometry, t
     # 1.5x for one lap; the speed limit within 5 %; drift well under 3 % (the drone's odometry noise only)
     assert summary["truth"]["d_mean_m"] <= 1.5 * paper["d_mean_m"], out
     assert summary["truth"]["d_max_m"] <= paper["d_max_m"], out
-    assert summary["truth"]["v_max_m_s"] <= 2.0 * 1.05, out
+    assert summary["truth"]["v_along_xy_max_m_s"] <= 2.0 * 1.05, out   # v_at_max: along-track, horizontal
     assert summary["drift_pct"] < 3.0, out
     events = (tmp_path / "events.log").read_text()
     assert "AR.Drone configured" in events and "drone mode landing -> idle" in events

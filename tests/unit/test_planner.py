@@ -10,7 +10,7 @@ from companion.planning.trajectory import (PlannerConfig, TurnKind, plan_traject
 def config(**kw):
     base = dict(r_conf_m=0.25, checkpoint_clearance_m=0.35, turn_radius_min_m=turn_radius_m(math.radians(75), 0.25),
                 turn_radius_max_m=turn_radius_m(math.radians(171), 0.25), v_at_max_m_s=2.0, v_at_z_max_m_s=0.75,
-                v_stall_turn_m_s=0.25, a_xy_max_m_s2=0.5, a_turn_max_m_s2=0.5, t_rv_max_s=1.2)
+                v_stall_turn_m_s=0.25, a_xy_max_m_s2=0.5, a_turn_max_m_s2=0.5, braking_lag_s=1.2)
     base.update(kw)
     return PlannerConfig(**base)
 
@@ -89,3 +89,23 @@ def test_single_and_empty_routes():
     assert len(plan_trajectory([], False, config())) == 0
     with pytest.raises(ValueError, match="waypoint 1"):
         plan_trajectory([(0, 0, -1), (1, float("nan"), -1)], False, config())
+
+
+def test_the_braking_margin_is_the_speed_loops_lag_unless_the_papers_is_asked_for():
+    from companion.planning.trajectory import braking_lag_s
+    from profiles import load_profile
+    from profiles.schema import BrakingMargin
+
+    # a first-order loop with a 95 % response time t_rv follows a ramp t_rv / 3 behind (exp(-3) = 5 %)
+    assert braking_lag_s(1.2, BrakingMargin.LAG) == pytest.approx(0.4)
+    assert braking_lag_s(1.2, BrakingMargin.RESPONSE_TIME) == 1.2
+    assert PlannerConfig.from_profile(load_profile("ardrone2")).braking_lag_s == pytest.approx(0.4)
+    # the margin moves the start of braking, by the lag flown at speed: 2 m/s x (1.2 - 0.4) s = 1.6 m
+    route = [(0.0, 0.0, -1.0), (30.0, 0.0, -1.0)]
+    late, early = (plan_trajectory(route, False, config(braking_lag_s=lag)) for lag in (0.4, 1.2))
+    v_end = 0.25   # the stop point's v_stall_turn
+    brake_from_m = 30.0 - (2.0 ** 2 - v_end ** 2) / (2 * 0.5)   # the braking distance at a_xy_max 0.5
+    for lag, plan in ((0.4, late), (1.2, early)):
+        at = brake_from_m - 2.0 * lag
+        assert planned_speed_m_s(plan, 1, (at - 0.05, 0.0, -1.0), 2.0) == pytest.approx(2.0)
+        assert planned_speed_m_s(plan, 1, (at + 0.05, 0.0, -1.0), 2.0) < 2.0
