@@ -73,14 +73,15 @@ def main() -> int:
                                "vehicle": args.vehicle,
                                "speedup": args.speedup, "odometry": args.odometry, "results": results})
     print(f"\n{'':9}{'d_mean est/true/paper':>24}{'d_max est/true/paper':>24}{'v_mean est/true/paper':>24}"
-          f"{'v_max true':>11}{'t[s]':>7}{'t/t_min':>8}")
+          f"{'v_max true':>11}{'v_at xy/z true':>16}{'t[s]':>7}{'t/t_min':>8}")
     for mission, r in results.items():
         rep, paper = r["report"], r["paper"]
         e, t = rep["estimate"], rep["truth"]
         print(f"{mission:9}{e['d_mean_m']:8.2f}{t['d_mean_m']:8.2f}{paper['d_mean_m']:8.2f}"
               f"{e['d_max_m']:8.2f}{t['d_max_m']:8.2f}{paper['d_max_m']:8.2f}"
               f"{e['v_mean_m_s']:8.2f}{t['v_mean_m_s']:8.2f}{paper['v_mean_m_s']:8.2f}"
-              f"{t['v_max_m_s']:11.2f}{rep['duration_s']:7.1f}{rep['min_time_ratio']:8.2f}")
+              f"{t['v_max_m_s']:11.2f}{t['v_along_xy_max_m_s']:10.2f}{t['v_z_max_m_s']:6.2f}{rep['duration_s']:7.1f}"
+              f"{rep['min_time_ratio']:8.2f}")
     print(f"written {path}")
     return 0 if all(r["completed"] for r in results.values()) else 1
 
