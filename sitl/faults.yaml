@@ -170,12 +170,13 @@ rows:
     expect: land
     within_s: 6.0                # the velocity's uncertainty, as above (flow.lost_land_after_s, 15 s, came first before)
     says: "velocity uncertainty"
-  - name: camera frozen 5 s
-    odometry: flow
-    faults: [{kind: camera_frozen, start_s: 20, duration_s: 5}]
-    expect: land
-    within_s: 1.5
-    says: "rejected by the EKF gate"
+  - name: camera frozen 5 s       # the same frame again and again: the flow node rejects each as identical to the
+    odometry: flow               # one before (no flow, as a dropout), where it once fused their exact zero and
+    faults: [{kind: camera_frozen, start_s: 20, duration_s: 5}]   # relied on the EKF's gate to refuse it (which a
+    expect: land                 # slow or hovering vehicle passes); the velocity's uncertainty lands it, as above
+    within_s: 6.0
+    says: "velocity uncertainty"
+    logs: "camera frozen"
     test: true
   - name: companion stopped 1 s (SIGSTOP)
     odometry: vehicle

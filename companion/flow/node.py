@@ -146,6 +146,9 @@ class FlowNode:
         self._mailbox: asyncio.Queue = asyncio.Queue(maxsize=1)
         self._previous: tuple[float, float, float, float] | None = None  # stamp, roll, pitch, height
         self._restarted = False         # the tracks were restarted (a rejected frame) since the last frame processed
+        self._last_image: np.ndarray | None = None   # the last 8-bit image taken, to see a frozen camera
+        self.frames_frozen = 0          # of frames_rejected: identical to the one before
+        self._frozen_run = 0
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flow")
 
     async def run(self) -> None:
@@ -222,6 +225,23 @@ class FlowNode:
         self._previous = None
         self._restarted = True
 
+    def _frozen(self, image: np.ndarray) -> bool:
+        """The image equals the one before, pixel for pixel: a camera or driver delivering its last buffer again
+        (a stalled V4L2 stream, a hung encoder). Its flow would be exactly zero with every feature agreeing, the
+        best quality there is, while the vehicle moves; so it is no sample. Says so when it starts and ends."""
+        frozen = (self._last_image is not None and image.shape == self._last_image.shape
+                  and np.array_equal(image, self._last_image))
+        self._last_image = image
+        if frozen:
+            self.frames_frozen += 1
+            self._frozen_run += 1
+            if self._frozen_run == 1:
+                log.warning("camera frozen: a frame identical to the one before (no flow while it lasts)")
+        elif self._frozen_run:
+            log.info("camera moving again after %d identical frames", self._frozen_run)
+            self._frozen_run = 0
+        return frozen
+
     async def _process_frame(self, frame) -> None:
         loop = asyncio.get_running_loop()
         image = frame.image
@@ -230,6 +250,10 @@ class FlowNode:
             return
         if not isinstance(image, np.ndarray) or image.ndim != 2 or image.dtype != np.uint8:
             self._reject(frame, "not an 8-bit grey image")
+            return
+        if self._frozen(image):
+            self._reject(frame, "identical to the frame before: a frozen camera (a sensor's noise never repeats "
+                                "a frame; its zero motion would read as a stop)")
             return
         offset = self.history.vehicle_offset_s()
         if frame.companion_clock:  # a camera read by the companion: its stamp is the companion's clock

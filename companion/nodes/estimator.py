@@ -196,8 +196,9 @@ class EstimatorNode:
         """At the end of the flight: what the flow node and the EKF turned away."""
         if self.flow_node is not None:
             n = self.flow_node
-            log.info("flow: %d frames in, %d processed, %d dropped while the worker was busy, %d rejected",
-                     n.frames_in, n.frames_processed, n.frames_dropped, n.frames_rejected)
+            log.info("flow: %d frames in, %d processed, %d dropped while the worker was busy, %d rejected "
+                     "(%d identical to the frame before)", n.frames_in, n.frames_processed, n.frames_dropped,
+                     n.frames_rejected, n.frames_frozen)
         if self.estimator is not None and self.estimator.rejections:
             log.info("estimator rejections: %s", ", ".join(f"{name} {why.value if hasattr(why, 'value') else why}: "
                                                           f"{count}" for (name, why), count in

@@ -282,6 +282,50 @@ def test_a_bad_frame_is_rejected_and_the_flow_goes_on():
     assert samples[:3] == [1, 2, 3] and samples[3:] == [8, 9, 10, 11]  # frame 7 restarts the tracks
 
 
+def test_a_frozen_camera_gives_no_flow_not_a_stop(caplog):
+    """A camera that delivers its last buffer again (a stalled stream): the flow of two identical images is exactly
+    zero with every feature agreeing, which would read as a confident stop while the vehicle moves. Such frames are
+    rejected and counted, said when it starts and when it ends, and the flow resumes with the next moving frame."""
+    import asyncio
+    import logging
+
+    from companion.clock import SimClock
+    from companion.flow.frames import Frame
+    from companion.flow.node import AttitudeHistory, FlowNode
+    from companion.messages import AttitudeSample
+
+    good = _motion_frames(n=10)
+    images = [good[0], good[1], good[2], good[2].copy(), good[2].copy(), good[2].copy(), good[6], good[7], good[8]]
+    frames = [Frame(k, k * DT, image) for k, image in enumerate(images)]
+
+    class Source:
+        async def frames(self):
+            for frame in frames:
+                yield frame
+
+    async def scenario():
+        history, samples = AttitudeHistory(), []
+        for k in range(40):
+            history.add(AttitudeSample(stamp_s=k * 0.01, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, vehicle_time_s=k * 0.01))
+        node = FlowNode(PROFILE, Source(), history, lambda: 3.0, lambda sample, frame: samples.append(sample),
+                        SimClock(), drop_when_busy=False)
+        task = asyncio.create_task(node.run())
+        for _ in range(2000):
+            if node.frames_processed + node.frames_rejected == len(frames):
+                break
+            await asyncio.sleep(0.005)
+        task.cancel()
+        return node, samples
+
+    with caplog.at_level(logging.INFO, logger="companion.flow"):
+        node, samples = asyncio.run(scenario())
+    assert node.frames_frozen == 3 and node.frames_rejected == 3
+    # no sample at zero speed: frames 1-2 move, the frozen ones give nothing, frame 7 follows the restart of frame 6
+    speeds = [math.hypot(s.forward_m_s, s.right_m_s) for s in samples]
+    assert len(samples) == 4 and min(speeds) > 0.5, speeds
+    assert "camera frozen" in caplog.text and "camera moving again after 3 identical frames" in caplog.text
+
+
 def test_each_pixel_shows_the_floor_where_its_lens_ray_meets_the_ground():
     # The renderer's homography against the geometry done pixel by pixel: a distorted lens, a tilted and yawed
     # pose; each pixel's ray (undistorted, camera -> body -> NED) meets z = 0 at a point whose texture value,
