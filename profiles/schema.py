@@ -80,7 +80,8 @@ class PlannerSettings:
     turn_alpha_max_rad: float = spec(deg_to_rad(171.0), unit="deg", minimum=1.0, maximum=179.99,
                                      doc="inner angles above this are flown straight through (no arc)")
     lookahead_waypoints: int = spec(5, minimum=1, maximum=50,
-                                    doc="waypoints considered by each pass of the speed planner")
+                                    doc="waypoints considered by each pass of the speed planner (each takes a "
+                                        "waypoint's whole-route entry or exit speed)")
     braking_margin: BrakingMargin = spec(BrakingMargin.LAG,
                                          doc="lag: brake t_rv_max / 3 x v early, the lag of a speed loop with the "
                                              "95 % response time t_rv_max behind the planned uniform deceleration; "

@@ -245,9 +245,9 @@ def step(plan: TrajectoryPlan, memory: FsmMemory, position_ned_m: Vec3, velocity
                 continue
             reference = centre + wp.turn_radius_m * radial
             tangent = unit(np.cross(normal, radial))
+            arc_speed = wp.arc_speed_m_s
             return memory, FsmOutput(ControlMode.TRAJECTORY, state, as_vec3(reference),
-                                     as_vec3(wp.turn_speed_m_s * tangent), wp.turn_speed_m_s,
-                                     plan.index(memory.target_k), event)
+                                     as_vec3(arc_speed * tangent), arc_speed, plan.index(memory.target_k), event)
     # Transitions did not settle (not expected): the safe answer is to hover where the vehicle is.
     memory, event = _hover(memory, as_vec3(position), "state machine did not settle: hovering in place")
     return memory, FsmOutput(ControlMode.TRAJECTORY, FsmState.HOVER, memory.hold_point_ned_m, _ZERO, 0.0,

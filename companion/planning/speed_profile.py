@@ -31,7 +31,7 @@ def _plan_arrays(plan: TrajectoryPlan):
     c = plan.waypoints.columns
     radius = np.nan_to_num(c["turn_radius_m"], nan=0.0)
     return (c["position_ned_m"], c["direction_in"], c["turn_normal"], c["segment_length_m"], c["straight_end_m"],
-            c["turn_start_m"], c["turn_speed_m_s"], radius, math.pi - c["inner_angle_rad"],
+            c["turn_start_m"], (c["entry_speed_m_s"], c["exit_speed_m_s"]), radius, math.pi - c["inner_angle_rad"],
             plan.waypoints.kind_is(TurnKind.ARC))
 
 
@@ -41,7 +41,7 @@ def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays)
     evaluated at the speed it gives (the fixed point of the braking-lag margin, solved in closed form)."""
     cfg = plan.config
     n = len(plan)
-    _, direction_in, _, length, _, turn_start, turn_speed, _, _, _ = arrays
+    _, direction_in, _, length, _, turn_start, (entry_speed, exit_speed), _, _, _ = arrays
     a, t_rv = cfg.a_xy_max_m_s2, cfg.braking_lag_s
     idx = (k % n) if plan.periodic else np.clip(k, 0, n - 1)
     limit_at = segment_speed_limits_m_s(direction_in, cfg.v_at_max_m_s, cfg.v_at_z_max_m_s)
@@ -56,7 +56,7 @@ def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays)
         if j:
             distance = distance + length[w]
         margin = distance - turn_start[w]
-        vt = turn_speed[w]
+        vt = entry_speed[w]
         root = -a * t_rv + np.sqrt((a * t_rv) ** 2 + vt * vt + 2.0 * a * np.maximum(margin, 0.0))
         bound = np.where(margin < t_rv * vt, vt, root)
         v = np.where(valid, np.minimum(v, bound), v)
@@ -70,7 +70,7 @@ def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays)
             nxt = (kk + 1) % n if plan.periodic else np.clip(kk + 1, 0, n - 1)
             distance = distance + length[nxt]
         margin = distance - turn_start[w]
-        vt = turn_speed[w]
+        vt = exit_speed[w]
         bound = np.where(margin < 0.0, vt, np.sqrt(vt * vt + 2.0 * a * np.maximum(margin, 0.0)))
         v = np.where(valid, np.minimum(v, bound), v)
     return v
@@ -86,7 +86,9 @@ def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
         return SpeedProfile(np.zeros(len(point)), np.zeros(len(point)), point, ("straight",) * len(point), 0.0,
                             np.zeros(len(point)))
     arrays = _plan_arrays(plan)
-    position, direction_in, normal, length, straight_end, turn_start, turn_speed, radius, sweep, arc = arrays
+    position, direction_in, normal, length, straight_end, turn_start, (entry_speed, exit_speed), radius, sweep, arc = arrays
+    turn_speed = plan.waypoints.columns["turn_speed_m_s"]     # V_turn: the limit the time-optimal bound keeps
+    arc_speed = np.minimum(entry_speed, exit_speed)           # what the plan flies an arc at
     last_k = n if plan.periodic else n - 1
     ks = np.arange(1, last_k + 1)
     wi, pi_ = ks % n, (ks - 1) % n
@@ -118,12 +120,13 @@ def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
     c, si = np.cos(angle)[:, None], np.sin(angle)[:, None]
     arc_pos = (centre[arc_id] + radial * c + np.cross(axis, radial) * si
                + axis * np.sum(axis * radial, axis=1, keepdims=True) * (1.0 - c))
-    arc_v = turn_speed[aw][arc_id]
+    arc_v = arc_speed[aw][arc_id]
+    arc_limit = turn_speed[aw][arc_id]
     # Path order: straight towards k, then the arc at k.
     order = np.argsort(np.concatenate([2 * seg, 2 * arcs[arc_id] + 1]), kind="stable")
     path = np.concatenate([straight_pos, arc_pos])[order]
     v = np.concatenate([straight_v, arc_v])[order]
-    limit = np.concatenate([straight_limit, arc_v])[order]
+    limit = np.concatenate([straight_limit, arc_limit])[order]
     is_turn = np.concatenate([np.zeros(len(seg), bool), np.ones(len(arc_id), bool)])[order]
     if not plan.periodic:
         path = np.vstack([path, position[-1]])

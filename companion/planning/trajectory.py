@@ -126,6 +126,15 @@ class PlannedWaypoint:
     turn_speed_m_s: float
     turn_normal: Vec3
     turn_start_m: float
+    # the whole route's limits (:func:`_whole_route_speeds`): at most V_turn, lower where what follows cannot be
+    # braked for (entry) or what came before cannot be accelerated from (exit) over the polyline between
+    entry_speed_m_s: float
+    exit_speed_m_s: float
+
+    @property
+    def arc_speed_m_s(self) -> float:
+        """The speed its arc is flown at: V_turn, or less where the route around it asks (entry, exit)."""
+        return min(self.entry_speed_m_s, self.exit_speed_m_s)
 
     @property
     def turn_angle_rad(self) -> float:
@@ -135,7 +144,8 @@ class PlannedWaypoint:
 
 _KINDS = tuple(TurnKind)
 _VECTORS = ("position_ned_m", "direction_in", "direction_out", "turn_normal")
-_SCALARS = ("segment_length_m", "straight_end_m", "inner_angle_rad", "turn_radius_m", "turn_speed_m_s", "turn_start_m")
+_SCALARS = ("segment_length_m", "straight_end_m", "inner_angle_rad", "turn_radius_m", "turn_speed_m_s", "turn_start_m",
+            "entry_speed_m_s", "exit_speed_m_s")
 
 
 class WaypointTable(Sequence[PlannedWaypoint]):
@@ -190,7 +200,8 @@ class WaypointTable(Sequence[PlannedWaypoint]):
                 direction_in=tuple(c["direction_in"][i].tolist()), direction_out=tuple(c["direction_out"][i].tolist()),
                 inner_angle_rad=float(c["inner_angle_rad"][i]), kind=_KINDS[int(c["kind"][i])],
                 turn_radius_m=None if math.isnan(radius) else radius, turn_speed_m_s=float(c["turn_speed_m_s"][i]),
-                turn_normal=tuple(c["turn_normal"][i].tolist()), turn_start_m=float(c["turn_start_m"][i]))
+                turn_normal=tuple(c["turn_normal"][i].tolist()), turn_start_m=float(c["turn_start_m"][i]),
+                entry_speed_m_s=float(c["entry_speed_m_s"][i]), exit_speed_m_s=float(c["exit_speed_m_s"][i]))
         return cached
 
     def __eq__(self, other) -> bool:
@@ -402,14 +413,51 @@ def plan_trajectory_steps(waypoints_ned_m: Sequence[Sequence[float]], periodic: 
         single = PlannedWaypoint(position_ned_m=as_vec3(points[0]), source_index=int(indices[0]), segment_length_m=0.0,
                                  straight_end_m=0.0, direction_in=zero, direction_out=zero, inner_angle_rad=math.pi,
                                  kind=TurnKind.SINGLE, turn_radius_m=None, turn_speed_m_s=0.0, turn_normal=zero,
-                                 turn_start_m=0.0)
+                                 turn_start_m=0.0, entry_speed_m_s=0.0, exit_speed_m_s=0.0)
         return TrajectoryPlan(WaypointTable.of([single]), periodic, config, tuple(int(i) for i in removed))
     columns = {name: np.empty((n, 3)) for name in _VECTORS} | {name: np.empty(n) for name in _SCALARS}
     columns |= {"source_index": np.empty(n, dtype=np.int64), "kind": np.empty(n, dtype=np.int8)}
     for lo in range(0, n, slice_waypoints):
         yield
         _plan_slice(points, indices, lo, min(lo + slice_waypoints, n), periodic, config, columns)
+    yield
+    columns["entry_speed_m_s"], columns["exit_speed_m_s"] = _whole_route_speeds(columns, periodic, config)
     return TrajectoryPlan(WaypointTable(columns), periodic, config, tuple(int(i) for i in removed))
+
+
+def _whole_route_speeds(columns: dict[str, np.ndarray], periodic: bool, config: PlannerConfig
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Each waypoint's turn speed limited by the whole route, as a forward-backward pass over it (issue 13).
+
+    The paper's speed planner looks ``lookahead_waypoints`` ahead and behind; on a dense route (0.3 m legs) five
+    waypoints are 1.5 m, less than the braking distance, and a slow turn further on was braked for too late.
+    Here, where the planner's passes take V_turn of a waypoint they take:
+
+    - entry: the fastest speed at its turn's start from which every later turn can still be braked for at
+      a_xy_max over the polyline between the turns' starts, E_k^2 = min(V_k^2, E_{k+1}^2 + 2 a d_k);
+    - exit: the fastest speed at its turn's end reachable from every earlier turn's end accelerating at
+      a_xy_max, A_k^2 = min(V_k^2, A_{k-1}^2 + 2 a d_{k-1}).
+
+    Each is a running minimum over the route (one vectorised pass; a periodic route over two laps, which bound
+    every longer chain). Where the legs are long enough, as on the Table 1 polygons, both equal V_turn and the
+    plan is the paper's."""
+    speed, length, start = columns["turn_speed_m_s"], columns["segment_length_m"], columns["turn_start_m"]
+    n, a = len(speed), config.a_xy_max_m_s2
+    laps = 2 if periodic else 1
+    v2 = np.tile(speed * speed, laps)
+    along = np.cumsum(np.tile(length, laps))           # distance along the polyline to each waypoint
+    if not periodic:
+        along = along - length[0]                      # an open route's first waypoint has no segment in
+    ts = np.tile(start, laps)
+    entry_at = along - ts                              # where each turn starts
+    exit_at = along + ts                               # where each turn ends
+    gap_in = np.concatenate([[0.0], np.cumsum(np.maximum(np.diff(entry_at), 0.0))])
+    gap_out = np.concatenate([[0.0], np.cumsum(np.maximum(np.diff(exit_at), 0.0))])
+    entry2 = np.minimum.accumulate((v2 + 2 * a * gap_in)[::-1])[::-1] - 2 * a * gap_in
+    exit2 = np.minimum.accumulate(v2 - 2 * a * gap_out) + 2 * a * gap_out
+    entry = np.sqrt(np.maximum(entry2[:n], 0.0))
+    exit_ = np.sqrt(np.maximum(exit2[-n:], 0.0))
+    return np.minimum(entry, speed), np.minimum(exit_, speed)
 
 
 def merged_text(plan: TrajectoryPlan, names: Sequence | None = None, shown: int = 20) -> str | None:
@@ -490,7 +538,7 @@ def planned_speed_m_s(plan: TrajectoryPlan, target_k: int, point_ned_m: Sequence
         else:
             distance += wp.segment_length_m
         margin = distance - wp.turn_start_m - cfg.braking_lag_s * speed
-        v_plan = min(v_plan, profile(wp.turn_speed_m_s, margin))
+        v_plan = min(v_plan, profile(wp.entry_speed_m_s, margin))
         if margin > exit_margin_m:
             break
 
@@ -506,7 +554,7 @@ def planned_speed_m_s(plan: TrajectoryPlan, target_k: int, point_ned_m: Sequence
         else:
             distance += plan.at(k + 1).segment_length_m
         margin = distance - wp.turn_start_m
-        v_plan = min(v_plan, profile(wp.turn_speed_m_s, margin))
+        v_plan = min(v_plan, profile(wp.exit_speed_m_s, margin))
         if margin > exit_margin_m:
             break
     return v_plan

@@ -75,7 +75,7 @@ def _plan_one_by_one(waypoints, periodic, config):
             position_ned_m=as_vec3(p1), source_index=indices[i], segment_length_m=length_in,
             straight_end_m=straight_end, direction_in=as_vec3(r_in), direction_out=as_vec3(r_out),
             inner_angle_rad=alpha, kind=kind, turn_radius_m=turn_radius, turn_speed_m_s=speed,
-            turn_normal=as_vec3(normal), turn_start_m=turn_start))
+            turn_normal=as_vec3(normal), turn_start_m=turn_start, entry_speed_m_s=speed, exit_speed_m_s=speed))
     return planned
 
 
@@ -174,3 +174,34 @@ def test_a_dense_route_is_bounded_below_its_plan_not_above_it():
     assert prof.distance_m[-1] <= 1.05 * polyline          # issue 13: never longer than 1.05x the polyline
     bound = sp.time_optimal_duration_s(prof, CONFIGS[0].a_xy_max_m_s2)
     assert polyline / CONFIGS[0].v_at_max_m_s < bound <= prof.duration_s
+
+
+@SETTINGS
+@given(st.lists(waypoint, min_size=2, max_size=16), st.booleans(), st.sampled_from(CONFIGS))
+def test_the_whole_route_limits_are_the_chains_of_every_turn_ahead_and_behind(points, periodic, config):
+    """entry / exit speeds (the vectorised running minimum) against the definition, one chain at a time: the
+    entry speed of k is the lowest of sqrt(V_j^2 + 2 a d) over every later turn j (d: the polyline from k's
+    turn start to j's, each step at least 0), the exit speed of k the lowest over every earlier turn; a periodic
+    route's chains go round (two laps bound them)."""
+    plan = plan_trajectory(points, periodic, config)
+    n = len(plan)
+    if n < 2:
+        return
+    w, a = plan.waypoints, config.a_xy_max_m_s2
+    v = [w[i].turn_speed_m_s for i in range(n)]
+    length = [w[i].segment_length_m for i in range(n)]
+    start = [w[i].turn_start_m for i in range(n)]
+    for k in range(n):
+        entry, gap = v[k], 0.0
+        for j in range(k + 1, k + (2 * n if periodic else n - k)):
+            jj, prev = j % n, (j - 1) % n
+            gap += max(length[jj] - start[jj] + start[prev], 0.0)
+            entry = min(entry, math.sqrt(v[jj] ** 2 + 2 * a * gap))
+        exit_, gap = v[k], 0.0
+        for j in range(k - 1, k - (2 * n if periodic else k + 1), -1):
+            jj, nxt = j % n, (j + 1) % n
+            gap += max(length[nxt] + start[nxt] - start[jj], 0.0)
+            exit_ = min(exit_, math.sqrt(v[jj] ** 2 + 2 * a * gap))
+        assert math.isclose(w[k].entry_speed_m_s, entry, rel_tol=1e-9, abs_tol=1e-9), k
+        assert math.isclose(w[k].exit_speed_m_s, exit_, rel_tol=1e-9, abs_tol=1e-9), k
+        assert w[k].arc_speed_m_s <= w[k].turn_speed_m_s

@@ -109,3 +109,20 @@ def test_the_braking_margin_is_the_speed_loops_lag_unless_the_papers_is_asked_fo
         at = brake_from_m - 2.0 * lag
         assert planned_speed_m_s(plan, 1, (at - 0.05, 0.0, -1.0), 2.0) == pytest.approx(2.0)
         assert planned_speed_m_s(plan, 1, (at + 0.05, 0.0, -1.0), 2.0) < 2.0
+
+
+def test_a_dense_route_brakes_for_a_stall_turn_further_than_the_look_ahead():
+    """0.1 m legs, then a right-angle stall turn: five waypoints ahead are 0.5 m, far less than the 3.9 m it takes
+    to brake from 2.0 to 0.25 m/s at 0.5 m/s^2; the whole route's limits (entry speeds) brake in time."""
+    line = [(0.1 * i, 0.0, -1.0) for i in range(101)]                   # 10 m north in 0.1 m legs
+    route = line + [(10.0, 5.0, -1.0)]                                    # then 5 m east: a stall turn at (10, 0)
+    plan = plan_trajectory(route, False, config(r_conf_m=0.05, braking_lag_s=0.0))
+    stall = plan.waypoints[100]
+    assert stall.kind is TurnKind.STALL and len(plan) == 102
+    for i in (60, 80, 95):   # 4, 2 and 0.5 m before the turn
+        distance = 10.0 - 0.1 * i
+        v = planned_speed_m_s(plan, i + 1, (0.1 * i, 0.0, -1.0), 2.0)
+        reachable = math.sqrt(0.25 ** 2 + 2 * 0.5 * distance)   # braking at a_xy_max onto v_stall_turn
+        assert v <= reachable + 1e-9, (i, v, reachable)
+    # with the paper's five waypoints of look-ahead alone the speed 2 m before was still 2.0 m/s
+    assert planned_speed_m_s(plan, 81, (8.0, 0.0, -1.0), 2.0) < 1.5
