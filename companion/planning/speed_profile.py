@@ -76,6 +76,27 @@ def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays)
     return v
 
 
+def _from_and_to_rest(v: np.ndarray, steps: np.ndarray, a: float) -> np.ndarray:
+    """An open route's ideal flight starts and ends at rest: the planner plans its end waypoints at v_stall_turn
+    (the position loop holds the last one), but the vehicle leaves the first from rest and stops on the last, at
+    most at ``a``. Only the samples within a stopping distance of each end change (a few), so the loops stop
+    there; without this the profile jumped from v_stall_turn to 0 in its last step and was faster than the
+    time-optimal flight on the same limits (a property test found a 0.26 m leg)."""
+    v = v.copy()
+    v[0] = v[-1] = 0.0
+    for i in range(1, len(v)):
+        reach = math.sqrt(v[i - 1] ** 2 + 2.0 * a * steps[i - 1])
+        if v[i] <= reach:
+            break
+        v[i] = reach
+    for i in range(len(v) - 2, -1, -1):
+        reach = math.sqrt(v[i + 1] ** 2 + 2.0 * a * steps[i])
+        if v[i] <= reach:
+            break
+        v[i] = reach
+    return v
+
+
 def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
     """Sample the planned path every ``step_m`` metres with its planned speed, computed per segment in closed form
     (straights: :func:`_straight_speeds`; arcs: V_turn), so a long route costs array operations, not a call of the
@@ -136,6 +157,8 @@ def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
     phases = tuple(np.where(is_turn, "turn", "straight").tolist())
     steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
     distance = np.concatenate([[0.0], np.cumsum(steps)])
+    if not plan.periodic:
+        v = _from_and_to_rest(v, steps, cfg.a_xy_max_m_s2)
     mean_speed = np.maximum(0.5 * (v[:-1] + v[1:]), 1e-3)
     return SpeedProfile(distance, v, path, phases, float(np.sum(steps / mean_speed)), limit)
 

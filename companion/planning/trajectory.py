@@ -455,8 +455,10 @@ def _whole_route_speeds(columns: dict[str, np.ndarray], periodic: bool, config: 
     gap_out = np.concatenate([[0.0], np.cumsum(np.maximum(np.diff(exit_at), 0.0))])
     entry2 = np.minimum.accumulate((v2 + 2 * a * gap_in)[::-1])[::-1] - 2 * a * gap_in
     exit2 = np.minimum.accumulate(v2 - 2 * a * gap_out) + 2 * a * gap_out
-    entry = np.sqrt(np.maximum(entry2[:n], 0.0))
-    exit_ = np.sqrt(np.maximum(exit2[-n:], 0.0))
+    # V_turn itself where no chain binds (the running minimum's round-off would move it by an ulp)
+    own = speed * speed * (1.0 - 1e-12)
+    entry = np.where(entry2[:n] >= own, speed, np.sqrt(np.maximum(entry2[:n], 0.0)))
+    exit_ = np.where(exit2[-n:] >= own, speed, np.sqrt(np.maximum(exit2[-n:], 0.0)))
     return np.minimum(entry, speed), np.minimum(exit_, speed)
 
 
