@@ -8,8 +8,10 @@ Metrics over the trajectory-mode part of the flight (paper Table 1):
 - leg_mean_m: mean horizontal distance between consecutive waypoints (the polygon's side); duration_s: time in trajectory mode.
 They are computed against the estimate (as the paper did) and, when the log holds the SITL's
 ``truth.csv``, against ground truth, with the final estimate drift as a percentage of the distance
-flown. ``min_time_ratio`` compares the flown time with the time-optimal speed profile on the same
-path under the plan's own speed limits and the same acceleration limit (a lower bound: speed_profile).
+flown. ``min_time_ratio`` compares the flown time with the time-optimal flight on the same path under the
+plan's own speed limits and the same acceleration limit (a lower bound: speed_profile), over the part of the
+path flown in trajectory mode and from the along-track speed the vehicle had when it began to the one it had
+when it ended (truth when the log has it).
 ``wind``: the estimator's horizontal wind at the end of trajectory mode with its uncertainty and, against
 truth, its error there and its RMS error over trajectory mode (``wind_summary``).
 """
@@ -179,18 +181,19 @@ _TIE_M2 = 1e-8   # squared distances this close are a tie
 
 
 def path_distance_and_tangent(points: np.ndarray, path: np.ndarray, t_s: np.ndarray | None = None,
-                              velocities: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """For each point (in flight order), the distance to the polyline ``path`` and the unit tangent at its
-    reference point, found locally along the path (see REACH_BACK_M): the route's legs in the order they are
-    flown, so a return leg over an outbound one, a crossing or the next lap is measured against itself. ``t_s``:
-    the points' times (the search reaches further after a gap); ``velocities``: which of two legs on one line.
-    A path of one point (a one-waypoint route: a hover) has no direction: the distance to it, a zero tangent."""
+                              velocities: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each point (in flight order), the distance to the polyline ``path``, the unit tangent at its
+    reference point and how far along the path that point is (m), found locally along the path (see
+    REACH_BACK_M): the route's legs in the order they are flown, so a return leg over an outbound one, a
+    crossing or the next lap is measured against itself. ``t_s``: the points' times (the search reaches further
+    after a gap); ``velocities``: which of two legs on one line. A path of one point (a one-waypoint route: a
+    hover) has no direction: the distance to it, a zero tangent, 0 along it."""
     if len(path) == 0:
         raise ValueError("no planned path to measure against")
     points = np.asarray(points, dtype=float)
     path = np.asarray(path, dtype=float)
     if len(path) == 1:
-        return np.linalg.norm(points - path[0], axis=1), np.zeros((len(points), 3))
+        return np.linalg.norm(points - path[0], axis=1), np.zeros((len(points), 3)), np.zeros(len(points))
     a = path[:-1]
     seg = path[1:] - a
     length = np.sqrt(np.einsum("ij,ij->i", seg, seg))
@@ -201,6 +204,7 @@ def path_distance_and_tangent(points: np.ndarray, path: np.ndarray, t_s: np.ndar
     gaps = np.diff(t_s, prepend=t_s[0]) if t_s is not None else np.zeros(len(points))
     dist = np.empty(len(points))
     tangent = np.empty((len(points), 3))
+    at_s = np.empty(len(points))
     reached = 0.0
     for i, p in enumerate(points):
         s_lo = max(reached - REACH_BACK_M, 0.0)
@@ -218,19 +222,22 @@ def path_distance_and_tangent(points: np.ndarray, path: np.ndarray, t_s: np.ndar
         k = lo + best
         dist[i] = math.sqrt(d2[best])
         tangent[i] = unit[k]
-        reached = max(reached, start_s[k] + along[best])
-    return dist, tangent
+        at_s[i] = start_s[k] + along[best]
+        reached = max(reached, at_s[i])
+    return dist, tangent, at_s
 
 
 def track_metrics(positions: np.ndarray, velocities: np.ndarray, path: np.ndarray, t_s: np.ndarray | None = None
-                  ) -> tuple[TrackMetrics, np.ndarray, np.ndarray]:
-    dist, tangent = path_distance_and_tangent(positions, path, t_s, velocities)
+                  ) -> tuple[TrackMetrics, np.ndarray, np.ndarray, np.ndarray]:
+    """The Table 1 metrics, and per sample the distance to the path, the along-track speed and the reference
+    point's distance along the path."""
+    dist, tangent, at_s = path_distance_and_tangent(positions, path, t_s, velocities)
     along = np.einsum("ij,ij->i", velocities, tangent)
     horizontal = np.linalg.norm(tangent[:, :2], axis=1)
     heading = np.where(horizontal[:, None] > 1e-9, tangent[:, :2] / np.maximum(horizontal, 1e-9)[:, None], 0.0)
     along_xy = np.einsum("ij,ij->i", velocities[:, :2], heading)
     return TrackMetrics(float(np.mean(dist)), float(np.max(dist)), float(np.mean(along)), float(np.max(along)),
-                        float(np.max(along_xy)), float(np.max(np.abs(velocities[:, 2])))), dist, along
+                        float(np.max(along_xy)), float(np.max(np.abs(velocities[:, 2])))), dist, along, at_s
 
 
 def load_flight(log_dir: Path) -> dict:
@@ -297,7 +304,8 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
     t = _floats(flight["t_s"])[in_traj]
     pos = np.column_stack([_floats(flight[c])[in_traj] for c in ("north_m", "east_m", "down_m")])
     vel = np.column_stack([_floats(flight[c])[in_traj] for c in ("vn_m_s", "ve_m_s", "vd_m_s")])
-    est_metrics, est_d, est_along = track_metrics(pos, vel, prof.position_ned_m, t)
+    est_metrics, est_d, est_along, flown_s = track_metrics(pos, vel, prof.position_ned_m, t)
+    flown_along = est_along
     route = np.array(meta["route_ned_m"], dtype=float)
     legs = np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1)  # horizontal: the polygons' sides
     legs = legs[legs > 1e-6]
@@ -315,7 +323,8 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
             raise ValueError(f"{log_dir}: flight.csv lacks vehicle_t_s, cannot align with truth.csv")
         tpos = np.column_stack([np.interp(vt, tt, _floats(truth[c])) for c in ("north_m", "east_m", "down_m")])
         tvel = np.column_stack([np.interp(vt, tt, _floats(truth[c])) for c in ("vn_m_s", "ve_m_s", "vd_m_s")])
-        truth_metrics, true_d, true_along = track_metrics(tpos, tvel, prof.position_ned_m, t)
+        truth_metrics, true_d, true_along, flown_s = track_metrics(tpos, tvel, prof.position_ned_m, t)
+        flown_along = true_along
         distance = float(np.sum(np.linalg.norm(np.diff(tpos, axis=0), axis=1)))
         drift = float(np.linalg.norm(pos[-1] - tpos[-1]))
         drift_pct = 100.0 * drift / max(distance, 1e-9)
@@ -325,7 +334,11 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
             arrays["truth_wind"] = np.column_stack([np.interp(vt, tt, _floats(truth[c])) for c in ("wind_n_m_s", "wind_e_m_s")])
     env = profile.envelope
     duration = float(t[-1] - t[0])
-    min_time = time_optimal_duration_s(prof, env.a_xy_max_m_s2)
+    # the bound of the flight as flown: over the part of the path between the first and the last reference point
+    # of trajectory mode, from the along-track speed the vehicle had there (truth when the log has it); from rest
+    # to rest over the whole path it was longer than a flight whose trajectory mode ends before it stops (issue 13)
+    min_time = time_optimal_duration_s(prof, env.a_xy_max_m_s2, max(float(flown_along[0]), 0.0),
+                                       max(float(flown_along[-1]), 0.0), float(flown_s[0]), float(flown_s[-1]))
     completed = bool(data["outcome"].get("completed")) if data["outcome"] else False
     report = FlightReport(mission=meta.get("mission", ""), profile=profile.name, samples=int(in_traj.sum()),
                           leg_mean_m=float(np.mean(legs)) if len(legs) else 0.0, duration_s=duration,

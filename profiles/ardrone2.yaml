@@ -25,6 +25,8 @@ planner:
   lookahead_waypoints: 5
   tilt_feedforward: true
   tilt_feedforward_tr_s: 0.30
+  braking_margin: none      # the speed reference follows decelerations at once (control.speed_reference_tr_s)
+  acceleration_lead: reference   # ...and lags accelerations by 0.9 / 3 s: the plan taken that far ahead (docs/navigation.md)
 control:
   rate_hz: 30
   max_tilt_deg: 15          # 0.70 (pitch_max, STACKV_09) of the firmware's ~21 deg limit

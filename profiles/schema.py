@@ -65,8 +65,18 @@ class Envelope:
 class BrakingMargin(enum.Enum):
     """How far ahead of a turn the speed planner starts braking, beyond the braking distance itself."""
 
+    NONE = "none"                    # the planned deceleration itself: for a speed loop led by the tilt feed-forward
+                                     # whose reference follows a deceleration at once (control.speed_reference_tr_s)
     LAG = "lag"                      # t_rv_max / 3 x v: the lag of the speed loop behind the planned deceleration
     RESPONSE_TIME = "response_time"  # t_rv_max x v: the paper's (and the original code's) whole response time
+
+
+class AccelerationLead(enum.Enum):
+    """How far ahead the speed planner's backward pass (accelerating away from a turn) takes the planned speed."""
+
+    NONE = "none"                    # at the vehicle's own position: the paper's
+    REFERENCE = "reference"          # speed_reference_tr_s / 3 x v ahead: the lag the speed reference model puts
+                                     # behind a planned acceleration, by design (control.speed_reference_tr_s)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -83,9 +93,19 @@ class PlannerSettings:
                                     doc="waypoints considered by each pass of the speed planner (each takes a "
                                         "waypoint's whole-route entry or exit speed)")
     braking_margin: BrakingMargin = spec(BrakingMargin.LAG,
-                                         doc="lag: brake t_rv_max / 3 x v early, the lag of a speed loop with the "
-                                             "95 % response time t_rv_max behind the planned uniform deceleration; "
-                                             "response_time: t_rv_max x v, the paper's margin")
+                                         doc="none: brake where the planned uniform deceleration at a_xy_max "
+                                             "must start (a speed loop whose reference follows decelerations at once, "
+                                             "control.speed_reference_tr_s, led by the tilt feed-forward); lag: brake "
+                                             "t_rv_max / 3 x v early, the lag of a speed loop with the 95 % response "
+                                             "time t_rv_max behind the planned uniform deceleration; response_time: "
+                                             "t_rv_max x v, the paper's margin")
+    acceleration_lead: AccelerationLead = spec(AccelerationLead.NONE,
+                                               doc="none: the planned acceleration away from a turn at the "
+                                                   "vehicle's position (the paper's); reference: "
+                                                   "control.speed_reference_tr_s / 3 x v ahead of it, the lag of "
+                                                   "the speed reference model behind a ramp, which it adds by "
+                                                   "design (a plan that depends on position asks a lagging vehicle "
+                                                   "for less, and it falls further behind)")
     straight_safety_cross_track_m: float = spec(1.0, unit="m", minimum=0.05, maximum=50.0,
                                                 doc="cross-track error beyond which STRAIGHT falls back to HOVER")
     straight_safety_behind_start_m: float = spec(1.0, unit="m", minimum=0.05, maximum=50.0,
@@ -164,7 +184,7 @@ class ControlSettings:
         doc="95 % response time of the along-track speed reference model: in trajectory mode the speed loop "
             "tracks the planned speed through this filter (the vehicle's own lag), while the tilt feed-forward "
             "accelerates it; without it the loop's integral winds up over each acceleration and overshoots "
-            "v_at_max; null = off")
+            "v_at_max; it shapes accelerations only (a planned deceleration is followed at once); null = off")
     thrust: ThrustStage | None = spec(None, doc="climb-rate to thrust stage; null for vehicles that take climb rate")
 
     def problems(self) -> list[tuple[str, str]]:
@@ -523,6 +543,10 @@ class Profile:
             if value > max_accel:
                 out.append((f"envelope.{key}", f"{value:g} m/s^2 is more than the tilt limit allows "
                                                f"(g tan({rad_to_deg(self.control.max_tilt_rad):g} deg) = {max_accel:.3g})"))
+        if (self.planner.acceleration_lead is AccelerationLead.REFERENCE
+                and self.control.speed_reference_tr_s is None):
+            out.append(("planner.acceleration_lead", "reference needs control.speed_reference_tr_s: the lead "
+                                                     "makes up for that model's lag, and there is none"))
         if self.planner.checkpoint_clearance_m < self.envelope.r_conf_m / 2.0:
             out.append(("planner.checkpoint_clearance_m", "must be at least envelope.r_conf_m / 2, or turns never reach "
                                                           "their waypoint"))

@@ -11,7 +11,10 @@ Frames: world NED on the left of the cascade (position and speed loops), body FR
    through a first-order reference model first: the speed loop then tracks the speed the vehicle can
    follow while the tilt feed-forward (from the unfiltered plan) accelerates it, so its integral does
    not wind up over an acceleration and carry the vehicle past v_at_max (not in the paper or the
-   original: the ardrone2 profile overshot 2.0 m/s by 0.20 m/s on ground truth without it).
+   original: the ardrone2 profile overshot 2.0 m/s by 0.20 m/s on ground truth without it). The model
+   shapes accelerations only: a planned deceleration is followed at once (the reference never exceeds
+   the plan), so the vehicle brakes where the plan does and the planner needs no braking margin for it
+   (``planner.braking_margin: none``).
 2. Speed loop (world): PID per axis -> world tilt demand (rad, positive = accelerate that way),
    saturated to max_tilt as a vector.
 3. Yaw decoupling (Eq. 3): rotate the demand into the body frame, pitch = -forward, roll = right.
@@ -175,6 +178,8 @@ def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint
             if cfg.speed_reference_tr_s is not None:
                 planned = float(np.hypot(ff_xy[0], ff_xy[1]))
                 speed_reference = low_pass_step(speed_reference, planned, dt_s, cfg.speed_reference_tr_s)
+                if speed_reference.output > planned:      # accelerations only: a deceleration is followed at once
+                    speed_reference = LowPassState(planned, True)
                 if planned > 1e-9:
                     ff_xy = ff_xy * (speed_reference.output / planned)
             v_ref_xy = v_ref_xy + ff_xy

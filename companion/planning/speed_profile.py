@@ -60,7 +60,8 @@ def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays)
         root = -a * t_rv + np.sqrt((a * t_rv) ** 2 + vt * vt + 2.0 * a * np.maximum(margin, 0.0))
         bound = np.where(margin < t_rv * vt, vt, root)
         v = np.where(valid, np.minimum(v, bound), v)
-    # Backward pass: accelerating away from turn k - 1 - j.
+    # Backward pass: accelerating away from turn k - 1 - j (without the planner's acceleration lead: it is there so
+    # that the vehicle, lagging the plan by it, flies this; trajectory.acceleration_lead_s).
     distance = s.copy()
     for j in range(cfg.lookahead_waypoints):
         kk = k - 1 - j
@@ -164,11 +165,13 @@ def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
 
 
 def time_optimal_duration_s(profile: SpeedProfile, a_along_m_s2: float, start_m_s: float = 0.0,
-                            end_m_s: float = 0.0) -> float:
+                            end_m_s: float = 0.0, from_m: float = 0.0, to_m: float = math.inf) -> float:
     """Minimum time to fly the same path under the same limits: the plan's own speed limit at each sample
     (``limit_m_s``: the segment's along-track limit from v_at_max and v_at_z_max, V_turn = sqrt(R a_turn_max) on
     each arc and at a nearly straight waypoint (R the circle through it and its neighbours), v_stall_turn at a
-    stall turn, 0 at an open route's end) and |dv/dt| <= a_along, from ``start_m_s`` to ``end_m_s``.
+    stall turn, 0 at an open route's end) and |dv/dt| <= a_along, from ``start_m_s`` to ``end_m_s``, over the
+    samples from ``from_m`` to ``to_m`` along the path (the part a flight flew: only samples inside it count, so
+    the bound stays below it).
 
     The classic forward/backward pass over that speed limit curve: a lower bound for any speed plan that keeps
     the same limits on this path (it has none of the braking margin the speed loop's lag adds, so
@@ -176,11 +179,12 @@ def time_optimal_duration_s(profile: SpeedProfile, a_along_m_s2: float, start_m_
     an arc the sampled path has a kink of near-infinite curvature, and a bound that slowed for those kinks (a
     dense route has hundreds) was longer than the flight it should bound (issue 13).
     """
-    path = profile.position_ned_m
+    inside = (profile.distance_m >= from_m - 1e-9) & (profile.distance_m <= to_m + 1e-9)
+    path = profile.position_ned_m[inside]
     if len(path) < 2:
         return 0.0
     ds = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    v = np.array(profile.limit_m_s, dtype=float)
+    v = np.array(profile.limit_m_s[inside], dtype=float)
     v[0], v[-1] = min(v[0], start_m_s), min(v[-1], end_m_s)
     for i in range(1, len(v)):
         v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + 2.0 * a_along_m_s2 * ds[i - 1]))

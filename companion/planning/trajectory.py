@@ -15,7 +15,8 @@ Arcs are flown at V_turn = min(sqrt(R a_turn_max), segment speed limits).
 
 The planned speed on a straight is the minimum over a forward pass (braking towards the next turns,
 with the speed loop's lag as a margin: :func:`braking_lag_s`) and a backward pass (accelerating away from the previous
-turns), each a uniform-acceleration profile sqrt(V_turn^2 + 2 a_xy_max d).
+turns, optionally taken ahead of the vehicle by the speed reference's lag: :func:`acceleration_lead_s`), each a
+uniform-acceleration profile sqrt(V_turn^2 + 2 a_xy_max d).
 
 Non-periodic routes: the original code planned every route as periodic and relied on the position
 loop to stop at the end. Here the first and last waypoints of a non-periodic route are planned as
@@ -66,9 +67,27 @@ def braking_lag_s(t_rv_max_s: float, margin) -> float:
     uniform deceleration, and a first-order loop follows a ramp with a constant lag of its time constant, which
     for a 95 % response time t_rv_max is t_rv_max / 3 (this project's filters define a response time so:
     original-code-notes section 4). Braking t_rv_max v early counts the loop's response three times over; on
-    the Table 1 polygons it made the plan 1.18-1.30 times the time-optimal lap (docs/results.md)."""
+    the Table 1 polygons it made the plan 1.18-1.30 times the time-optimal lap (docs/results.md). With no margin
+    (``none``) the controller answers for the lag: its speed reference follows a deceleration at once (the
+    reference model shapes accelerations only) and the tilt feed-forward leads it."""
     from profiles.schema import BrakingMargin
-    return t_rv_max_s / 3.0 if margin is BrakingMargin.LAG else t_rv_max_s
+    return {BrakingMargin.NONE: 0.0, BrakingMargin.LAG: t_rv_max_s / 3.0}.get(margin, t_rv_max_s)
+
+
+def acceleration_lead_s(reference_tr_s: float | None, lead) -> float:
+    """How far ahead, in time at the current speed, the speed planner's backward pass takes the planned speed
+    (``lead``: profiles.schema.AccelerationLead; ``reference_tr_s``: control.speed_reference_tr_s).
+
+    The speed reference model (companion/control/cascade.py) puts the speed loop's reference behind a planned
+    acceleration on purpose, so that the loop's integral does not wind up and carry the vehicle past v_at_max;
+    a first-order model with the 95 % response time tr follows a ramp tr / 3 behind (exp(-3) = 5 %). But the
+    planned speed is a function of position: a vehicle that lags a planned acceleration is where the plan asks
+    for less, its tilt feed-forward (the plan's rate of change as flown) is smaller, and it falls further behind;
+    on the Table 1 square (``ardrone2``, tr 0.9 s) the lap lost 6.7 s of its 86 s accelerating away from its
+    corners. Taken tr / 3 x v ahead, the plan makes up for the model's own lag. The ideal flight
+    (speed_profile) is the plan without the lead: it is what the lagging vehicle flies."""
+    from profiles.schema import AccelerationLead
+    return reference_tr_s / 3.0 if lead is AccelerationLead.REFERENCE and reference_tr_s is not None else 0.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -85,6 +104,7 @@ class PlannerConfig:
     a_xy_max_m_s2: float
     a_turn_max_m_s2: float
     braking_lag_s: float       # the forward pass brakes this long early at the current speed (see from_profile)
+    accel_lead_s: float = 0.0  # the backward pass plans this far ahead at the current speed (acceleration_lead_s)
     lookahead_waypoints: int = 5
 
     @classmethod
@@ -101,6 +121,7 @@ class PlannerConfig:
             a_xy_max_m_s2=env.a_xy_max_m_s2,
             a_turn_max_m_s2=env.a_turn_m_s2,
             braking_lag_s=braking_lag_s(env.t_rv_max_s, planner.braking_margin),
+            accel_lead_s=acceleration_lead_s(profile.control.speed_reference_tr_s, planner.acceleration_lead),
             lookahead_waypoints=planner.lookahead_waypoints,
         )
 
@@ -434,9 +455,13 @@ def _whole_route_speeds(columns: dict[str, np.ndarray], periodic: bool, config: 
     Here, where the planner's passes take V_turn of a waypoint they take:
 
     - entry: the fastest speed at its turn's start from which every later turn can still be braked for at
-      a_xy_max over the polyline between the turns' starts, E_k^2 = min(V_k^2, E_{k+1}^2 + 2 a d_k);
+      a_xy_max, E_k^2 = min(V_k^2, E_{k+1}^2 + 2 a d_k);
     - exit: the fastest speed at its turn's end reachable from every earlier turn's end accelerating at
-      a_xy_max, A_k^2 = min(V_k^2, A_{k-1}^2 + 2 a d_{k-1}).
+      a_xy_max, A_k^2 = min(V_k^2, A_{k-1}^2 + 2 a d_{k-1});
+
+    with d_k the straight between turn k's end and turn k+1's start: an arc is flown at one speed, so neither
+    braking nor accelerating happens on it (counting the arc in d_k, the property test found an arc flown at
+    2.0 m/s into a 2.1 m leg before a stall turn, faster than the time-optimal flight on the same limits).
 
     Each is a running minimum over the route (one vectorised pass; a periodic route over two laps, which bound
     every longer chain). Where the legs are long enough, as on the Table 1 polygons, both equal V_turn and the
@@ -451,10 +476,9 @@ def _whole_route_speeds(columns: dict[str, np.ndarray], periodic: bool, config: 
     ts = np.tile(start, laps)
     entry_at = along - ts                              # where each turn starts
     exit_at = along + ts                               # where each turn ends
-    gap_in = np.concatenate([[0.0], np.cumsum(np.maximum(np.diff(entry_at), 0.0))])
-    gap_out = np.concatenate([[0.0], np.cumsum(np.maximum(np.diff(exit_at), 0.0))])
-    entry2 = np.minimum.accumulate((v2 + 2 * a * gap_in)[::-1])[::-1] - 2 * a * gap_in
-    exit2 = np.minimum.accumulate(v2 - 2 * a * gap_out) + 2 * a * gap_out
+    gap = np.concatenate([[0.0], np.cumsum(np.maximum(entry_at[1:] - exit_at[:-1], 0.0))])   # straights so far
+    entry2 = np.minimum.accumulate((v2 + 2 * a * gap)[::-1])[::-1] - 2 * a * gap
+    exit2 = np.minimum.accumulate(v2 - 2 * a * gap) + 2 * a * gap
     # V_turn itself where no chain binds (the running minimum's round-off would move it by an ulp)
     own = speed * speed * (1.0 - 1e-12)
     entry = np.where(entry2[:n] >= own, speed, np.sqrt(np.maximum(entry2[:n], 0.0)))
@@ -555,7 +579,7 @@ def planned_speed_m_s(plan: TrajectoryPlan, target_k: int, point_ned_m: Sequence
             distance = norm(np.asarray(wp.position_ned_m) - point)
         else:
             distance += plan.at(k + 1).segment_length_m
-        margin = distance - wp.turn_start_m
+        margin = distance - wp.turn_start_m + cfg.accel_lead_s * speed
         v_plan = min(v_plan, profile(wp.exit_speed_m_s, margin))
         if margin > exit_margin_m:
             break

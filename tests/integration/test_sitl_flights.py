@@ -82,6 +82,8 @@ def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
     # horizontal; 3 laps measure 1.92-2.06 m/s: docs/results.md) and of v_at_z_max (0.75 m/s)
     assert summary["truth"]["v_along_xy_max_m_s"] <= 2.0 * 1.05, out
     assert summary["truth"]["v_z_max_m_s"] <= 0.75 * 1.05, out
+    # issue 13: the time-optimal bound (the part of the path flown, from and to the speeds flown) is below the flight
+    assert summary["min_time_s"] < summary["duration_s"], out
     # The estimate drifts by the odometry's 1 % scale error and noise only: well under 3 % of the distance.
     assert summary["drift_pct"] < 3.0, out
     end = last_truth_row(tmp_path / "truth.csv")
@@ -140,6 +142,7 @@ def test_an_out_and_back_is_measured_leg_by_leg_and_keeps_its_speed_limit(tmp_pa
     assert truth["d_max_m"] < 0.5, out    # a straight line in calm air: tight tracking (measured 0.21 m)
     # issue 13's bound on ground truth: never over the profile's v_at_max (sitl-quad: 2.0 m/s) by more than 5 %
     assert truth["v_along_xy_max_m_s"] <= 2.0 * 1.05, out
+    assert summary["min_time_s"] < summary["duration_s"], out   # the time-optimal bound is one
     # the hold after the route is on its last waypoint (0, 0), not where the vehicle came within the 0.35 m
     # clearance of it: it lands 0.06 m from it (0.27 m when it held where it was); calm air, the autopilot's land
     end = last_truth_row(tmp_path / "truth.csv")

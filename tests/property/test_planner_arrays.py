@@ -1,6 +1,7 @@
 """The array planner against the waypoint-by-waypoint one it replaced, and the speed profile against the in-flight
 speed planner (property tests, hypothesis)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -122,8 +123,10 @@ def test_planning_in_slices_gives_the_same_plan(points, periodic, slice_waypoint
 def test_the_profile_speed_is_what_the_flight_planner_gives_a_vehicle_flying_at_it(points, periodic, config, k,
                                                                                    fraction):
     """The profile is the ideal flight: at its own speed, the in-flight planner (planned_speed_m_s) plans the
-    same speed again (a fixed point; the t_rv_max margin depends on the speed)."""
+    same speed again (a fixed point; the t_rv_max margin depends on the speed), less the acceleration lead, which
+    is there so that a vehicle lagging the plan by it flies the profile; with the lead it plans no less."""
     plan = plan_trajectory(points, periodic, config)
+    unled = plan_trajectory(points, periodic, dataclasses.replace(config, accel_lead_s=0.0))
     n = len(plan)
     if n < 2:
         return
@@ -133,7 +136,8 @@ def test_the_profile_speed_is_what_the_flight_planner_gives_a_vehicle_flying_at_
     s = fraction * wp.segment_length_m
     v = float(sp._straight_speeds(plan, np.array([k]), np.array([s]), sp._plan_arrays(plan))[0])
     point = np.asarray(plan.at(k - 1).position_ned_m) + s * np.asarray(wp.direction_in)
-    assert math.isclose(planned_speed_m_s(plan, k, point, v), v, rel_tol=1e-9, abs_tol=1e-9)
+    assert math.isclose(planned_speed_m_s(unled, k, point, v), v, rel_tol=1e-9, abs_tol=1e-9)
+    assert planned_speed_m_s(plan, k, point, v) >= v * (1 - 1e-12)
 
 
 def test_the_profile_samples_the_path_every_step_and_ends_at_rest():
@@ -159,6 +163,26 @@ def test_the_time_optimal_bound_is_never_longer_than_the_plan_and_the_plan_keeps
     assert bound <= prof.duration_s * (1 + 1e-9)
 
 
+@SETTINGS
+@given(st.lists(waypoint, min_size=2, max_size=12), st.booleans(), st.sampled_from(CONFIGS),
+       st.floats(0.0, 1.0), st.floats(0.0, 1.0))
+def test_the_bound_of_a_part_of_the_path_is_below_the_plans_time_over_that_part(points, periodic, config, a, b):
+    """The report bounds the part of the path a flight flew in trajectory mode, from the speeds it had at its ends
+    (issue 13: from rest to rest over the whole path it was longer than a flight that ends before it stops). The
+    plan's own flight over that part, from and to its own speeds there, is never faster."""
+    prof = sp.speed_profile(plan_trajectory(points, periodic, config), 0.05)
+    if len(prof.distance_m) < 2:
+        return
+    i, j = sorted((int(a * (len(prof.distance_m) - 1)), int(b * (len(prof.distance_m) - 1))))
+    if j - i < 1:
+        return
+    v, d = prof.speed_m_s, prof.distance_m
+    plan_time = float(np.sum(np.diff(d[i:j + 1]) / np.maximum(0.5 * (v[i:j] + v[i + 1:j + 1]), 1e-3)))
+    bound = sp.time_optimal_duration_s(prof, config.a_xy_max_m_s2, v[i], v[j], d[i], d[j])
+    assert bound <= plan_time * (1 + 1e-9)
+    assert bound <= sp.time_optimal_duration_s(prof, config.a_xy_max_m_s2, v[0], v[-1]) * (1 + 1e-9)
+
+
 def test_a_dense_route_is_bounded_below_its_plan_not_above_it():
     # 1000 waypoints 0.3 m apart on a spiral (issue 13's dense route): corners too slight for an arc, flown at speed
     # by the plan. The bound took the path samples' curvature at those corners and came out 2.6 times the plan
@@ -180,9 +204,10 @@ def test_a_dense_route_is_bounded_below_its_plan_not_above_it():
 @given(st.lists(waypoint, min_size=2, max_size=16), st.booleans(), st.sampled_from(CONFIGS))
 def test_the_whole_route_limits_are_the_chains_of_every_turn_ahead_and_behind(points, periodic, config):
     """entry / exit speeds (the vectorised running minimum) against the definition, one chain at a time: the
-    entry speed of k is the lowest of sqrt(V_j^2 + 2 a d) over every later turn j (d: the polyline from k's
-    turn start to j's, each step at least 0), the exit speed of k the lowest over every earlier turn; a periodic
-    route's chains go round (two laps bound them)."""
+    entry speed of k is the lowest of sqrt(V_j^2 + 2 a d) over every later turn j (d: the straights between
+    the turns from k to j, each from one turn's end to the next one's start and at least 0: an arc is flown at
+    one speed), the exit speed of k the lowest over every earlier turn; a periodic route's chains go round (two
+    laps bound them)."""
     plan = plan_trajectory(points, periodic, config)
     n = len(plan)
     if n < 2:
@@ -195,12 +220,12 @@ def test_the_whole_route_limits_are_the_chains_of_every_turn_ahead_and_behind(po
         entry, gap = v[k], 0.0
         for j in range(k + 1, k + (2 * n if periodic else n - k)):
             jj, prev = j % n, (j - 1) % n
-            gap += max(length[jj] - start[jj] + start[prev], 0.0)
+            gap += max(length[jj] - start[jj] - start[prev], 0.0)
             entry = min(entry, math.sqrt(v[jj] ** 2 + 2 * a * gap))
         exit_, gap = v[k], 0.0
         for j in range(k - 1, k - (2 * n if periodic else k + 1), -1):
             jj, nxt = j % n, (j + 1) % n
-            gap += max(length[nxt] + start[nxt] - start[jj], 0.0)
+            gap += max(length[nxt] - start[nxt] - start[jj], 0.0)
             exit_ = min(exit_, math.sqrt(v[jj] ** 2 + 2 * a * gap))
         assert math.isclose(w[k].entry_speed_m_s, entry, rel_tol=1e-9, abs_tol=1e-9), k
         assert math.isclose(w[k].exit_speed_m_s, exit_, rel_tol=1e-9, abs_tol=1e-9), k

@@ -99,7 +99,10 @@ def test_the_braking_margin_is_the_speed_loops_lag_unless_the_papers_is_asked_fo
     # a first-order loop with a 95 % response time t_rv follows a ramp t_rv / 3 behind (exp(-3) = 5 %)
     assert braking_lag_s(1.2, BrakingMargin.LAG) == pytest.approx(0.4)
     assert braking_lag_s(1.2, BrakingMargin.RESPONSE_TIME) == 1.2
-    assert PlannerConfig.from_profile(load_profile("ardrone2")).braking_lag_s == pytest.approx(0.4)
+    assert braking_lag_s(1.2, BrakingMargin.NONE) == 0.0
+    assert PlannerConfig.from_profile(load_profile("sitl-quad")).braking_lag_s == pytest.approx(0.4)
+    # ardrone2's speed reference follows a deceleration at once (control.speed_reference_tr_s): no margin
+    assert PlannerConfig.from_profile(load_profile("ardrone2")).braking_lag_s == 0.0
     # the margin moves the start of braking, by the lag flown at speed: 2 m/s x (1.2 - 0.4) s = 1.6 m
     route = [(0.0, 0.0, -1.0), (30.0, 0.0, -1.0)]
     late, early = (plan_trajectory(route, False, config(braking_lag_s=lag)) for lag in (0.4, 1.2))
@@ -109,6 +112,29 @@ def test_the_braking_margin_is_the_speed_loops_lag_unless_the_papers_is_asked_fo
         at = brake_from_m - 2.0 * lag
         assert planned_speed_m_s(plan, 1, (at - 0.05, 0.0, -1.0), 2.0) == pytest.approx(2.0)
         assert planned_speed_m_s(plan, 1, (at + 0.05, 0.0, -1.0), 2.0) < 2.0
+
+
+def test_the_acceleration_lead_takes_the_planned_acceleration_ahead_of_the_vehicle_by_the_references_lag():
+    from companion.planning.speed_profile import speed_profile
+    from companion.planning.trajectory import acceleration_lead_s
+    from profiles import load_profile
+    from profiles.schema import AccelerationLead
+
+    # a first-order reference model with a 95 % response time tr follows a ramp tr / 3 behind
+    assert acceleration_lead_s(0.9, AccelerationLead.REFERENCE) == pytest.approx(0.3)
+    assert acceleration_lead_s(0.9, AccelerationLead.NONE) == 0.0
+    assert PlannerConfig.from_profile(load_profile("ardrone2")).accel_lead_s == pytest.approx(0.3)   # tr 0.9 s
+    assert PlannerConfig.from_profile(load_profile("sitl-quad")).accel_lead_s == 0.0
+    # leaving a stop point (v_stall_turn 0.25 m/s) on a 30 m leg at a_xy_max 0.5: 3 m out at 1 m/s, the plan is
+    # taken 0.4 s x 1 m/s = 0.4 m further on; braking for the end is not moved
+    route = [(0.0, 0.0, -1.0), (30.0, 0.0, -1.0)]
+    paper, led = (plan_trajectory(route, False, config(braking_lag_s=0.0, accel_lead_s=lead)) for lead in (0.0, 0.4))
+    assert planned_speed_m_s(paper, 1, (3.0, 0.0, -1.0), 1.0) == pytest.approx(math.sqrt(0.25 ** 2 + 2 * 0.5 * 3.0))
+    assert planned_speed_m_s(led, 1, (3.0, 0.0, -1.0), 1.0) == pytest.approx(math.sqrt(0.25 ** 2 + 2 * 0.5 * 3.4))
+    assert planned_speed_m_s(led, 1, (3.0, 0.0, -1.0), 0.0) == pytest.approx(math.sqrt(0.25 ** 2 + 2 * 0.5 * 3.0))
+    assert planned_speed_m_s(led, 1, (27.0, 0.0, -1.0), 1.5) == planned_speed_m_s(paper, 1, (27.0, 0.0, -1.0), 1.5)
+    # the ideal flight is the plan without the lead: what the vehicle that lags it by the lead flies
+    assert speed_profile(led).duration_s == speed_profile(paper).duration_s
 
 
 def test_a_dense_route_brakes_for_a_stall_turn_further_than_the_look_ahead():

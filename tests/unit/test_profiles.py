@@ -71,6 +71,12 @@ def test_acceleration_beyond_the_tilt_limit_is_rejected(tmp_path):
         load_profile(path)
 
 
+def test_an_acceleration_lead_for_a_reference_model_that_is_off_is_rejected(tmp_path):
+    path = variant(tmp_path, "speed_reference_tr_s: 0.90", "speed_reference_tr_s: null")
+    with pytest.raises(ConfigError, match=r"planner.acceleration_lead: reference needs control.speed_reference_tr_s"):
+        load_profile(path)
+
+
 def test_wrong_type_missing_key_duplicate_and_syntax(tmp_path):
     with pytest.raises(ConfigError, match="envelope.r_conf_m: expected a number, got 'wide'"):
         load_profile(variant(tmp_path, "r_conf_m: 0.25", "r_conf_m: wide"))

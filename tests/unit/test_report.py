@@ -8,12 +8,12 @@ from companion.report import path_distance_and_tangent
 
 def test_a_one_point_path_measures_the_distance_to_it_with_no_direction():
     points = np.array([[1.0, 0.0, -2.0], [1.0, 0.3, -2.4]])
-    dist, tangent = path_distance_and_tangent(points, np.array([[1.0, 0.0, -2.0]]))
+    dist, tangent, _ = path_distance_and_tangent(points, np.array([[1.0, 0.0, -2.0]]))
     assert dist == pytest.approx([0.0, 0.5]) and not tangent.any()
 
 
 def test_a_segment_gives_the_distance_to_it_and_its_direction():
-    dist, tangent = path_distance_and_tangent(np.array([[2.0, 1.0, 0.0]]), np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0]]))
+    dist, tangent, _ = path_distance_and_tangent(np.array([[2.0, 1.0, 0.0]]), np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0]]))
     assert dist == pytest.approx([1.0]) and tangent[0] == pytest.approx([1.0, 0.0, 0.0])
 
 
@@ -34,7 +34,7 @@ def test_an_out_and_back_measures_the_return_leg_against_itself():
     path = np.vstack([_line(0.0, 20.0, 401), _line(20.0, 0.0, 401)[1:]])
     points = np.vstack([_line(0.0, 19.8, 200, 0.1), _line(19.8, 0.0, 200, 0.1)])
     velocities = np.vstack([np.tile([1.0, 0.0, 0.0], (200, 1)), np.tile([-1.0, 0.0, 0.0], (200, 1))])
-    dist, tangent = path_distance_and_tangent(points, path, np.arange(400) * 0.1, velocities)
+    dist, tangent, _ = path_distance_and_tangent(points, path, np.arange(400) * 0.1, velocities)
     along = np.einsum("ij,ij->i", velocities, tangent)
     assert dist == pytest.approx(np.full(400, 0.1))
     assert (along == pytest.approx(np.ones(400))), np.flatnonzero(along < 0.99)
@@ -51,7 +51,7 @@ def test_a_crossing_and_the_next_lap_are_measured_against_the_leg_being_flown():
     segments = np.diff(path, axis=0)
     expected = np.repeat(segments / np.linalg.norm(segments, axis=1)[:, None], 20, axis=0)
     # moving along each leg (at its first point, the corner, the velocity says which of the two legs it is on)
-    dist, tangent = path_distance_and_tangent(dense, path, np.arange(len(dense)) * 0.02, expected)
+    dist, tangent, _ = path_distance_and_tangent(dense, path, np.arange(len(dense)) * 0.02, expected)
     assert dist == pytest.approx(np.zeros(len(dense)), abs=1e-9)
     assert tangent == pytest.approx(expected)
 
