@@ -240,16 +240,42 @@ def test_motion_blur_smears_the_image():
     assert abs(float(blurred.mean()) - float(sharp.mean())) < 5.0  # blur, not a change of exposure
 
 
+def _through_the_flow_node(frames):
+    """Feed ``frames`` to a FlowNode (level attitude covering them on the vehicle's clock, 3 m up) until each is
+    processed or rejected; returns the node and the (sample, frame) pairs it published."""
+    import asyncio
+
+    from companion.clock import SimClock
+    from companion.flow.node import AttitudeHistory, FlowNode
+    from companion.messages import AttitudeSample
+
+    class Source:
+        async def frames(self):
+            for frame in frames:
+                yield frame
+
+    async def scenario():
+        history, published = AttitudeHistory(), []
+        for k in range(40):
+            history.add(AttitudeSample(stamp_s=k * 0.01, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, vehicle_time_s=k * 0.01))
+        node = FlowNode(PROFILE, Source(), history, lambda: 3.0, lambda sample, frame: published.append((sample, frame)),
+                        SimClock(), drop_when_busy=False)
+        task = asyncio.create_task(node.run())
+        for _ in range(2000):
+            if node.frames_processed + node.frames_rejected == len(frames):
+                break
+            await asyncio.sleep(0.005)
+        task.cancel()
+        return node, published
+
+    return asyncio.run(scenario())
+
+
 def test_a_bad_frame_is_rejected_and_the_flow_goes_on():
     """A frame of another aspect ratio, a colour or float image, or one OpenCV fails on: counted, logged, skipped; the
     node keeps running and the frames after it give samples again (issue 12: one bad frame once ended the
     flight's whole TaskGroup)."""
-    import asyncio
-
-    from companion.clock import SimClock
     from companion.flow.frames import Frame
-    from companion.flow.node import AttitudeHistory, FlowNode
-    from companion.messages import AttitudeSample
 
     good = _motion_frames(n=12)
     frames = ([Frame(k, k * DT, good[k]) for k in range(4)]
@@ -258,26 +284,8 @@ def test_a_bad_frame_is_rejected_and_the_flow_goes_on():
                  Frame(6, 6 * DT, np.dstack([good[6]] * 3))]                  # colour
               + [Frame(k, k * DT, good[k]) for k in range(7, 12)])
 
-    class Source:
-        async def frames(self):
-            for frame in frames:
-                yield frame
-
-    async def scenario():
-        history, samples = AttitudeHistory(), []
-        for k in range(40):  # attitude covering every frame, on the vehicle's clock
-            history.add(AttitudeSample(stamp_s=k * 0.01, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, vehicle_time_s=k * 0.01))
-        node = FlowNode(PROFILE, Source(), history, lambda: 3.0, lambda sample, frame: samples.append(frame.seq),
-                        SimClock(), drop_when_busy=False)
-        task = asyncio.create_task(node.run())
-        for _ in range(2000):
-            if node.frames_processed + node.frames_rejected == len(frames):
-                break
-            await asyncio.sleep(0.005)
-        task.cancel()
-        return node, samples
-
-    node, samples = asyncio.run(scenario())
+    node, samples = _through_the_flow_node(frames)
+    samples = [frame.seq for _, frame in samples]
     assert node.frames_rejected == 3 and node.frames_processed == len(frames) - 3
     assert samples[:3] == [1, 2, 3] and samples[3:] == [8, 9, 10, 11]  # frame 7 restarts the tracks
 
@@ -286,39 +294,17 @@ def test_a_frozen_camera_gives_no_flow_not_a_stop(caplog):
     """A camera that delivers its last buffer again (a stalled stream): the flow of two identical images is exactly
     zero with every feature agreeing, which would read as a confident stop while the vehicle moves. Such frames are
     rejected and counted, said when it starts and when it ends, and the flow resumes with the next moving frame."""
-    import asyncio
     import logging
 
-    from companion.clock import SimClock
     from companion.flow.frames import Frame
-    from companion.flow.node import AttitudeHistory, FlowNode
-    from companion.messages import AttitudeSample
 
     good = _motion_frames(n=10)
     images = [good[0], good[1], good[2], good[2].copy(), good[2].copy(), good[2].copy(), good[6], good[7], good[8]]
     frames = [Frame(k, k * DT, image) for k, image in enumerate(images)]
 
-    class Source:
-        async def frames(self):
-            for frame in frames:
-                yield frame
-
-    async def scenario():
-        history, samples = AttitudeHistory(), []
-        for k in range(40):
-            history.add(AttitudeSample(stamp_s=k * 0.01, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, vehicle_time_s=k * 0.01))
-        node = FlowNode(PROFILE, Source(), history, lambda: 3.0, lambda sample, frame: samples.append(sample),
-                        SimClock(), drop_when_busy=False)
-        task = asyncio.create_task(node.run())
-        for _ in range(2000):
-            if node.frames_processed + node.frames_rejected == len(frames):
-                break
-            await asyncio.sleep(0.005)
-        task.cancel()
-        return node, samples
-
     with caplog.at_level(logging.INFO, logger="companion.flow"):
-        node, samples = asyncio.run(scenario())
+        node, samples = _through_the_flow_node(frames)
+    samples = [sample for sample, _ in samples]
     assert node.frames_frozen == 3 and node.frames_rejected == 3
     # no sample at zero speed: frames 1-2 move, the frozen ones give nothing, frame 7 follows the restart of frame 6
     speeds = [math.hypot(s.forward_m_s, s.right_m_s) for s in samples]
