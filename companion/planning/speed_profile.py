@@ -46,6 +46,9 @@ def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays)
     idx = (k % n) if plan.periodic else np.clip(k, 0, n - 1)
     limit_at = segment_speed_limits_m_s(direction_in, cfg.v_at_max_m_s, cfg.v_at_z_max_m_s)
     v = limit_at[idx].copy()
+    stall = plan.waypoints.kind_is(TurnKind.STALL)
+    braked_for = np.where(stall, length - plan.waypoints.columns["straight_end_m"], turn_start)   # braked_for_m
+    lag = np.where(stall, max(cfg.stall_braking_lag_s, t_rv), t_rv)   # per waypoint, as planned_speed_m_s
     # Forward pass: braking towards turn k + j, with the response-time margin: v = -a t + sqrt((a t)^2 + vt^2 + 2 a m)
     # solves v = sqrt(vt^2 + 2 a (m - t v)); below m = t vt the turn speed itself.
     distance = length[idx] - s
@@ -55,10 +58,10 @@ def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays)
         w = (kk % n) if plan.periodic else np.clip(kk, 0, n - 1)
         if j:
             distance = distance + length[w]
-        margin = distance - turn_start[w]
-        vt = entry_speed[w]
-        root = -a * t_rv + np.sqrt((a * t_rv) ** 2 + vt * vt + 2.0 * a * np.maximum(margin, 0.0))
-        bound = np.where(margin < t_rv * vt, vt, root)
+        margin = distance - braked_for[w]
+        vt, t_w = entry_speed[w], lag[w]
+        root = -a * t_w + np.sqrt((a * t_w) ** 2 + vt * vt + 2.0 * a * np.maximum(margin, 0.0))
+        bound = np.where(margin < t_w * vt, vt, root)
         v = np.where(valid, np.minimum(v, bound), v)
     # Backward pass: accelerating away from turn k - 1 - j (without the planner's acceleration lead: it is there so
     # that the vehicle, lagging the plan by it, flies this; trajectory.acceleration_lead_s).
@@ -185,6 +188,11 @@ def time_optimal_duration_s(profile: SpeedProfile, a_along_m_s2: float, start_m_
         return 0.0
     ds = np.linalg.norm(np.diff(path, axis=0), axis=1)
     v = np.array(profile.limit_m_s[inside], dtype=float)
+    if inside[-1] and v[-1] == 0.0:
+        # an open route's stop on its last waypoint: the part measured ends there at ``end_m_s`` (a flight's
+        # trajectory mode ends within the checkpoint clearance, still moving, and the hold after it stops the
+        # vehicle; asked to stop too, the bound was longer than such a flight: issue 13's short legs)
+        v[-1] = v[-2]
     v[0], v[-1] = min(v[0], start_m_s), min(v[-1], end_m_s)
     for i in range(1, len(v)):
         v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + 2.0 * a_along_m_s2 * ds[i - 1]))

@@ -74,6 +74,15 @@ def braking_lag_s(t_rv_max_s: float, margin) -> float:
     return {BrakingMargin.NONE: 0.0, BrakingMargin.LAG: t_rv_max_s / 3.0}.get(margin, t_rv_max_s)
 
 
+def stall_braking_lag_s(t_rv_max_s: float, margin) -> float:
+    """How long early the forward pass brakes for a stall turn: the speed loop's lag (t_rv_max / 3) whatever the
+    profile's ``braking_margin``. Arriving late at an arc the vehicle flies it a little fast; at a stall turn the state
+    machine turns R_conf short of the waypoint and the vehicle must be at v_stall_turn by then (``ardrone2`` with no
+    margin turned at 0.64 m/s, and passed its stall turns at 0.42-0.58 m/s against v_stall_turn 0.25)."""
+    from profiles.schema import BrakingMargin
+    return max(braking_lag_s(t_rv_max_s, margin), braking_lag_s(t_rv_max_s, BrakingMargin.LAG))
+
+
 def acceleration_lead_s(reference_tr_s: float | None, lead) -> float:
     """How far ahead, in time at the current speed, the speed planner's backward pass takes the planned speed
     (``lead``: profiles.schema.AccelerationLead; ``reference_tr_s``: control.speed_reference_tr_s).
@@ -104,6 +113,7 @@ class PlannerConfig:
     a_xy_max_m_s2: float
     a_turn_max_m_s2: float
     braking_lag_s: float       # the forward pass brakes this long early at the current speed (see from_profile)
+    stall_braking_lag_s: float = 0.0   # ... and at least this long for a stall turn (:func:`stall_braking_lag_s`)
     accel_lead_s: float = 0.0  # the backward pass plans this far ahead at the current speed (acceleration_lead_s)
     lookahead_waypoints: int = 5
 
@@ -121,6 +131,7 @@ class PlannerConfig:
             a_xy_max_m_s2=env.a_xy_max_m_s2,
             a_turn_max_m_s2=env.a_turn_m_s2,
             braking_lag_s=braking_lag_s(env.t_rv_max_s, planner.braking_margin),
+            stall_braking_lag_s=stall_braking_lag_s(env.t_rv_max_s, planner.braking_margin),
             accel_lead_s=acceleration_lead_s(profile.control.speed_reference_tr_s, planner.acceleration_lead),
             lookahead_waypoints=planner.lookahead_waypoints,
         )
@@ -156,6 +167,14 @@ class PlannedWaypoint:
     def arc_speed_m_s(self) -> float:
         """The speed its arc is flown at: V_turn, or less where the route around it asks (entry, exit)."""
         return min(self.entry_speed_m_s, self.exit_speed_m_s)
+
+    @property
+    def braked_for_m(self) -> float:
+        """How far before the waypoint its turn speed is to be reached: the arc's start, or for a stall turn the end
+        of the straight, R_conf short, where the state machine turns onto the next leg (the original braked for the
+        waypoint itself, and its t_rv_max margin had the vehicle slow by then; without that margin it turned there
+        at sqrt(v_stall^2 + 2 a R_conf), 0.42-0.58 m/s against v_stall_turn 0.25)."""
+        return self.segment_length_m - self.straight_end_m if self.kind is TurnKind.STALL else self.turn_start_m
 
     @property
     def turn_angle_rad(self) -> float:
@@ -474,7 +493,8 @@ def _whole_route_speeds(columns: dict[str, np.ndarray], periodic: bool, config: 
     if not periodic:
         along = along - length[0]                      # an open route's first waypoint has no segment in
     ts = np.tile(start, laps)
-    entry_at = along - ts                              # where each turn starts
+    braked = np.where(columns["kind"] == _KINDS.index(TurnKind.STALL), length - columns["straight_end_m"], start)
+    entry_at = along - np.tile(braked, laps)           # where each turn's speed is to be reached (braked_for_m)
     exit_at = along + ts                               # where each turn ends
     gap = np.concatenate([[0.0], np.cumsum(np.maximum(entry_at[1:] - exit_at[:-1], 0.0))])   # straights so far
     entry2 = np.minimum.accumulate((v2 + 2 * a * gap)[::-1])[::-1] - 2 * a * gap
@@ -563,7 +583,8 @@ def planned_speed_m_s(plan: TrajectoryPlan, target_k: int, point_ned_m: Sequence
             distance = norm(np.asarray(wp.position_ned_m) - point)
         else:
             distance += wp.segment_length_m
-        margin = distance - wp.turn_start_m - cfg.braking_lag_s * speed
+        lag_s = cfg.stall_braking_lag_s if wp.kind is TurnKind.STALL else cfg.braking_lag_s
+        margin = distance - wp.braked_for_m - max(lag_s, cfg.braking_lag_s) * speed
         v_plan = min(v_plan, profile(wp.entry_speed_m_s, margin))
         if margin > exit_margin_m:
             break
@@ -576,7 +597,10 @@ def planned_speed_m_s(plan: TrajectoryPlan, target_k: int, point_ned_m: Sequence
             break
         wp = plan.at(k)
         if step == 0:
-            distance = norm(np.asarray(wp.position_ned_m) - point)
+            offset = point - np.asarray(wp.position_ned_m)
+            # short of the segment's start (just after a stall turn, the state machine turned R_conf before it):
+            # the turn is not behind the vehicle yet
+            distance = norm(offset) if float(np.dot(offset, target.direction_in)) > 0.0 else 0.0
         else:
             distance += plan.at(k + 1).segment_length_m
         margin = distance - wp.turn_start_m + cfg.accel_lead_s * speed

@@ -205,9 +205,9 @@ def test_a_dense_route_is_bounded_below_its_plan_not_above_it():
 def test_the_whole_route_limits_are_the_chains_of_every_turn_ahead_and_behind(points, periodic, config):
     """entry / exit speeds (the vectorised running minimum) against the definition, one chain at a time: the
     entry speed of k is the lowest of sqrt(V_j^2 + 2 a d) over every later turn j (d: the straights between
-    the turns from k to j, each from one turn's end to the next one's start and at least 0: an arc is flown at
-    one speed), the exit speed of k the lowest over every earlier turn; a periodic route's chains go round (two
-    laps bound them)."""
+    the turns from k to j, each from one turn's end to where the next one's speed is to be reached, its
+    ``braked_for_m``, and at least 0: an arc is flown at one speed), the exit speed of k the lowest over every
+    earlier turn; a periodic route's chains go round (two laps bound them)."""
     plan = plan_trajectory(points, periodic, config)
     n = len(plan)
     if n < 2:
@@ -216,16 +216,17 @@ def test_the_whole_route_limits_are_the_chains_of_every_turn_ahead_and_behind(po
     v = [w[i].turn_speed_m_s for i in range(n)]
     length = [w[i].segment_length_m for i in range(n)]
     start = [w[i].turn_start_m for i in range(n)]
+    braked = [w[i].braked_for_m for i in range(n)]
     for k in range(n):
         entry, gap = v[k], 0.0
         for j in range(k + 1, k + (2 * n if periodic else n - k)):
             jj, prev = j % n, (j - 1) % n
-            gap += max(length[jj] - start[jj] - start[prev], 0.0)
+            gap += max(length[jj] - braked[jj] - start[prev], 0.0)
             entry = min(entry, math.sqrt(v[jj] ** 2 + 2 * a * gap))
         exit_, gap = v[k], 0.0
         for j in range(k - 1, k - (2 * n if periodic else k + 1), -1):
             jj, nxt = j % n, (j + 1) % n
-            gap += max(length[nxt] - start[nxt] - start[jj], 0.0)
+            gap += max(length[nxt] - braked[nxt] - start[jj], 0.0)
             exit_ = min(exit_, math.sqrt(v[jj] ** 2 + 2 * a * gap))
         assert math.isclose(w[k].entry_speed_m_s, entry, rel_tol=1e-9, abs_tol=1e-9), k
         assert math.isclose(w[k].exit_speed_m_s, exit_, rel_tol=1e-9, abs_tol=1e-9), k

@@ -152,3 +152,59 @@ def test_a_dense_route_brakes_for_a_stall_turn_further_than_the_look_ahead():
         assert v <= reachable + 1e-9, (i, v, reachable)
     # with the paper's five waypoints of look-ahead alone the speed 2 m before was still 2.0 m/s
     assert planned_speed_m_s(plan, 81, (8.0, 0.0, -1.0), 2.0) < 1.5
+
+
+def test_a_stall_turn_is_braked_for_where_the_state_machine_turns_with_the_speed_loops_lag():
+    """The state machine turns onto the next leg R_conf short of a stall turn (straight_end_m): the plan is at
+    v_stall_turn there, braking the speed loop's lag (t_rv_max / 3) early whatever the profile's margin; ardrone2
+    (no margin) turned at sqrt(v_stall^2 + 2 a R_conf) = 0.64 m/s and passed its stall turns at 0.42-0.58 m/s."""
+    from companion.planning.trajectory import stall_braking_lag_s
+    from profiles import load_profile
+    from profiles.schema import BrakingMargin
+
+    assert stall_braking_lag_s(1.2, BrakingMargin.NONE) == pytest.approx(0.4)
+    assert stall_braking_lag_s(1.2, BrakingMargin.RESPONSE_TIME) == 1.2   # the paper's margin, larger, is kept
+    assert PlannerConfig.from_profile(load_profile("ardrone2")).stall_braking_lag_s == pytest.approx(0.4)
+    plan = plan_trajectory(corner(45.0), False, config(braking_lag_s=0.0, stall_braking_lag_s=0.4))
+    stall = plan.waypoints[1]
+    assert stall.kind is TurnKind.STALL and stall.braked_for_m == pytest.approx(0.25)   # R_conf
+    turn_at = stall.straight_end_m                                                      # 4.75 m along the 5 m leg
+    assert planned_speed_m_s(plan, 1, (turn_at, 0.0, -1.0), 0.25) == pytest.approx(0.25)
+    for d, v in ((0.5, 0.25), (1.0, 0.6), (2.0, 1.0)):   # metres before the turn, flying at v
+        expected = math.sqrt(0.25 ** 2 + 2 * 0.5 * max(d - 0.4 * v, 0.0))
+        assert planned_speed_m_s(plan, 1, (turn_at - d, 0.0, -1.0), v) == pytest.approx(expected)
+    # an arc is still braked for at its start with the profile's own margin (none here)
+    arc = plan_trajectory(corner(120.0), False, config(braking_lag_s=0.0, stall_braking_lag_s=0.4))
+    wp = arc.waypoints[1]
+    at = wp.straight_end_m - 1.0
+    assert planned_speed_m_s(arc, 1, (at, 0.0, -1.0), 1.0) == pytest.approx(
+        min(2.0, math.sqrt(wp.entry_speed_m_s ** 2 + 2 * 0.5 * 1.0)))
+
+
+def test_just_after_a_stall_turn_the_next_leg_starts_from_its_turn_speed():
+    """Turned R_conf short of the stall waypoint, the vehicle's foot on the next leg can be behind its start: the
+    turn is not behind it yet, so the plan is the stall turn's speed there (the distance to the waypoint counted
+    as ahead had the plan accelerate before the vertex)."""
+    plan = plan_trajectory(corner(30.0), False, config(braking_lag_s=0.0))
+    stall, after = plan.waypoints[1], plan.waypoints[2]
+    assert stall.kind is TurnKind.STALL
+    r = np.asarray(after.direction_in)
+    vertex = np.asarray(stall.position_ned_m)
+    behind, ahead = vertex - 0.2 * r, vertex + 0.2 * r
+    assert planned_speed_m_s(plan, 2, tuple(behind), 0.3) == pytest.approx(0.25)
+    assert planned_speed_m_s(plan, 2, tuple(ahead), 0.3) == pytest.approx(math.sqrt(0.25 ** 2 + 2 * 0.5 * 0.2))
+
+
+def test_the_bound_of_a_flight_measured_to_an_open_routes_end_ends_at_the_speed_flown_there():
+    """Trajectory mode ends within the checkpoint clearance of the last waypoint, still moving; the hold after
+    it stops the vehicle. The bound over that part ends at the speed flown there, not at the route's stop (asked
+    to stop, it was longer than such a flight: issue 13's short legs, 17.0 s against 16.6 s flown)."""
+    from companion.planning.speed_profile import speed_profile, time_optimal_duration_s
+
+    plan = plan_trajectory([(0.0, 0.0, -1.0), (10.0, 0.0, -1.0)], False, config(braking_lag_s=0.0))
+    prof = speed_profile(plan)
+    stopped = time_optimal_duration_s(prof, 0.5, 0.0, 0.0)
+    moving = time_optimal_duration_s(prof, 0.5, 0.0, 1.0)
+    # 10 m from rest at 0.5 m/s^2: up to 2 m/s (4 m), then either down to 0 (4 m, 2 m flat) or to 1 m/s (3 m, 3 m)
+    assert stopped == pytest.approx(4.0 + 1.0 + 4.0, rel=0.02)   # 0.05 m samples
+    assert moving == pytest.approx(4.0 + 1.5 + 2.0, rel=0.02)
