@@ -204,7 +204,9 @@ class PaveSource:
     (PaveDecoder) in a worker thread, from the first key frame on. Each frame is stamped with its PaVE timestamp
     (milliseconds of the drone's clock, the base of its navdata time, so derotation finds the attitude at capture);
     a frame that does not decode is yielded without an image (the flow node counts and skips it). A stream that
-    goes quiet for ``timeout_s`` (node-ar-drone's 1 s) or breaks is reconnected, the decoder restarted."""
+    goes quiet for ``timeout_s`` (node-ar-drone's 1 s) of the flight's clock or breaks is reconnected, the decoder
+    restarted. (On the wall clock, a lockstep flight starved for a second at its start reconnected and lost the
+    frame the SITL had announced: "1 camera frames announced but never received".)"""
 
     def __init__(self, host: str, port: int, clock, timeout_s: float = 1.0):
         self.host, self.port, self.clock, self.timeout_s = host, port, clock, timeout_s
@@ -224,9 +226,8 @@ class PaveSource:
                 continue
             self.parser, self.decoder.waiting_for_key, self.decoder.started = PaveParser(), True, False
             try:
-                while True:
-                    async with asyncio.timeout(self.timeout_s):
-                        data = await reader.read(65536)
+                while True:   # quiet for timeout_s of the flight's clock (in lockstep: simulated, not wall time)
+                    data = await self.clock.wait_for(reader.read(65536), self.timeout_s)
                     if not data:
                         break
                     for pave_frame in self.parser.feed(data):
