@@ -135,7 +135,8 @@ rows:
     odometry: flow
     faults: [{kind: pilot_takeover, start_s: 20}]
     expect: land            # the companion stops commanding at once (the simulated AutoPilot counts what comes
-    within_s: 0.1           # after: RC_DATA every poll, 30 ms); the landing is the pilot's (he holds 5 s, then lands)
+    within_s: 0.035         # after): one poll period (RC_DATA polled first, every 30 ms) and the lockstep's 5 ms tick;
+                            # the landing is the pilot's (he holds 5 s, then lands)
     says: "the pilot took over"
     test: true
   - name: Pelican cable pulled 0.8 s and plugged back   # the pty closed, a new one in its place

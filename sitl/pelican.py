@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.lockstep import LockstepServer, Tally
-from drivers.pelican.serial_protocol import (THRUST_MAX, Ctrl, CtrlInput, Descriptor, HostReader, ImuCalc,
+from drivers.pelican.serial_protocol import (ANSWER_ORDER, THRUST_MAX, Ctrl, CtrlInput, Descriptor, HostReader, ImuCalc,
                                              LlStatus, Packet, Poll, RcData, encode_ack, encode_frame,
                                              encode_imu_calcdata, encode_ll_status, encode_rc_data)
 from drivers.serial_port import make_raw
@@ -81,8 +81,6 @@ SWITCH_ON, SWITCH_OFF = 4095, 0     # channel 5 (channels_out 0..4095)
 FLIGHT_MODE_HEIGHT, FLIGHT_MODE_SERIAL = 0x03, 0x20
 CELLS, CELL_FULL_V, CELL_EMPTY_V = 3, 4.13, 3.5
 HEIGHT_DRIFT_STD_M, HEIGHT_DRIFT_TAU_S, HEIGHT_NOISE_M, PRESSURE_NOISE_M = 0.05, 10.0, 0.01, 0.15
-ORDER = ((Packet.LL_STATUS, Descriptor.LL_STATUS), (Packet.IMU_CALCDATA, Descriptor.IMU_CALCDATA),
-         (Packet.RC_DATA, Descriptor.RC_DATA))
 
 
 def open_pty(link: str | Path | None = None) -> tuple[int, str]:
@@ -231,7 +229,7 @@ class SimulatedPelican:
 
     def _handle(self, item) -> None:
         if isinstance(item, Poll):
-            for bit, descriptor in ORDER:
+            for bit, descriptor in ANSWER_ORDER:
                 if item.mask & bit:
                     self._transmit(encode_frame(descriptor, self._structure(descriptor)))
         elif isinstance(item, CtrlInput):

@@ -3,10 +3,15 @@ protocol (route 1, docs/protocols.md B.1; the framing in drivers/pelican/serial_
 
 The line: ``pelican:DEVICE[:BAUD]`` (default 57600 8N1, the HL firmware's rate), opened raw with termios (the
 standard library's own serial control: no extra package needed for a tty); the reads come through the event
-loop (``add_reader``). Each ``POLL_PERIOD_S`` (30 ms, 33 Hz) the driver polls IMU_CALCDATA and RC_DATA (the
-pilot's switch is seen within one poll period), LL_STATUS every fourth time, and sends one CTRL_INPUT when it
-commands: at 57600 baud the answers (103 + 44 + 27 / 4 bytes, and the 5-byte acknowledgement) use 92 % of the
-line.
+loop (``add_reader``). Each ``POLL_PERIOD_S`` (30 ms, 33 Hz) the driver polls RC_DATA, then IMU_CALCDATA (and
+LL_STATUS every fourth time) in a second poll, and sends one CTRL_INPUT when it commands: at 57600 baud the answers
+(44 + 103 + 27 / 4 bytes, and the 5-byte acknowledgement) use 92 % of the line. RC_DATA comes first so that the
+pilot's switch is seen within one poll period (behind IMU_CALCDATA it took two: 0.06 s). The AutoPilot reads what a
+cycle's polls ask for as it takes them and sends it back to back, so a structure queued behind another (IMU_CALCDATA
+behind RC_DATA: 7.6 ms) is older than its arrival less its own time on the line: each is stamped with the time the
+first structure of its cycle's answer began to arrive (``_sampled_s``). Stamped by its own arrival, the attitude was
+7.6-15 ms older than said, and the camera flights at height lost the flow's derotation (the hexagon 0.09 / 0.69 ->
+1.78 / 4.91 m).
 
 The Pelican has no hover of its own without GPS (its LL holds the attitude, and the height on its pressure
 sensor, from the pilot's sticks), so take-off, hover and landing are the driver's, as in the MAVwork proxy that
@@ -40,12 +45,14 @@ import math
 import os
 import termios
 import time
+from collections import deque
 
 from companion.clock import Clock
 from companion.control.pid import Gains, PidState, pid_step
 from companion.messages import AltitudeSample, AttitudeSample, AttitudeTarget, DroneMode, VehicleStatus
 from drivers.base import Capabilities, DriverError, DroneDriver
-from drivers.pelican.serial_protocol import (STICK_MAX, THRUST_MAX, Ack, Ctrl, CtrlInput, Frame, FrameReader, ImuCalc,
+from drivers.pelican.serial_protocol import (ANSWER_ORDER, STICK_MAX, THRUST_MAX, Ack, Ctrl, CtrlInput, Frame,
+                                             FrameReader, ImuCalc,
                                              LlStatus, Packet, RcData, encode_ctrl_input, encode_poll)
 from drivers.serial_port import make_raw
 
@@ -55,6 +62,7 @@ DEFAULT_BAUD = 57600
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400)   # the host side of HL serial 0 (the firmware: 57600)
 POLL_PERIOD_S = 0.03
 STATUS_EVERY = 4                 # LL_STATUS every fourth poll
+POLL_BYTES = 6                   # ">*>p" + the u16 mask
 LINK_TIMEOUT_S = 0.5
 OPEN_TIMEOUT_S = 10.0
 STICK_ANGLE_RAD = math.radians(25e-3)
@@ -123,8 +131,10 @@ class PelicanDriver(DroneDriver):
         self._last_own_s: float | None = None
         self._flare_since_s: float | None = None
         self._polls = 0
+        self._answers: deque = deque()      # per poll: [when the AutoPilot read it, the structures still to come]
         self.acks = 0
         self.unplugs = 0
+        self.stopped = False                # the driver's run has ended (the flight is over)
 
     # ---- the line ----------------------------------------------------------------------------------------
     def attach_estimate(self, estimate) -> None:
@@ -190,6 +200,10 @@ class PelicanDriver(DroneDriver):
     def _unplugged(self, exc: OSError) -> None:
         """The device went away (a USB adapter unplugged, the pty closed): closed here, reopened by the run loop when
         it is back; meanwhile nothing is heard, which is link loss after LINK_TIMEOUT_S."""
+        if self.stopped:
+            log.info("serial device %s closed after the flight (%s)", self.device, exc.strerror or exc)
+            self.close()
+            return
         log.error("serial device %s gone (%s): the cable is out; reopening it when it is back", self.device,
                   exc.strerror or exc)
         self.close()
@@ -237,6 +251,33 @@ class PelicanDriver(DroneDriver):
             return
         self.sent_items += 1   # what reached the line (the lockstep's peer counts what it reads)
 
+    def _poll_cycle(self, *masks: Packet) -> None:
+        """This cycle's polls, written back to back: the AutoPilot reads what they ask for as it takes them and
+        sends it back to back, each poll's structures in ascending bits (``_sampled_s``)."""
+        for mask in masks:
+            self._write(encode_poll(int(mask)))
+        self._answers.append([None, [d for mask in masks for bit, d in ANSWER_ORDER if mask & bit]])
+
+    def _sampled_s(self, descriptor: int, started_s: float) -> float:
+        """When the AutoPilot read a structure that began to arrive at ``started_s``: with the first structure of the
+        same cycle's answer, when that one began to arrive (the others were queued behind it). The answers come in
+        the order of the polls, so the frame is the next one expected (the ones skipped were lost on the line)."""
+        answers = self._answers
+        while answers:
+            entry = answers[0]
+            expected = entry[1]
+            while expected and expected[0] != descriptor:
+                expected.pop(0)
+            if expected:
+                expected.pop(0)
+                if entry[0] is None:
+                    entry[0] = started_s
+                if not expected:
+                    answers.popleft()
+                return entry[0]
+            answers.popleft()
+        return started_s
+
     # ---- what the AutoPilot says -------------------------------------------------------------------------
     def _on_item(self, item) -> None:
         now = self.clock.now_s()
@@ -246,6 +287,8 @@ class PelicanDriver(DroneDriver):
             return
         if not isinstance(item, Frame):
             return
+        wire_s = (len(item.payload) + 11) * 10.0 / self.baud   # the frame's time on the line
+        sampled_s = self._sampled_s(item.descriptor, now - wire_s)
         try:
             value = item.decode()
         except ValueError as exc:
@@ -253,11 +296,10 @@ class PelicanDriver(DroneDriver):
             return
         if isinstance(value, ImuCalc):
             self.imu = value
-            wire_s = (len(item.payload) + 11) * 10.0 / self.baud   # the frame's time on the line
             self.publish(AttitudeSample(stamp_s=now, roll_rad=-value.roll_rad, pitch_rad=-value.nick_rad,
                                         yaw_rad=math.remainder(value.yaw_rad, 2 * math.pi),
                                         roll_rate_rad_s=-value.roll_rate_rad_s, pitch_rate_rad_s=-value.nick_rate_rad_s,
-                                        yaw_rate_rad_s=value.yaw_rate_rad_s, vehicle_time_s=now - wire_s,
+                                        yaw_rate_rad_s=value.yaw_rate_rad_s, vehicle_time_s=sampled_s,
                                         source="asctec"))
             if self.ground_height_m is None or self._on_ground():
                 self.ground_height_m = value.height_m
@@ -331,7 +373,7 @@ class PelicanDriver(DroneDriver):
                 raise DriverError(f"no answer from the AscTec AutoPilot on {self.device} at {self.baud} baud within "
                                   f"{timeout_s:g} s (missing {', '.join(missing)}; {self.reader.problems} bytes or "
                                   "frames unreadable): is HL serial 0 wired, 57600 8N1?")
-            self._write(encode_poll(int(Packet.LL_STATUS | Packet.IMU_CALCDATA | Packet.RC_DATA)))
+            self._poll_cycle(Packet.LL_STATUS | Packet.IMU_CALCDATA | Packet.RC_DATA)
             await self.clock.sleep_until(self.clock.now_s() + 0.1)
         log.info("AscTec AutoPilot on %s at %d baud: battery %.1f V, motors %s, serial switch %s", self.device,
                  self.baud, self.ll.battery_1_v, "on" if self.ll.motors_on else "off",
@@ -340,14 +382,20 @@ class PelicanDriver(DroneDriver):
     async def run(self) -> None:
         """Every 30 ms: the poll, and the command while commanding; link loss and the command timeout."""
         await self._first_step()
+        try:
+            await self._poll_loop()
+        finally:
+            self.stopped = True   # the flight is over: the line closing now (the SITL exits) is no cable pulled
+
+    async def _poll_loop(self) -> None:
         while True:
             if self.fd is None:
                 self._replug()
-            mask = Packet.IMU_CALCDATA | Packet.RC_DATA
+            mask = Packet.IMU_CALCDATA
             if self._polls % STATUS_EVERY == 0:
                 mask |= Packet.LL_STATUS
             self._polls += 1
-            self._write(encode_poll(int(mask)))
+            self._poll_cycle(Packet.RC_DATA, mask)   # the switch first: seen within one poll period
             if self.commanding and not self.pilot_has_it and self.serial_enabled:
                 command = self._command()
                 if command is not None:

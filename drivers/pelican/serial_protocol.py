@@ -67,6 +67,11 @@ class Descriptor(enum.IntEnum):
     GPS_DATA_ADVANCED = 0x29
 
 
+# The structures this project polls, in the order the AutoPilot answers a poll: ascending bits (docs/protocols.md B.5)
+ANSWER_ORDER = ((Packet.LL_STATUS, Descriptor.LL_STATUS), (Packet.IMU_CALCDATA, Descriptor.IMU_CALCDATA),
+                (Packet.RC_DATA, Descriptor.RC_DATA))
+
+
 class Ctrl(enum.IntFlag):
     """CTRL_INPUT's ctrl bits: the axes the serial command drives (the others stay on the R/C sticks)."""
 

@@ -130,3 +130,19 @@ def test_the_driver_refuses_to_take_off_while_the_serial_switch_is_off(tmp_path)
             sim.close()
 
     asyncio.run(main())
+
+
+def test_a_structure_queued_behind_another_of_the_same_answer_is_stamped_when_the_answer_began():
+    """RC_DATA, then IMU_CALCDATA (and LL_STATUS) in a second poll: the AutoPilot reads them together and sends them
+    back to back, so the attitude is as old as the answer's first frame's start, not its own arrival's; a frame lost
+    on the line is skipped (the next one is still matched to its own answer) and one nobody asked for keeps its own."""
+    driver = PelicanDriver("pelican:/dev/null:57600", RealClock(), PROFILE)   # not opened: the polls go nowhere
+    driver._poll_cycle(Packet.RC_DATA, Packet.IMU_CALCDATA | Packet.LL_STATUS)
+    driver._poll_cycle(Packet.RC_DATA, Packet.IMU_CALCDATA)
+    rc, ll, imu = Descriptor.RC_DATA, Descriptor.LL_STATUS, Descriptor.IMU_CALCDATA
+    assert driver._sampled_s(rc, 1.000) == 1.000
+    assert driver._sampled_s(ll, 1.008) == 1.000      # queued behind RC_DATA
+    assert driver._sampled_s(imu, 1.013) == 1.000     # ... and behind LL_STATUS
+    # the second cycle's RC_DATA was lost: its IMU_CALCDATA opens that answer
+    assert driver._sampled_s(imu, 1.040) == 1.040
+    assert driver._sampled_s(rc, 1.090) == 1.090      # nothing asked for it any more: its own start
