@@ -370,7 +370,8 @@ def _run_pelican_sitl(profile, scenario, connection: str, speedup: float | None,
              "rejected_commands": pelican.reader.rejected, "skipped_bytes": pelican.reader.skipped,
              "items_lost": pelican.lost_items, "garbage_bytes": pelican.garbage_bytes,
              "switched_off_s": pelican.switched_off_s, "commands_while_switch_off": pelican.commands_while_off,
-             "frames_sent": pelican.camera.frames_sent if pelican.camera else 0}, indent=2))
+             "frames_sent": pelican.camera.frames_sent if pelican.camera else 0,
+             "rangefinder_readings": pelican.range_readings}, indent=2))
     return achieved
 
 
@@ -453,6 +454,9 @@ def demo(profile_name: str, mission_name: str, scenario: str, speedup: float | N
     if pelican:
         served = f"pelican:{log_dir / 'pelican.tty'}"
         companion_side = f"{served}:57600"
+        if profile.rangefinder is not None:   # the simulated one is linked beside the AutoPilot's pty
+            profile = dataclasses.replace(profile, rangefinder=dataclasses.replace(
+                profile.rangefinder, device=str(log_dir / "rangefinder.tty")))
     proc = start_sitl_process(profile_name, scenario, served or f"udpout:127.0.0.1:{port}", speedup,
                               log_dir / "truth.csv",
                               log_dir / "sitl.log", autopilot,

@@ -1,9 +1,12 @@
 """Raw serial lines: the one way the project sets up a tty (termios, the standard library), for the MAVLink link's
 serial connections (drivers/mavlink/link.py), the Pelican driver (drivers/pelican/driver.py) and the simulated
-AscTec AutoPilot's pseudo-terminal (sitl/pelican.py)."""
+AscTec AutoPilot's pseudo-terminal (sitl/pelican.py), and the rangefinder the companion reads itself
+(drivers/rangefinder.py)."""
 
 from __future__ import annotations
 
+import asyncio
+import os
 import termios
 import tty
 
@@ -21,3 +24,12 @@ def make_raw(fd: int, baud: int, local: bool = False) -> None:
     if local:
         attrs[2] = (attrs[2] | termios.CLOCAL | termios.CREAD) & ~termios.CRTSCTS
     termios.tcsetattr(fd, termios.TCSANOW, attrs)
+
+
+def release(fd: int) -> None:
+    """Stop reading ``fd`` through the event loop (if one runs) and close it: the end of every line opened here."""
+    try:
+        asyncio.get_running_loop().remove_reader(fd)
+    except RuntimeError:
+        pass
+    os.close(fd)

@@ -305,6 +305,30 @@ class SimSettings:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class RangefinderSettings:
+    """A down-facing rangefinder the companion reads itself on a serial line (drivers/rangefinder.py), for a vehicle
+    whose autopilot reports none (the AscTec Pelican): MaxBotix's serial output, "R" and the reading in ASCII digits,
+    then a carriage return."""
+
+    device: str = spec(doc="its serial device, e.g. /dev/ttyUSB1 (companion demo puts the simulated one's here)")
+    baud: int = spec(9600, minimum=9600, maximum=230400, doc="its line rate (MaxBotix: 9600 8N1)")
+    reading_unit_m: float = spec(0.001, unit="m", minimum=0.0001, maximum=1.0,
+                                 doc="metres per count of a reading: 0.001 (HRLV-MaxSonar, millimetres), 0.01 "
+                                     "(centimetres), 0.0254 (LV-MaxSonar, inches)")
+    min_range_m: float = spec(0.3, unit="m", minimum=0.0, maximum=100.0,
+                              doc="readings at or below this are not heights: too close, or on the ground (HRLV-MaxSonar reports "
+                                  "0.3 m then)")
+    max_range_m: float = spec(5.0, unit="m", minimum=0.1, maximum=200.0,
+                              doc="readings at or above this are no echo (HRLV-MaxSonar reports 5000 mm then)")
+    std_m: float = spec(0.02, unit="m", minimum=0.001, maximum=10.0, doc="its noise, for the estimator")
+    rate_hz: float = spec(10.0, unit="Hz", minimum=1.0, maximum=200.0,
+                          doc="how often it reads (HRLV-MaxSonar: 10 Hz); the SITL's sends at this rate")
+
+    def problems(self) -> list[tuple[str, str]]:
+        return [("max_range_m", "must be above min_range_m")] if self.max_range_m <= self.min_range_m else []
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class CameraSettings:
     """The down-facing camera: pinhole intrinsics, distortion, rate and mounting (image top = vehicle front)."""
 
@@ -531,6 +555,9 @@ class Profile:
     control: ControlSettings = spec(doc="mid-level controller")
     estimation: EstimationSettings = spec(EstimationSettings(), doc="state estimator")
     camera: CameraSettings = spec(CameraSettings(), doc="the down-facing camera")
+    rangefinder: RangefinderSettings | None = spec(None, doc="a down-facing rangefinder on its own serial line, for a "
+                                                             "vehicle whose autopilot has none (the Pelican); null = "
+                                                             "none")
     flow: FlowSettings = spec(FlowSettings(), doc="the optical-flow tracker")
     sim: SimSettings = spec(SimSettings(), doc="the vehicle as simulated by the built-in SITL")
     geofence: GeofenceSettings = spec(GeofenceSettings(), doc="where missions and position targets may go")

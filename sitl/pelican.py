@@ -54,6 +54,7 @@ from companion.lockstep import LockstepServer, Tally
 from drivers.pelican.serial_protocol import (ANSWER_ORDER, THRUST_MAX, Ctrl, CtrlInput, Descriptor, HostReader, ImuCalc,
                                              LlStatus, Packet, Poll, RcData, encode_ack, encode_frame,
                                              encode_imu_calcdata, encode_ll_status, encode_rc_data)
+from drivers.rangefinder import encode_reading
 from drivers.serial_port import make_raw
 from sitl.camera import CameraServer
 from sitl.dynamics import VehicleCommand, VehicleParams, VehicleState, step
@@ -83,12 +84,12 @@ CELLS, CELL_FULL_V, CELL_EMPTY_V = 3, 4.13, 3.5
 HEIGHT_DRIFT_STD_M, HEIGHT_DRIFT_TAU_S, HEIGHT_NOISE_M, PRESSURE_NOISE_M = 0.05, 10.0, 0.01, 0.15
 
 
-def open_pty(link: str | Path | None = None) -> tuple[int, str]:
-    """A pseudo-terminal pair in raw mode at 57600 baud: (the AutoPilot's end, the path the companion opens).
-    ``link``: also a symbolic link to that path (as socat's ``link=``), replaced if it exists."""
+def open_pty(link: str | Path | None = None, baud: int = BAUD) -> tuple[int, str]:
+    """A pseudo-terminal pair in raw mode at ``baud`` (the AutoPilot's 57600): (the simulator's end, the path the
+    companion opens). ``link``: also a symbolic link to that path (as socat's ``link=``), replaced if it exists."""
     master, slave = os.openpty()
     path = os.ttyname(slave)
-    make_raw(slave, BAUD)
+    make_raw(slave, baud)
     os.close(slave)   # the companion opens it by its path; the master keeps the pair alive
     os.set_blocking(master, False)
     if link is not None:
@@ -146,9 +147,21 @@ class SimulatedPelican:
         self._unplug_due = False
         self._listening = False
         self._truth_file = TruthLog(truth_path) if truth_path is not None else None
+        # the profile's rangefinder (drivers/rangefinder.py), on a pty of its own linked beside the AutoPilot's
+        self.rangefinder_link = (Path(link).with_name("rangefinder.tty") if link is not None else None) \
+            if profile.rangefinder is not None else None
+        self.rangefinder_path: str | None = None
+        self._range_fd: int | None = None
+        self._next_range_s = 0.0
+        self._range_rng = np.random.default_rng(scenario.seed + 3)   # its own: flights without one stay the same
+        self.range_readings = 0
 
     # ---- the serial line -------------------------------------------------------------------------------------
     async def start(self) -> None:
+        if self.profile.rangefinder is not None:   # before the AutoPilot's: there when the companion finds that one
+            self._range_fd, self.rangefinder_path = open_pty(self.rangefinder_link, self.profile.rangefinder.baud)
+            log.info("simulated rangefinder (MaxBotix serial, %g Hz) on %s%s", self.profile.rangefinder.rate_hz,
+                     self.rangefinder_path, f" (link {self.rangefinder_link})" if self.rangefinder_link else "")
         self._plug()
         if self.camera is not None:
             await self.camera.open()
@@ -194,6 +207,11 @@ class SimulatedPelican:
 
     def close(self) -> None:
         self._unplug()
+        if self._range_fd is not None:
+            os.close(self._range_fd)
+            self._range_fd = None
+            if self.rangefinder_link is not None:
+                Path(self.rangefinder_link).unlink(missing_ok=True)
         if self.camera is not None:
             self.camera.close()
         if self._truth_file is not None:
@@ -259,6 +277,20 @@ class SimulatedPelican:
                 self.items_sent += 1
             except (BlockingIOError, OSError):
                 self.lost_items += 1   # nobody reads (the cable is out): lost, as on a real line
+
+    def _send_range(self) -> None:
+        """One reading of the down-facing rangefinder: the slant range to the floor along the body's down axis, with
+        its noise, held to its range as the HRLV-MaxSonar does (its minimum when closer, its maximum without an echo)."""
+        rf, t = self.profile.rangefinder, self.truth
+        tilt = max(math.cos(t.roll_rad) * math.cos(t.pitch_rad), 0.1)
+        distance = self.height_m / tilt + rf.std_m * self._range_rng.standard_normal()
+        distance = min(max(distance, rf.min_range_m), rf.max_range_m)
+        try:
+            os.write(self._range_fd, encode_reading(round(distance / rf.reading_unit_m)))
+        except (BlockingIOError, OSError):
+            return   # nobody reads it: lost, as on a real line
+        self.items_sent += 1   # the lockstep counts it with the AutoPilot's items (the driver holds both)
+        self.range_readings += 1
 
     # ---- the structures -------------------------------------------------------------------------------------
     def _structure(self, descriptor: int) -> bytes:
@@ -384,6 +416,9 @@ class SimulatedPelican:
                                  "pilot" if self.pilot else "serial", 100.0 * (1.0 - min(
                                      self.energy_used_wh / self.profile.sim.battery_capacity_wh, 1.0)))
         self._flush_line()
+        if self._range_fd is not None and self.t_s + 1e-9 >= self._next_range_s:
+            self._next_range_s += 1.0 / self.profile.rangefinder.rate_hz
+            self._send_range()
         if self.camera is not None and self.t_s + 1e-9 >= self._next_frame_s:
             self._next_frame_s += 1.0 / self.profile.camera.rate_hz
             self.camera.send(self.t_s, self.truth, self._euler_rates)

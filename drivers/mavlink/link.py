@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from drivers.mavlink.conventions import mavlink
-from drivers.serial_port import BAUDS, make_raw
+from drivers.serial_port import BAUDS, make_raw, release
 
 log = logging.getLogger("companion.mavlink")
 
@@ -318,11 +318,7 @@ class MavlinkLink:
             if hasattr(writer, "close"):
                 writer.close()
         if self._fd is not None:
-            try:
-                asyncio.get_running_loop().remove_reader(self._fd)
-            except RuntimeError:
-                pass
-            os.close(self._fd)
+            release(self._fd)
             self._fd = None
         if self.tlog is not None:
             self.tlog.close()

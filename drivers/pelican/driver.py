@@ -33,8 +33,10 @@ heading; the commands alike (the yaw command's sign is unverified: docs/drivers.
 Safety: the pilot's R/C channel-5 switch (RC_DATA) enables serial control. Taking off is refused while it is off;
 flipped off in flight, the pilot has taken over: the driver stops sending commands at once, says so, and the mode
 leaves MOVING (the executor ends the flight; a landing asked for then is refused: the pilot lands it). No answer
-for ``LINK_TIMEOUT_S`` is link loss. Heights: the AutoPilot's fused height (IMU_CALCDATA ``height``) relative to
-its value on the ground before take-off (a barometer in the EKF's terms).
+for ``LINK_TIMEOUT_S`` is link loss. Heights: from the rangefinder the profile names (``rangefinder``, read by the
+companion on its own serial line: drivers/rangefinder.py) while it has a reading within its range, else the
+AutoPilot's fused height (IMU_CALCDATA ``height``) relative to its value on the ground before take-off (a barometer
+in the EKF's terms).
 """
 
 from __future__ import annotations
@@ -51,10 +53,11 @@ from companion.clock import Clock
 from companion.control.pid import Gains, PidState, pid_step
 from companion.messages import AltitudeSample, AttitudeSample, AttitudeTarget, DroneMode, VehicleStatus
 from drivers.base import Capabilities, DriverError, DroneDriver
+from drivers.rangefinder import RangeReading, SerialRangefinder
 from drivers.pelican.serial_protocol import (ANSWER_ORDER, STICK_MAX, THRUST_MAX, Ack, Ctrl, CtrlInput, Frame,
                                              FrameReader, ImuCalc,
                                              LlStatus, Packet, RcData, encode_ctrl_input, encode_poll)
-from drivers.serial_port import make_raw
+from drivers.serial_port import make_raw, release
 
 log = logging.getLogger("companion.driver.pelican")
 
@@ -62,7 +65,7 @@ DEFAULT_BAUD = 57600
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400)   # the host side of HL serial 0 (the firmware: 57600)
 POLL_PERIOD_S = 0.03
 STATUS_EVERY = 4                 # LL_STATUS every fourth poll
-POLL_BYTES = 6                   # ">*>p" + the u16 mask
+RANGE_FRESH_PERIODS = 2.5        # the rangefinder's height stands while its last reading is this many periods old
 LINK_TIMEOUT_S = 0.5
 OPEN_TIMEOUT_S = 10.0
 STICK_ANGLE_RAD = math.radians(25e-3)
@@ -135,6 +138,10 @@ class PelicanDriver(DroneDriver):
         self.acks = 0
         self.unplugs = 0
         self.stopped = False                # the driver's run has ended (the flight is over)
+        rf = profile.rangefinder
+        self.rangefinder = None if rf is None else SerialRangefinder(rf.device, rf.baud, rf.reading_unit_m,
+                                                                     self._deliver)
+        self._range_s: float | None = None  # the last reading within the rangefinder's range
 
     # ---- the line ----------------------------------------------------------------------------------------
     def attach_estimate(self, estimate) -> None:
@@ -144,7 +151,8 @@ class PelicanDriver(DroneDriver):
 
     def sources(self) -> dict[str, str]:
         return {"attitude": "IMU_CALCDATA (AscTec AutoPilot)",
-                "altitude": "IMU_CALCDATA fused height, relative to the ground before take-off",
+                "altitude": (f"the rangefinder on {self.rangefinder.device} within its range, else " if self.rangefinder
+                             else "") + "IMU_CALCDATA fused height, relative to the ground before take-off",
                 "horizontal velocity": "none: the companion's camera flow"}
 
     @property
@@ -152,11 +160,18 @@ class PelicanDriver(DroneDriver):
         return None if self.rc is None else self.rc.serial_enabled
 
     def hold(self):
-        """Lockstep: hold what the line brings (frames and acknowledgements, each an item) until released."""
+        """Lockstep: hold what the lines bring (frames and acknowledgements, each an item, and the rangefinder's
+        readings) until released."""
         from companion.lockstep import Held
 
         self.held = Held(self._on_item)
         return self.held
+
+    def _deliver(self, item) -> None:
+        if self.held is not None:
+            self.held.put(item)
+        else:
+            self._on_item(item)
 
     def _open_device(self) -> None:
         """Open the device raw at the baud rate: FileNotFoundError while it is not there, DriverError when it is not
@@ -181,6 +196,8 @@ class PelicanDriver(DroneDriver):
         while True:
             try:
                 self._open_device()
+                if self.rangefinder is not None:
+                    self.rangefinder.reopen()
                 return
             except FileNotFoundError:
                 if time.monotonic() > deadline:
@@ -189,12 +206,10 @@ class PelicanDriver(DroneDriver):
                 await asyncio.sleep(0.05)
 
     def close(self) -> None:
+        if self.rangefinder is not None:
+            self.rangefinder.close()
         if self.fd is not None:
-            try:
-                asyncio.get_event_loop().remove_reader(self.fd)
-            except RuntimeError:
-                pass
-            os.close(self.fd)
+            release(self.fd)
             self.fd = None
 
     def _unplugged(self, exc: OSError) -> None:
@@ -281,6 +296,9 @@ class PelicanDriver(DroneDriver):
     # ---- what the AutoPilot says -------------------------------------------------------------------------
     def _on_item(self, item) -> None:
         now = self.clock.now_s()
+        if isinstance(item, RangeReading):   # not the AutoPilot's: its link's health is not in it
+            self._on_range(item, now)
+            return
         self.last_heard_s = now
         if isinstance(item, Ack):
             self.acks += 1
@@ -303,8 +321,9 @@ class PelicanDriver(DroneDriver):
                                         source="asctec"))
             if self.ground_height_m is None or self._on_ground():
                 self.ground_height_m = value.height_m
-            self.publish(AltitudeSample(stamp_s=now, altitude_m=value.height_m - self.ground_height_m,
-                                        std_m=HEIGHT_STD_M, source="barometer"))
+            if not self._range_fresh(now):   # the rangefinder's height when it has one, else the AutoPilot's
+                self.publish(AltitudeSample(stamp_s=now, altitude_m=value.height_m - self.ground_height_m,
+                                            std_m=HEIGHT_STD_M, source="barometer"))
         elif isinstance(value, LlStatus):
             self.ll = value
             if not value.motors_on and self.mode not in (DroneMode.IDLE, DroneMode.EMERGENCY) and \
@@ -319,6 +338,20 @@ class PelicanDriver(DroneDriver):
             self.rc = value
             if was and not value.serial_enabled:
                 self._pilot_took_over()
+
+    def _on_range(self, reading: RangeReading, now: float) -> None:
+        """A rangefinder reading within its range is the height, tilt-corrected with the latest attitude; one outside
+        it (too close, no echo) is none, and the AutoPilot's height stands in until readings come back."""
+        rf = self.profile.rangefinder
+        if not rf.min_range_m < reading.distance_m < rf.max_range_m:   # at its minimum: closer (or on the ground)
+            return
+        tilt = 1.0 if self.imu is None else math.cos(self.imu.roll_rad) * math.cos(self.imu.nick_rad)
+        self._range_s = now
+        self.publish(AltitudeSample(stamp_s=now, altitude_m=reading.distance_m * tilt, std_m=rf.std_m,
+                                    source="rangefinder"))
+
+    def _range_fresh(self, now: float) -> bool:
+        return self._range_s is not None and now - self._range_s <= RANGE_FRESH_PERIODS / self.profile.rangefinder.rate_hz
 
     def _on_ground(self) -> bool:
         return self.ll is None or not self.ll.motors_on
@@ -386,11 +419,15 @@ class PelicanDriver(DroneDriver):
             await self._poll_loop()
         finally:
             self.stopped = True   # the flight is over: the line closing now (the SITL exits) is no cable pulled
+            if self.rangefinder is not None:
+                self.rangefinder.close()
 
     async def _poll_loop(self) -> None:
         while True:
             if self.fd is None:
                 self._replug()
+            if self.rangefinder is not None and self.rangefinder.fd is None:
+                self.rangefinder.reopen()
             mask = Packet.IMU_CALCDATA
             if self._polls % STATUS_EVERY == 0:
                 mask |= Packet.LL_STATUS
