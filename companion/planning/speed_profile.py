@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.planning.trajectory import TrajectoryPlan, TurnKind, segment_speed_limits_m_s
+from companion.planning.trajectory import TrajectoryPlan, TurnKind, braked_for_m, segment_speed_limits_m_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,9 +46,8 @@ def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays)
     idx = (k % n) if plan.periodic else np.clip(k, 0, n - 1)
     limit_at = segment_speed_limits_m_s(direction_in, cfg.v_at_max_m_s, cfg.v_at_z_max_m_s)
     v = limit_at[idx].copy()
-    stall = plan.waypoints.kind_is(TurnKind.STALL)
-    braked_for = np.where(stall, length - plan.waypoints.columns["straight_end_m"], turn_start)   # braked_for_m
-    lag = np.where(stall, max(cfg.stall_braking_lag_s, t_rv), t_rv)   # per waypoint, as planned_speed_m_s
+    braked_for = braked_for_m(plan.waypoints.columns)
+    lag = np.where(plan.waypoints.kind_is(TurnKind.STALL), cfg.stall_lag_s, t_rv)   # per waypoint, as planned_speed_m_s
     # Forward pass: braking towards turn k + j, with the response-time margin: v = -a t + sqrt((a t)^2 + vt^2 + 2 a m)
     # solves v = sqrt(vt^2 + 2 a (m - t v)); below m = t vt the turn speed itself.
     distance = length[idx] - s

@@ -117,6 +117,11 @@ class PlannerConfig:
     accel_lead_s: float = 0.0  # the backward pass plans this far ahead at the current speed (acceleration_lead_s)
     lookahead_waypoints: int = 5
 
+    @property
+    def stall_lag_s(self) -> float:
+        """The forward pass's braking lag before a stall turn: never less than before any other turn."""
+        return max(self.stall_braking_lag_s, self.braking_lag_s)
+
     @classmethod
     def from_profile(cls, profile) -> "PlannerConfig":  # profile: profiles.schema.Profile
         env, planner = profile.envelope, profile.planner
@@ -465,6 +470,12 @@ def plan_trajectory_steps(waypoints_ned_m: Sequence[Sequence[float]], periodic: 
     return TrajectoryPlan(WaypointTable(columns), periodic, config, tuple(int(i) for i in removed))
 
 
+def braked_for_m(columns: dict[str, np.ndarray]) -> np.ndarray:
+    """:attr:`PlannedWaypoint.braked_for_m` of every waypoint of a plan's columns (``WaypointTable.columns``)."""
+    return np.where(columns["kind"] == _KINDS.index(TurnKind.STALL), columns["segment_length_m"]
+                    - columns["straight_end_m"], columns["turn_start_m"])
+
+
 def _whole_route_speeds(columns: dict[str, np.ndarray], periodic: bool, config: PlannerConfig
                         ) -> tuple[np.ndarray, np.ndarray]:
     """Each waypoint's turn speed limited by the whole route, as a forward-backward pass over it (issue 13).
@@ -493,8 +504,7 @@ def _whole_route_speeds(columns: dict[str, np.ndarray], periodic: bool, config: 
     if not periodic:
         along = along - length[0]                      # an open route's first waypoint has no segment in
     ts = np.tile(start, laps)
-    braked = np.where(columns["kind"] == _KINDS.index(TurnKind.STALL), length - columns["straight_end_m"], start)
-    entry_at = along - np.tile(braked, laps)           # where each turn's speed is to be reached (braked_for_m)
+    entry_at = along - np.tile(braked_for_m(columns), laps)   # where each turn's speed is to be reached
     exit_at = along + ts                               # where each turn ends
     gap = np.concatenate([[0.0], np.cumsum(np.maximum(entry_at[1:] - exit_at[:-1], 0.0))])   # straights so far
     entry2 = np.minimum.accumulate((v2 + 2 * a * gap)[::-1])[::-1] - 2 * a * gap
@@ -583,8 +593,8 @@ def planned_speed_m_s(plan: TrajectoryPlan, target_k: int, point_ned_m: Sequence
             distance = norm(np.asarray(wp.position_ned_m) - point)
         else:
             distance += wp.segment_length_m
-        lag_s = cfg.stall_braking_lag_s if wp.kind is TurnKind.STALL else cfg.braking_lag_s
-        margin = distance - wp.braked_for_m - max(lag_s, cfg.braking_lag_s) * speed
+        lag_s = cfg.stall_lag_s if wp.kind is TurnKind.STALL else cfg.braking_lag_s
+        margin = distance - wp.braked_for_m - lag_s * speed
         v_plan = min(v_plan, profile(wp.entry_speed_m_s, margin))
         if margin > exit_margin_m:
             break
