@@ -16,7 +16,8 @@ Frames: world NED on the left of the cascade (position and speed loops), body FR
    the plan), so the vehicle brakes where the plan does and the planner needs no braking margin for it
    (``planner.braking_margin: none``).
 2. Speed loop (world): PID per axis -> world tilt demand (rad, positive = accelerate that way),
-   saturated to max_tilt as a vector.
+   saturated to max_tilt as a vector; while it is saturated, an axis whose error drives it further out keeps
+   its integral (anti-windup on the vector, not the original's per-axis check alone).
 3. Yaw decoupling (Eq. 3): rotate the demand into the body frame, pitch = -forward, roll = right.
 4. Optional friction linearisation (NLF): tilt = asin(k u)/k inverts v = v_sat sin(k tilt), so the
    steady-state speed becomes linear in the demand u.
@@ -30,7 +31,7 @@ Frames: world NED on the left of the cascade (position and speed loops), body FR
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -135,6 +136,25 @@ def _clamp(value: float, limit: float) -> float:
     return max(-limit, min(limit, value))
 
 
+def _speed_loop(gains: Gains, max_tilt_rad: float, state_x: PidState, state_y: PidState, error_n: float,
+                error_e: float, dt_s: float) -> tuple[PidState, PidState, np.ndarray]:
+    """The speed loop's two PIDs -> the world tilt demand, saturated to max_tilt as a vector, with anti-windup on
+    that vector: while the demand is at the limit, an axis whose error drives it further out keeps its integral.
+
+    The PID's own anti-windup (the original's) looks at its axis's integral term alone, so the integrals could
+    grow to max_tilt each, sqrt(2) x max_tilt together, while the tilt was long saturated: into 6 m/s of wind the
+    vehicle cannot make the planned speed, the integrals wound up for seconds, and when the route turned
+    downwind they carried it to 2.18-2.42 m/s against v_at_max 2.0 (issue 13)."""
+    new_x, tx = pid_step(gains, max_tilt_rad, state_x, error_n, dt_s)
+    new_y, ty = pid_step(gains, max_tilt_rad, state_y, error_e, dt_s)
+    if math.hypot(tx, ty) >= max_tilt_rad:
+        if error_n * tx > 0.0:
+            new_x = replace(new_x, integral=state_x.integral)
+        if error_e * ty > 0.0:
+            new_y = replace(new_y, integral=state_y.integral)
+    return new_x, new_y, saturate_norm(np.array([tx, ty]), max_tilt_rad)
+
+
 def _restarted(state: ControllerState, mode: ControlMode) -> ControllerState:
     """The loops restarted for a new control mode. Into trajectory mode (the route starts from a hover settled on
     its first waypoint, executor.to_start) the integrals that hold that hover's steady disturbance carry over: the
@@ -177,6 +197,11 @@ def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint
             ff_xy = saturate_norm(np.array([ff[0], ff[1]]), cfg.v_at_max_m_s)
             if cfg.speed_reference_tr_s is not None:
                 planned = float(np.hypot(ff_xy[0], ff_xy[1]))
+                if not speed_reference.initialised and planned > 1e-9:
+                    # the route's start: from the speed the vehicle has along the path, not a step to the plan
+                    # (the plan at the vehicle's place, 0.2-0.4 m into the first leg, is 0.5-0.7 m/s already)
+                    along = float(vel[0] * ff_xy[0] + vel[1] * ff_xy[1]) / planned
+                    speed_reference = LowPassState(min(max(along, 0.0), planned), True)
                 speed_reference = low_pass_step(speed_reference, planned, dt_s, cfg.speed_reference_tr_s)
                 if speed_reference.output > planned:      # accelerations only: a deceleration is followed at once
                     speed_reference = LowPassState(planned, True)
@@ -189,9 +214,8 @@ def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint
     v_ref_xy = saturate_norm(v_ref_xy, speed_cap)
 
     # 2. Speed loop -> world tilt demand.
-    state_vx, tx = pid_step(cfg.velocity_xy, cfg.max_tilt_rad, state.vx, float(v_ref_xy[0]) - vel[0], dt_s)
-    state_vy, ty = pid_step(cfg.velocity_xy, cfg.max_tilt_rad, state.vy, float(v_ref_xy[1]) - vel[1], dt_s)
-    tilt_world = saturate_norm(np.array([tx, ty]), cfg.max_tilt_rad)
+    state_vx, state_vy, tilt_world = _speed_loop(cfg.velocity_xy, cfg.max_tilt_rad, state.vx, state.vy,
+                                                 float(v_ref_xy[0]) - vel[0], float(v_ref_xy[1]) - vel[1], dt_s)
 
     # 3-5. Yaw decoupling, NLF, feed-forward, saturation, output filter.
     pitch, roll = decouple_yaw(float(tilt_world[0]), float(tilt_world[1]), estimate.yaw_rad)

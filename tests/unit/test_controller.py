@@ -60,7 +60,8 @@ def test_trajectory_mode_splits_cross_and_along_track_saturations():
     cfg = ControllerConfig.from_profile(profile)
     # Given a 10 m cross-track error and a 5 m/s along-track feed-forward,
     sp = _setpoint(position_ned_m=(0.0, 10.0, -2.0), velocity_ff_ned_m_s=(5.0, 0.0, 0.0))
-    _, _, debug = control(cfg, ControllerState(), sp, _estimate(), 1 / 30)
+    # (the vehicle already at v_at_max along the path: the speed reference model starts from its speed)
+    _, _, debug = control(cfg, ControllerState(), sp, _estimate(velocity_ned_m_s=(2.0, 0.0, 0.0)), 1 / 30)
     vx, vy, _ = debug.velocity_reference_ned_m_s
     # then the feed-forward is cut to v_at_max and the position loop to v_ct_max.
     assert vx == pytest.approx(cfg.v_at_max_m_s)
@@ -75,11 +76,11 @@ def test_the_speed_reference_model_follows_the_planned_speed_as_the_vehicle_can_
     # control.speed_reference_tr_s (ardrone2 0.9 s): the planned along-track speed steps 0.5 -> 2.0 m/s north
     cfg = ControllerConfig.from_profile(load_profile("ardrone2"))
     dt, state, refs = 1 / 30, ControllerState(), []
-    for k in range(60):   # 2 s at 30 Hz
+    for k in range(60):   # 2 s at 30 Hz, the vehicle flying at 0.5 m/s
         sp = _setpoint(velocity_ff_ned_m_s=(0.5 if k == 0 else 2.0, 0.0, 0.0))
-        state, _, debug = control(cfg, state, sp, _estimate(), dt)
+        state, _, debug = control(cfg, state, sp, _estimate(velocity_ned_m_s=(0.5, 0.0, 0.0)), dt)
         refs.append(debug.velocity_reference_ned_m_s[0])
-    assert refs[0] == pytest.approx(0.5)                    # the first cycle starts the model at the plan
+    assert refs[0] == pytest.approx(0.5)                    # the first cycle starts the model at the vehicle's speed
     assert all(b >= a for a, b in zip(refs, refs[1:])) and max(refs) <= cfg.v_at_max_m_s
     k95 = round(cfg.speed_reference_tr_s / dt)              # 95 % of the step after its response time
     assert refs[k95] == pytest.approx(0.5 + 0.95 * 1.5, abs=0.02)
@@ -93,6 +94,21 @@ def test_the_speed_reference_model_follows_the_planned_speed_as_the_vehicle_can_
     state, _, _ = control(plain, ControllerState(), _setpoint(velocity_ff_ned_m_s=(0.5, 0.0, 0.0)), _estimate(), dt)
     _, _, debug = control(plain, state, _setpoint(velocity_ff_ned_m_s=(2.0, 0.0, 0.0)), _estimate(), dt)
     assert debug.velocity_reference_ned_m_s[0] == pytest.approx(2.0)
+
+
+def test_the_speed_reference_model_starts_a_route_from_the_vehicles_speed_along_the_path_not_from_the_plan():
+    # Trajectory mode starts 0.2-0.4 m into the first leg, where the plan already asks 0.5-0.7 m/s: started at the
+    # plan, the model stepped the reference from rest, and in 6 m/s of wind the vehicle left waypoint 0 at
+    # 1.2-1.3 m/s^2 against a_xy_max 0.7 (issue 13's zigzag flew faster than its time-optimal bound).
+    cfg = ControllerConfig.from_profile(load_profile("ardrone2"))
+    dt, planned = 1 / 30, (0.7, 0.0, 0.0)
+    for velocity, first in (((0.0, 0.0, 0.0), 0.0), ((-0.2, 0.3, 0.0), 0.0), ((0.4, 0.1, 0.0), 0.4),
+                            ((1.5, 0.0, 0.0), 0.7)):
+        state, _, _ = control(cfg, ControllerState(), _setpoint(velocity_ff_ned_m_s=planned),
+                              _estimate(velocity_ned_m_s=velocity), dt)
+        # the model's first output: the along-track speed, within [0, the plan]; then one filter step towards the plan
+        keep = math.exp(-3.0 * dt / cfg.speed_reference_tr_s)
+        assert state.speed_reference.output == pytest.approx(keep * first + (1.0 - keep) * 0.7)
 
 
 def test_envelope_speed_limit_caps_the_speed_reference():
@@ -134,3 +150,27 @@ def test_a_reduced_envelope_caps_the_vertical_speed_both_ways():
                                                            climb_limit_m_s=0.3), _estimate(), 1 / 50)[1]
         assert abs(free.velocity_down_m_s) > 0.3
         assert capped.velocity_down_m_s == pytest.approx(sign * 0.3)
+
+
+def test_the_speed_loop_keeps_its_integrals_while_its_tilt_demand_is_saturated_in_the_errors_direction():
+    # A vehicle that cannot make its speed (into 6 m/s of wind the tilt is at max_tilt for seconds): the per-axis
+    # anti-windup alone let each integral grow to max_tilt, sqrt(2) x max_tilt together, and when the route
+    # turned downwind they carried the vehicle to 2.2-2.4 m/s against v_at_max 2.0 (issue 13).
+    cfg = ControllerConfig.from_profile(load_profile("ardrone2"))
+    dt, state = 1 / 30, ControllerState()
+    speed = _setpoint(ControlMode.SPEED, velocity_ff_ned_m_s=(1.5, 1.5, 0.0))
+    blown = _estimate(velocity_ned_m_s=(-2.5, -2.5, 0.0))   # blown back at 2.5 m/s per axis
+    for _ in range(90):   # 3 s against a 1.5 m/s per axis reference: kp e alone is past max_tilt on each axis
+        state, target, debug = control(cfg, state, speed, blown, dt)
+        assert math.hypot(*debug.tilt_demand_world_rad) == pytest.approx(cfg.max_tilt_rad)
+    assert state.vx.integral == 0.0 and state.vy.integral == 0.0
+    # once the demand is back inside (the derivative's kick of the reversal gone: five cycles), errors are integrated
+    back = _setpoint(ControlMode.SPEED, velocity_ff_ned_m_s=(0.0, 0.0, 0.0))
+    for _ in range(10):
+        state, _, debug = control(cfg, state, back, _estimate(velocity_ned_m_s=(0.5, 0.5, 0.0)), dt)
+    assert math.hypot(*debug.tilt_demand_world_rad) < cfg.max_tilt_rad
+    assert -10 * 0.5 * dt <= state.vx.integral <= -4 * 0.5 * dt and state.vy.integral == state.vx.integral
+    # unsaturated, the PID integrates as before
+    small = _setpoint(ControlMode.SPEED, velocity_ff_ned_m_s=(0.1, 0.0, 0.0))
+    state, _, debug = control(cfg, ControllerState(), small, _estimate(), dt)
+    assert math.hypot(*debug.tilt_demand_world_rad) < cfg.max_tilt_rad and state.vx.integral == pytest.approx(0.1 * dt)
