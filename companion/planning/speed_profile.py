@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.planning.trajectory import TrajectoryPlan, TurnKind, braked_for_m, segment_speed_limits_m_s
+from companion.planning.trajectory import TrajectoryPlan, TurnKind, braked_for_m
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,8 +44,7 @@ def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays)
     _, direction_in, _, length, _, turn_start, (entry_speed, exit_speed), _, _, _ = arrays
     a, t_rv = cfg.a_xy_max_m_s2, cfg.braking_lag_s
     idx = (k % n) if plan.periodic else np.clip(k, 0, n - 1)
-    limit_at = segment_speed_limits_m_s(direction_in, cfg.v_at_max_m_s, cfg.v_at_z_max_m_s)
-    v = limit_at[idx].copy()
+    v = plan.waypoints.columns["segment_speed_m_s"][idx].copy()
     braked_for = braked_for_m(plan.waypoints.columns)
     lag = np.where(plan.waypoints.kind_is(TurnKind.STALL), cfg.stall_lag_s, t_rv)   # per waypoint, as planned_speed_m_s
     # Forward pass: braking towards turn k + j, with the response-time margin: v = -a t + sqrt((a t)^2 + vt^2 + 2 a m)
@@ -126,7 +125,7 @@ def speed_profile(plan: TrajectoryPlan, step_m: float = 0.05) -> SpeedProfile:
     straight_pos = position[pi_][seg] + s[:, None] * direction_in[wi][seg]
     straight_v = _straight_speeds(plan, ks[seg], s, arrays)
     cfg = plan.config
-    straight_limit = segment_speed_limits_m_s(direction_in, cfg.v_at_max_m_s, cfg.v_at_z_max_m_s)[wi][seg]
+    straight_limit = plan.waypoints.columns["segment_speed_m_s"][wi][seg]
     # a waypoint passed without an arc (a stall turn, a nearly straight one): its V_turn where its straight starts
     at_vertex = (s <= start[seg] + 1e-9) & ~arc[pi_][seg]
     straight_limit = np.where(at_vertex, np.minimum(straight_limit, turn_speed[pi_][seg]), straight_limit)

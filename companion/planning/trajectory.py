@@ -167,6 +167,8 @@ class PlannedWaypoint:
     # braked for (entry) or what came before cannot be accelerated from (exit) over the polyline between
     entry_speed_m_s: float
     exit_speed_m_s: float
+    # the along-track limit on the segment that ends here (:func:`_segment_speeds`)
+    segment_speed_m_s: float
 
     @property
     def arc_speed_m_s(self) -> float:
@@ -190,7 +192,7 @@ class PlannedWaypoint:
 _KINDS = tuple(TurnKind)
 _VECTORS = ("position_ned_m", "direction_in", "direction_out", "turn_normal")
 _SCALARS = ("segment_length_m", "straight_end_m", "inner_angle_rad", "turn_radius_m", "turn_speed_m_s", "turn_start_m",
-            "entry_speed_m_s", "exit_speed_m_s")
+            "entry_speed_m_s", "exit_speed_m_s", "segment_speed_m_s")
 
 
 class WaypointTable(Sequence[PlannedWaypoint]):
@@ -246,7 +248,8 @@ class WaypointTable(Sequence[PlannedWaypoint]):
                 inner_angle_rad=float(c["inner_angle_rad"][i]), kind=_KINDS[int(c["kind"][i])],
                 turn_radius_m=None if math.isnan(radius) else radius, turn_speed_m_s=float(c["turn_speed_m_s"][i]),
                 turn_normal=tuple(c["turn_normal"][i].tolist()), turn_start_m=float(c["turn_start_m"][i]),
-                entry_speed_m_s=float(c["entry_speed_m_s"][i]), exit_speed_m_s=float(c["exit_speed_m_s"][i]))
+                entry_speed_m_s=float(c["entry_speed_m_s"][i]), exit_speed_m_s=float(c["exit_speed_m_s"][i]),
+                segment_speed_m_s=float(c["segment_speed_m_s"][i]))
         return cached
 
     def __eq__(self, other) -> bool:
@@ -458,7 +461,7 @@ def plan_trajectory_steps(waypoints_ned_m: Sequence[Sequence[float]], periodic: 
         single = PlannedWaypoint(position_ned_m=as_vec3(points[0]), source_index=int(indices[0]), segment_length_m=0.0,
                                  straight_end_m=0.0, direction_in=zero, direction_out=zero, inner_angle_rad=math.pi,
                                  kind=TurnKind.SINGLE, turn_radius_m=None, turn_speed_m_s=0.0, turn_normal=zero,
-                                 turn_start_m=0.0, entry_speed_m_s=0.0, exit_speed_m_s=0.0)
+                                 turn_start_m=0.0, entry_speed_m_s=0.0, exit_speed_m_s=0.0, segment_speed_m_s=0.0)
         return TrajectoryPlan(WaypointTable.of([single]), periodic, config, tuple(int(i) for i in removed))
     columns = {name: np.empty((n, 3)) for name in _VECTORS} | {name: np.empty(n) for name in _SCALARS}
     columns |= {"source_index": np.empty(n, dtype=np.int64), "kind": np.empty(n, dtype=np.int8)}
@@ -467,6 +470,7 @@ def plan_trajectory_steps(waypoints_ned_m: Sequence[Sequence[float]], periodic: 
         _plan_slice(points, indices, lo, min(lo + slice_waypoints, n), periodic, config, columns)
     yield
     columns["entry_speed_m_s"], columns["exit_speed_m_s"] = _whole_route_speeds(columns, periodic, config)
+    columns["segment_speed_m_s"] = _segment_speeds(columns, periodic, config)
     return TrajectoryPlan(WaypointTable(columns), periodic, config, tuple(int(i) for i in removed))
 
 
@@ -474,6 +478,25 @@ def braked_for_m(columns: dict[str, np.ndarray]) -> np.ndarray:
     """:attr:`PlannedWaypoint.braked_for_m` of every waypoint of a plan's columns (``WaypointTable.columns``)."""
     return np.where(columns["kind"] == _KINDS.index(TurnKind.STALL), columns["segment_length_m"]
                     - columns["straight_end_m"], columns["turn_start_m"])
+
+
+def _segment_speeds(columns: dict[str, np.ndarray], periodic: bool, config: PlannerConfig) -> np.ndarray:
+    """The along-track speed limit on each segment (the one into waypoint k): v_at_max and v_at_z_max along its
+    direction, and where an end of it is a nearly straight waypoint (a chain of them is a curve: a dense route)
+    also the circle speed sqrt(R a_turn_max) of that end, the faster of the two where both are. The polyline
+    there stands for the curve through its waypoints: limited at its vertices only, the plan (and the
+    acceleration lead, which reads it ahead) sped up between them, and a dense spiral's centre (R 2 m) was flown
+    at 1.5-1.6 m/s against 1.2-1.3, 1.1 m/s^2 of lateral acceleration against a_turn_max 0.7, faster than the
+    time-optimal flight on those limits (issue 13). Where neither end is nearly straight (an arc, a stall turn,
+    an open route's end) the turn has its own speed and the leg none but the segment's."""
+    limit = segment_speed_limits_m_s(columns["direction_in"], config.v_at_max_m_s, config.v_at_z_max_m_s)
+    straight = columns["kind"] == _KINDS.index(TurnKind.STRAIGHT)
+    circle = np.where(straight, columns["turn_speed_m_s"], -np.inf)
+    before = np.roll(circle, 1)
+    if not periodic:
+        before[0] = -np.inf                   # an open route's first waypoint has no segment in
+    cap = np.maximum(circle, before)
+    return np.where(cap > -np.inf, np.minimum(limit, cap), limit)
 
 
 def _whole_route_speeds(columns: dict[str, np.ndarray], periodic: bool, config: PlannerConfig
@@ -574,7 +597,7 @@ def planned_speed_m_s(plan: TrajectoryPlan, target_k: int, point_ned_m: Sequence
     point = np.asarray(point_ned_m, dtype=float)
     speed = abs(speed_m_s)
     accel = cfg.a_xy_max_m_s2
-    v_plan = segment_speed_limit_m_s(target.direction_in, cfg.v_at_max_m_s, cfg.v_at_z_max_m_s)
+    v_plan = target.segment_speed_m_s
     exit_margin_m = _LOOKAHEAD_EXIT_FACTOR * speed * speed / (2.0 * accel)
 
     def profile(turn_speed: float, margin_m: float) -> float:

@@ -76,7 +76,8 @@ def _plan_one_by_one(waypoints, periodic, config):
             position_ned_m=as_vec3(p1), source_index=indices[i], segment_length_m=length_in,
             straight_end_m=straight_end, direction_in=as_vec3(r_in), direction_out=as_vec3(r_out),
             inner_angle_rad=alpha, kind=kind, turn_radius_m=turn_radius, turn_speed_m_s=speed,
-            turn_normal=as_vec3(normal), turn_start_m=turn_start, entry_speed_m_s=speed, exit_speed_m_s=speed))
+            turn_normal=as_vec3(normal), turn_start_m=turn_start, entry_speed_m_s=speed, exit_speed_m_s=speed,
+            segment_speed_m_s=v_in))
     return planned
 
 

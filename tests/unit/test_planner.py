@@ -208,3 +208,35 @@ def test_the_bound_of_a_flight_measured_to_an_open_routes_end_ends_at_the_speed_
     # 10 m from rest at 0.5 m/s^2: up to 2 m/s (4 m), then either down to 0 (4 m, 2 m flat) or to 1 m/s (3 m, 3 m)
     assert stopped == pytest.approx(4.0 + 1.0 + 4.0, rel=0.02)   # 0.05 m samples
     assert moving == pytest.approx(4.0 + 1.5 + 2.0, rel=0.02)
+
+
+def test_between_two_nearly_straight_waypoints_a_dense_curve_is_flown_no_faster_than_their_circles_allow():
+    from companion.planning.speed_profile import speed_profile
+
+    # A quarter circle of radius 3 m drawn by waypoints 0.3 m apart (each 174 deg: no arc, nearly straight), led
+    # into by a 10 m straight: on the curve, V_turn = sqrt(3 a_turn_max) = 1.22 m/s at every vertex, and between
+    # them too. Limited at the vertices only, the plan accelerated between them, and the acceleration lead (which
+    # reads it ahead) had the vehicle pass the vertices above their limit (issue 13's dense spiral).
+    radius, cfg = 3.0, config(braking_lag_s=0.0, accel_lead_s=0.4)
+    angles = np.arange(0.0, math.pi / 2, 0.3 / radius)
+    curve = [(10.0 + radius * math.sin(a), radius - radius * math.cos(a), -1.0) for a in angles]
+    plan = plan_trajectory([(0.0, 0.0, -1.0)] + curve, False, cfg)
+    v_turn = math.sqrt(radius * cfg.a_turn_max_m_s2)
+    inner = range(2, len(plan) - 1)
+    assert all(plan.waypoints[k].kind is TurnKind.STRAIGHT for k in inner)
+    for k in range(3, len(plan)):   # the faster of its ends' circle speeds (the last: its one nearly straight end)
+        wp, before = plan.waypoints[k], plan.waypoints[k - 1]
+        ends = [w.turn_speed_m_s for w in (before, wp) if w.kind is TurnKind.STRAIGHT]
+        assert wp.segment_speed_m_s == pytest.approx(max(ends))
+        assert wp.segment_speed_m_s == pytest.approx(v_turn, rel=0.01)
+        # mid-segment, with the lead, at any speed the vehicle may have
+        middle = 0.5 * (np.array(before.position_ned_m) + np.array(wp.position_ned_m))
+        for speed in (0.5, 1.2, 2.0):
+            assert planned_speed_m_s(plan, k, middle, speed) <= wp.segment_speed_m_s + 1e-9
+    # the 10 m straight into the curve: its end's circle (through the start, 10 m back) allows more than v_at_max
+    assert plan.waypoints[1].segment_speed_m_s == pytest.approx(cfg.v_at_max_m_s)
+    # companion plan's profile and the bound's limit keep the same limit along the curve
+    profile = speed_profile(plan)
+    on_curve = (profile.distance_m > plan.waypoints[1].segment_length_m + 2 * 0.3)
+    assert np.all(profile.limit_m_s[on_curve] <= v_turn * 1.01)
+    assert np.all(profile.speed_m_s <= profile.limit_m_s + 1e-9)
