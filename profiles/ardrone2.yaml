@@ -33,7 +33,12 @@ control:
   yaw_rate_max_deg_s: 50    # paper: yaw speed saturated at 50 deg/s
   position_xy: {kp: 0.51, ki: 0.0, kd: 0.2475}     # DeltaKp 0.25 x (Kp 2.04, Kd 0.99)
   position_z: {kp: 0.665, ki: 0.0, kd: 0.175}      # DeltaKp 0.5 x (Kp 1.33, Kd 0.35), NED sign
-  velocity_xy: {kp: 0.0674, ki: 0.0674, kd: 0.0146} # DeltaKp 0.045 x (7.1521, 7.1521, 1.5534) x 12 deg
+  # The speed loop: kp and ki 3x the original's (DeltaKp 0.045 x (7.1521, 7.1521, 1.5534) x 12 deg = 0.0674, 0.0674,
+  # 0.0146). At 0.4 deg of tilt per 0.1 m/s the original's let 0.5 m/s gusts carry the vehicle 5-21 % past v_at_max
+  # for seconds; at 3x: within 5 %, d_mean halved on Table 1, phase margin 48 deg (50 before), gain margin 16 dB (24),
+  # on a linear model of this profile's sim section (docs/results.md, issue 13). kd as the original. On a real
+  # AR.Drone whose attitude lags more than the paper's 200-300 ms, go back towards 0.0674.
+  velocity_xy: {kp: 0.2022, ki: 0.2022, kd: 0.0146}
   yaw: {kp: 0.838, ki: 0.0, kd: 0.351}             # DeltaKp 0.30 x (Kp 1.60, Kd 0.67) x 100 deg/s
   friction_linearisation: null
   output_tilt_filter_tr_s: 0.30    # the original's pitch/roll output LPF (Controller_Multirotor, tr 0.30 s)
