@@ -79,7 +79,7 @@ def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
     assert summary["truth"]["d_mean_m"] <= 1.5 * paper["d_mean_m"], out
     assert summary["truth"]["d_max_m"] <= paper["d_max_m"], out
     # issue 13: the speed limits kept on ground truth, within 5 % of v_at_max (ardrone2: 2.0 m/s, along-track and
-    # horizontal; 3 laps measure 1.92-2.06 m/s: docs/results.md) and of v_at_z_max (0.75 m/s)
+    # horizontal; 3 laps measure 1.97-2.04 m/s: docs/results.md) and of v_at_z_max (0.75 m/s)
     assert summary["truth"]["v_along_xy_max_m_s"] <= 2.0 * 1.05, out
     assert summary["truth"]["v_z_max_m_s"] <= 0.75 * 1.05, out
     # issue 13: the time-optimal bound (the part of the path flown, from and to the speeds flown) is below the flight
@@ -147,6 +147,20 @@ def test_an_out_and_back_is_measured_leg_by_leg_and_keeps_its_speed_limit(tmp_pa
     # clearance of it: it lands 0.06 m from it (0.27 m when it held where it was); calm air, the autopilot's land
     end = last_truth_row(tmp_path / "truth.csv")
     assert math.hypot(float(end["north_m"]), float(end["east_m"])) < 0.2, end
+
+
+def test_the_ardrone2_out_and_back_keeps_its_speed_limit_in_gusts(tmp_path):
+    # issue 13: on a 20 m leg at the cap, a 0.5 m/s gust carried the vehicle to 2.22 m/s on truth (v_at_max 2.0)
+    # with the original's speed-loop gains (0.4 deg of tilt per 0.1 m/s); the profile's 3x: 2.05 m/s
+    proc = cli("demo", "--mission", str(REPO / "tests" / "data" / "routes" / "out-and-back.yaml"), "--profile",
+               "ardrone2", "--scenario", "wind-moderate", "--log-dir", str(tmp_path), "--no-plots")
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["completed"], out
+    assert summary["truth"]["v_along_xy_max_m_s"] <= 2.0 * 1.05, out   # issue 13's 5 %
+    assert summary["min_time_s"] < summary["duration_s"], out
+    assert summary["truth"]["d_max_m"] < 0.5, out    # a straight line and back: measured 0.18 m (0.28 before)
 
 
 def test_heavier_than_profiled_vehicle_still_flies_the_mission(tmp_path):
