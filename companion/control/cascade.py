@@ -70,6 +70,7 @@ class ControllerConfig:
     output_tilt_filter_tr_s: float | None = None
     speed_reference_tr_s: float | None = None
     thrust: ThrustConfig | None = None
+    a_xy_max_m_s2: float | None = None           # the speed reference model's largest rate (None: unlimited)
 
     @classmethod
     def from_profile(cls, profile) -> "ControllerConfig":
@@ -89,7 +90,7 @@ class ControllerConfig:
                    nlf_x=(nlf.v_sat_x_m_s, nlf.k_x_per_rad) if nlf else None,
                    nlf_y=(nlf.v_sat_y_m_s, nlf.k_y_per_rad) if nlf else None,
                    output_tilt_filter_tr_s=ctl.output_tilt_filter_tr_s,
-                   speed_reference_tr_s=ctl.speed_reference_tr_s, thrust=thrust)
+                   speed_reference_tr_s=ctl.speed_reference_tr_s, thrust=thrust, a_xy_max_m_s2=env.a_xy_max_m_s2)
 
 
 @dataclass(frozen=True, slots=True)
@@ -202,7 +203,12 @@ def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint
                     # (the plan at the vehicle's place, 0.2-0.4 m into the first leg, is 0.5-0.7 m/s already)
                     along = float(vel[0] * ff_xy[0] + vel[1] * ff_xy[1]) / planned
                     speed_reference = LowPassState(min(max(along, 0.0), planned), True)
+                previous = speed_reference.output
                 speed_reference = low_pass_step(speed_reference, planned, dt_s, cfg.speed_reference_tr_s)
+                if cfg.a_xy_max_m_s2 is not None and speed_reference.output > previous + cfg.a_xy_max_m_s2 * dt_s:
+                    # never faster than a_xy_max: the filter's first response to a step is 3 / tr_s x the step (a route's
+                    # start, a speed cap lifted: 4.3 m/s^2 for 0.7 -> 2.0 m/s)
+                    speed_reference = LowPassState(previous + cfg.a_xy_max_m_s2 * dt_s, True)
                 if speed_reference.output > planned:      # accelerations only: a deceleration is followed at once
                     speed_reference = LowPassState(planned, True)
                 if planned > 1e-9:

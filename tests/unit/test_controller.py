@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 
 from companion.control.cascade import ControllerConfig, ControllerState, control, decouple_yaw, linearise_friction
@@ -73,17 +74,26 @@ def test_trajectory_mode_splits_cross_and_along_track_saturations():
 
 
 def test_the_speed_reference_model_follows_the_planned_speed_as_the_vehicle_can_in_the_paths_direction():
-    # control.speed_reference_tr_s (ardrone2 0.9 s): the planned along-track speed steps 0.5 -> 2.0 m/s north
+    # control.speed_reference_tr_s (ardrone2 0.9 s): the planned along-track speed steps 0.5 -> 0.7 m/s north (a
+    # step the filter follows at under a_xy_max: 0.2 x 3 / 0.9 = 0.67 m/s^2 at most)
     cfg = ControllerConfig.from_profile(load_profile("ardrone2"))
     dt, state, refs = 1 / 30, ControllerState(), []
     for k in range(60):   # 2 s at 30 Hz, the vehicle flying at 0.5 m/s
-        sp = _setpoint(velocity_ff_ned_m_s=(0.5 if k == 0 else 2.0, 0.0, 0.0))
+        sp = _setpoint(velocity_ff_ned_m_s=(0.5 if k == 0 else 0.7, 0.0, 0.0))
         state, _, debug = control(cfg, state, sp, _estimate(velocity_ned_m_s=(0.5, 0.0, 0.0)), dt)
         refs.append(debug.velocity_reference_ned_m_s[0])
     assert refs[0] == pytest.approx(0.5)                    # the first cycle starts the model at the vehicle's speed
-    assert all(b >= a for a, b in zip(refs, refs[1:])) and max(refs) <= cfg.v_at_max_m_s
+    assert all(b >= a for a, b in zip(refs, refs[1:])) and max(refs) <= 0.7
     k95 = round(cfg.speed_reference_tr_s / dt)              # 95 % of the step after its response time
-    assert refs[k95] == pytest.approx(0.5 + 0.95 * 1.5, abs=0.02)
+    assert refs[k95] == pytest.approx(0.5 + 0.95 * 0.2, abs=0.01)
+    # a larger step (0.7 -> 2.0 m/s: the plan's cap lifted) is followed at a_xy_max, not at the filter's initial
+    # 4.3 m/s^2: the reference never asks for more acceleration than the envelope's
+    for k in range(90):
+        state, _, debug = control(cfg, state, _setpoint(velocity_ff_ned_m_s=(2.0, 0.0, 0.0)), _estimate(), dt)
+        refs.append(debug.velocity_reference_ned_m_s[0])
+    steps = np.diff(refs[59:])
+    assert np.all(steps <= cfg.a_xy_max_m_s2 * dt + 1e-12) and steps[:30].min() == pytest.approx(cfg.a_xy_max_m_s2 * dt)
+    assert refs[-1] == pytest.approx(2.0, abs=0.05)
     # the path turns east: the reference turns with it at once, only its magnitude is filtered
     state, _, debug = control(cfg, state, _setpoint(velocity_ff_ned_m_s=(0.0, 2.0, 0.0)), _estimate(), dt)
     vx, vy, _ = debug.velocity_reference_ned_m_s
@@ -106,9 +116,11 @@ def test_the_speed_reference_model_starts_a_route_from_the_vehicles_speed_along_
                             ((1.5, 0.0, 0.0), 0.7)):
         state, _, _ = control(cfg, ControllerState(), _setpoint(velocity_ff_ned_m_s=planned),
                               _estimate(velocity_ned_m_s=velocity), dt)
-        # the model's first output: the along-track speed, within [0, the plan]; then one filter step towards the plan
+        # the model's first output: the along-track speed, within [0, the plan]; then one step towards the plan, at
+        # most a_xy_max's
         keep = math.exp(-3.0 * dt / cfg.speed_reference_tr_s)
-        assert state.speed_reference.output == pytest.approx(keep * first + (1.0 - keep) * 0.7)
+        step = min((1.0 - keep) * (0.7 - first), cfg.a_xy_max_m_s2 * dt)
+        assert state.speed_reference.output == pytest.approx(first + step)
 
 
 def test_envelope_speed_limit_caps_the_speed_reference():
