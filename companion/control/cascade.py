@@ -156,6 +156,25 @@ def _speed_loop(gains: Gains, max_tilt_rad: float, state_x: PidState, state_y: P
     return new_x, new_y, saturate_norm(np.array([tx, ty]), max_tilt_rad)
 
 
+def _speed_reference_step(cfg: ControllerConfig, reference: LowPassState, planned_m_s: float, along_m_s: float,
+                          dt_s: float) -> LowPassState:
+    """The along-track speed reference model (``speed_reference_tr_s``) one step towards the planned speed, given the
+    vehicle's speed along the path: it shapes accelerations only, a deceleration is followed at once."""
+    if not reference.initialised and planned_m_s > 1e-9:
+        # the route's start: from the speed the vehicle has along the path, not a step to the plan
+        # (the plan at the vehicle's place, 0.2-0.4 m into the first leg, is 0.5-0.7 m/s already)
+        reference = LowPassState(min(max(along_m_s, 0.0), planned_m_s), True)
+    previous = reference.output
+    reference = low_pass_step(reference, planned_m_s, dt_s, cfg.speed_reference_tr_s)
+    if cfg.a_xy_max_m_s2 is not None and reference.output > previous + cfg.a_xy_max_m_s2 * dt_s:
+        # never faster than a_xy_max: the filter's first response to a step is 3 / tr_s x the step (a route's
+        # start, a speed cap lifted: 4.3 m/s^2 for 0.7 -> 2.0 m/s)
+        reference = LowPassState(previous + cfg.a_xy_max_m_s2 * dt_s, True)
+    if reference.output > planned_m_s:      # accelerations only: a deceleration is followed at once
+        reference = LowPassState(planned_m_s, True)
+    return reference
+
+
 def _restarted(state: ControllerState, mode: ControlMode) -> ControllerState:
     """The loops restarted for a new control mode. Into trajectory mode (the route starts from a hover settled on
     its first waypoint, executor.to_start) the integrals that hold that hover's steady disturbance carry over: the
@@ -198,19 +217,8 @@ def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint
             ff_xy = saturate_norm(np.array([ff[0], ff[1]]), cfg.v_at_max_m_s)
             if cfg.speed_reference_tr_s is not None:
                 planned = float(np.hypot(ff_xy[0], ff_xy[1]))
-                if not speed_reference.initialised and planned > 1e-9:
-                    # the route's start: from the speed the vehicle has along the path, not a step to the plan
-                    # (the plan at the vehicle's place, 0.2-0.4 m into the first leg, is 0.5-0.7 m/s already)
-                    along = float(vel[0] * ff_xy[0] + vel[1] * ff_xy[1]) / planned
-                    speed_reference = LowPassState(min(max(along, 0.0), planned), True)
-                previous = speed_reference.output
-                speed_reference = low_pass_step(speed_reference, planned, dt_s, cfg.speed_reference_tr_s)
-                if cfg.a_xy_max_m_s2 is not None and speed_reference.output > previous + cfg.a_xy_max_m_s2 * dt_s:
-                    # never faster than a_xy_max: the filter's first response to a step is 3 / tr_s x the step (a route's
-                    # start, a speed cap lifted: 4.3 m/s^2 for 0.7 -> 2.0 m/s)
-                    speed_reference = LowPassState(previous + cfg.a_xy_max_m_s2 * dt_s, True)
-                if speed_reference.output > planned:      # accelerations only: a deceleration is followed at once
-                    speed_reference = LowPassState(planned, True)
+                along = float(vel[0] * ff_xy[0] + vel[1] * ff_xy[1]) / planned if planned > 1e-9 else 0.0
+                speed_reference = _speed_reference_step(cfg, speed_reference, planned, along, dt_s)
                 if planned > 1e-9:
                     ff_xy = ff_xy * (speed_reference.output / planned)
             v_ref_xy = v_ref_xy + ff_xy

@@ -41,7 +41,7 @@ def _straight_speeds(plan: TrajectoryPlan, k: np.ndarray, s: np.ndarray, arrays)
     evaluated at the speed it gives (the fixed point of the braking-lag margin, solved in closed form)."""
     cfg = plan.config
     n = len(plan)
-    _, direction_in, _, length, _, turn_start, (entry_speed, exit_speed), _, _, _ = arrays
+    _, _, _, length, _, turn_start, (entry_speed, exit_speed), _, _, _ = arrays
     a, t_rv = cfg.a_xy_max_m_s2, cfg.braking_lag_s
     idx = (k % n) if plan.periodic else np.clip(k, 0, n - 1)
     v = plan.waypoints.columns["segment_speed_m_s"][idx].copy()
