@@ -370,7 +370,8 @@ class FlowSettings:
     envelope_margin_norm: float = spec(0.8, unit="0..1", minimum=0.1, maximum=1.0,
                                        doc="fly at most this fraction of the fastest speed the flow can measure")
     low_quality_norm: float = spec(0.2, unit="0..1", minimum=0.0, maximum=1.0,
-                                   doc="samples below this quality count as poor (a textureless, dark or blurred floor)")
+                                   doc="samples below this quality count as poor (a textureless, dark or blurred floor): "
+                                       "not fused, and the envelope slows to low_quality_speed_m_s")
     low_quality_speed_m_s: float = spec(0.3, unit="m/s", minimum=0.05, maximum=10.0,
                                         doc="speed limit while the flow is poor: cross the bad patch slowly")
     lost_timeout_s: float = spec(0.5, unit="s", minimum=0.05, maximum=10.0,

@@ -10,7 +10,11 @@ the samples a driver publishes. The odometry source (``estimation.odometry_sourc
   from the same estimator, and in the recorded PX4 session its velocity was 0.3 m/s rms off the truth
   while its position stayed within 0.21 m (fusing both: 1.1 m rms, position alone: 0.23 m rms,
   docs/results.md); the companion's EKF derives the velocity;
-- ``flow``: the companion's camera flow only; the vehicle's velocity and position are ignored.
+- ``flow``: the companion's camera flow only; the vehicle's velocity and position are ignored. A flow sample
+  below ``flow.low_quality_norm`` is not fused (its noise is widened 1 / quality above it).
+
+While the vehicle says it is landed, every horizontal velocity sample is replaced by the ground's: zero (a
+zero-velocity update).
 
 Attitude and altitude are fused whatever the source. The estimator starts at the odometry origin on
 the first attitude sample. ``fused_s[quantity]`` is the stamp of the last sample of that quantity
@@ -81,6 +85,23 @@ class SampleFusion:
             std = sample.std_m_s if sample.std_m_s is not None else e.body_velocity_std_m_s
             rejection = self.estimator.fuse_velocity_ned(sample.north_m_s, sample.east_m_s, sample.stamp_s,
                                                          max(std / e.body_velocity_std_m_s, 1.0))
+        elif self.estimator.landed:
+            # held by the ground (the vehicle says it is landed): its velocity is zero, whatever a sensor reads
+            # (a zero-velocity update; the camera a few centimetres off the floor reads nothing). Without it the
+            # velocity's uncertainty grew on the ground unmeasured (the flow there is poor: not fused), and the
+            # first good flow sample after lift-off moved the estimate 0.6 m through the position-velocity
+            # correlation (the flown square on flow: d_mean 0.37 m on truth for 0.08)
+            rejection = self.estimator.fuse_velocity_ned(0.0, 0.0, sample.stamp_s)
+        elif sample.source == "flow" and sample.quality_norm < self.profile.flow.low_quality_norm:
+            # poor flow is not fused (as PX4's EKF2_OF_QMIN): over a textureless floor it reads the vehicle near
+            # still, and fused with its noise widened 1 / quality it pulled the estimate from 1.9 to 0.25 m/s within
+            # 0.6 s while the vehicle flew on at 1.9 (the odometry envelope, braking to 0.3 m/s on the estimate,
+            # then did not brake it); the estimate dead-reckons on the attitude until the flow is good again
+            self.offered_s[quantity] = sample.stamp_s
+            self.rejected[quantity] = (f"{sample.source} {_describe(sample)} not fused: quality "
+                                       f"{sample.quality_norm:.2f} below flow.low_quality_norm "
+                                       f"{self.profile.flow.low_quality_norm:g}")
+            return
         else:
             std = sample.std_m_s if sample.std_m_s is not None else e.body_velocity_std_m_s
             scale = max(std / e.body_velocity_std_m_s, 1.0) / max(sample.quality_norm, 0.05)

@@ -259,3 +259,69 @@ def test_on_the_ground_no_wind_acts_and_none_is_learnt():
     assert not est.grounded
     est.landed = True
     assert est.grounded
+
+
+def test_poor_flow_is_not_fused_and_the_estimate_holds_through_a_textureless_patch():
+    # Over a textureless floor the flow reads the vehicle near still at low quality (the corridor over the SITL's
+    # textureless patch: 0.03-0.14). Fused with its noise widened 1 / quality it pulled the estimate from 1.9 to
+    # 0.25 m/s within 0.6 s while the vehicle flew on at 1.9. Below flow.low_quality_norm it is not fused (PX4's
+    # EKF2_OF_QMIN): the estimate dead-reckons on the attitude. Level flight at 1.9 m/s, nose down against the drag.
+    import math as _math
+
+    from companion.estimation.fusion import VELOCITY, SampleFusion
+    from companion.messages import AltitudeSample, AttitudeSample, BodyVelocitySample
+    profile = load_profile("ardrone2")
+    e = profile.estimation
+    speed = 1.9
+    drag = (e.drag_linear_per_s + e.drag_quadratic_per_m * speed) * speed
+    pitch = -_math.asin(drag / (e.tilt_accel_gain * 9.80665))
+    fusion = SampleFusion(profile, "flow")
+    threshold = profile.flow.low_quality_norm
+
+    def fly(t0, t1, flow_m_s, quality):
+        for k in range(int(round((t1 - t0) * 300))):   # attitude at 100 Hz, flow at 30 Hz, height at 20 Hz
+            t = t0 + k / 300.0
+            if k % 3 == 0:
+                fusion.fuse(AttitudeSample(stamp_s=t, roll_rad=0.0, pitch_rad=pitch, yaw_rad=0.0))
+            if k % 10 == 0:
+                fusion.fuse(BodyVelocitySample(stamp_s=t, forward_m_s=flow_m_s, right_m_s=0.0, quality_norm=quality,
+                                               source="flow"))
+            if k % 15 == 0:
+                fusion.fuse(AltitudeSample(stamp_s=t, altitude_m=2.0))
+
+    fly(0.0, 5.0, speed, 1.0)
+    assert fusion.estimator.estimate().velocity_ned_m_s[0] == pytest.approx(speed, abs=0.05)
+    fused = fusion.fused_s[VELOCITY]
+    fly(5.0, 5.6, 0.05, 0.5 * threshold)
+    assert fusion.fused_s[VELOCITY] == fused                      # none of the poor samples went in
+    assert "below flow.low_quality_norm" in fusion.rejected[VELOCITY]
+    # the attitude holds the speed (the model's drag balanced by the tilt): within 0.1 m/s, not the flow's 0.05
+    assert fusion.estimator.estimate().velocity_ned_m_s[0] == pytest.approx(speed, abs=0.1)
+    # at the threshold the flow is fused again, its noise widened 1 / quality
+    fly(5.6, 5.7, speed, threshold)
+    assert fusion.fused_s[VELOCITY] > fused
+
+
+def test_on_the_ground_the_velocity_is_zero_whatever_a_sensor_reads():
+    # A zero-velocity update while the vehicle says it is landed: the camera a few centimetres off the floor reads
+    # nothing (poor flow: not fused), and the velocity's uncertainty grew unmeasured for the seconds before take-off;
+    # the first good flow sample after lift-off then moved the estimate 0.6 m through the position-velocity
+    # correlation (the Table 1 square on flow: d_mean 0.37 m on truth for 0.08).
+    from companion.estimation.fusion import SampleFusion
+    from companion.messages import AttitudeSample, BodyVelocitySample
+    profile = load_profile("ardrone2")
+    for quality, reading in ((0.05, 0.0), (1.0, 0.4)):   # a blind camera, a sensor that reads motion on the ground
+        fusion = SampleFusion(profile, "flow")
+        fusion.fuse(AttitudeSample(stamp_s=0.0, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0))
+        fusion.estimator.landed = True
+        for k in range(1, 301):   # 10 s on the ground, flow at 30 Hz
+            t = k / 30.0
+            fusion.fuse(AttitudeSample(stamp_s=t, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0))
+            fusion.fuse(BodyVelocitySample(stamp_s=t, forward_m_s=reading, right_m_s=0.0, quality_norm=quality,
+                                           source="flow"))
+        estimate = fusion.estimator.estimate()
+        assert math.hypot(*estimate.velocity_ned_m_s[:2]) < 1e-3
+        assert math.hypot(*estimate.position_ned_m[:2]) < 1e-3
+        # the velocity known to the zero update's noise (0.067 m/s an axis; both axes together within 2x), not
+        # grown unmeasured (accel_noise 0.5 m/s^2 over 10 s: about 1.6 m/s)
+        assert estimate.velocity_std_m_s < 2.0 * profile.estimation.body_velocity_std_m_s
