@@ -152,6 +152,27 @@ def _update_true_checkpoint(plan: TrajectoryPlan, memory: FsmMemory, position: n
     return memory
 
 
+def _chain_tangent(plan: TrajectoryPlan, target_k: int, along_m: float) -> np.ndarray:
+    """The direction of the feed-forward on the straight towards checkpoint ``target_k`` at ``along_m`` from its start.
+
+    The segment's own direction, except at an end that is a nearly straight waypoint (TurnKind.STRAIGHT, no arc):
+    there the tangent is the bisector of its two segments, and between the ends it turns evenly with the distance.
+    A chain of them (a dense route's curve) is then flown as the smooth curve it stands for: the feed-forward turns
+    continuously, and its derivative, the tilt feed-forward, is the curve's centripetal acceleration v^2 / R. With
+    the segment's direction the feed-forward turned in steps at each waypoint; the filtered steps, clipped to the
+    tilt feed-forward's acceleration limit, gave 0.55 of the 0.70 m/s^2 a dense spiral's 2 m centre needs, and the
+    speed loop, making up the rest, carried the vehicle 0.1-0.15 m inside the curve (issue 13)."""
+    target = plan.at(target_k)
+    r = np.asarray(target.direction_in)
+    start = plan.at(target_k - 1)
+    at_start = unit(np.asarray(start.direction_in) + r) if start.kind is TurnKind.STRAIGHT else r
+    at_end = unit(r + np.asarray(target.direction_out)) if target.kind is TurnKind.STRAIGHT else r
+    if at_start is r and at_end is r:
+        return r
+    w = min(max(along_m / target.segment_length_m, 0.0), 1.0) if target.segment_length_m > 0.0 else 1.0
+    return unit((1.0 - w) * at_start + w * at_end)
+
+
 def _hover(memory: FsmMemory, point: Vec3, event: str | None = None) -> tuple[FsmMemory, str | None]:
     return replace(memory, state=FsmState.HOVER, hold_point_ned_m=tuple(float(c) for c in point)), event
 
@@ -216,7 +237,8 @@ def step(plan: TrajectoryPlan, memory: FsmMemory, position_ned_m: Vec3, velocity
                                        f"waypoint {index} not reached yet: hovering onto it")
                 continue
             v_plan = planned_speed_m_s(plan, memory.target_k, foot, speed)
-            return memory, FsmOutput(ControlMode.TRAJECTORY, state, as_vec3(foot), as_vec3(v_plan * r), v_plan,
+            tangent = _chain_tangent(plan, memory.target_k, along)
+            return memory, FsmOutput(ControlMode.TRAJECTORY, state, as_vec3(foot), as_vec3(v_plan * tangent), v_plan,
                                      plan.index(memory.target_k), event)
 
         if state is FsmState.TURN:

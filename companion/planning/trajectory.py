@@ -10,7 +10,9 @@ both segments whose closest point lies R_conf/2 from the waypoint::
 
 Sharp turns (R below the radius at ``turn_alpha_min``) are stall turns flown at ``v_stall_turn``
 through the waypoint; nearly straight ones (R above the radius at ``turn_alpha_max``) get no arc and are
-passed at most at sqrt(R_c a_turn_max), R_c the circle through them and their neighbours (a dense route's curve).
+passed at most at sqrt(R_c a_turn_max), R_c the circle through them and their neighbours (a dense route's curve);
+the state machine moves onto the next segment at such a waypoint itself, and a chain of them is flown as one smooth
+curve (the feed-forward turns along it: fsm._chain_tangent).
 Arcs are flown at V_turn = min(sqrt(R a_turn_max), segment speed limits).
 
 The planned speed on a straight is the minimum over a forward pass (braking towards the next turns,
@@ -396,9 +398,12 @@ def _plan_slice(points: np.ndarray, indices: np.ndarray, lo: int, hi: int, perio
     straight = interior & ~stall & ((radius > config.turn_radius_max_m) | (cross_norm <= 1e-12))
     arc = interior & ~stall & ~straight
     turn_start = np.where(arc, (np.where(arc, radius, 0.0) + config.r_conf_m / 2.0) * np.cos(alpha / 2.0), 0.0)
+    # where the state machine turns onto the next segment: an arc's start; a stall turn R_conf short of its waypoint
+    # (the paper's checkpoint); a nearly straight waypoint at itself: R_conf short, on a dense route's 0.3 m legs the
+    # vehicle was always on the segment ahead, whose direction pulled it inside the curve (issue 13)
     straight_end = np.where(arc, length_in - turn_start,
-                            np.where(interior, length_in - config.r_conf_m,
-                                     np.where(has_in, np.maximum(length_in - config.r_conf_m, 0.0), 0.0)))
+                            np.where(straight, length_in, np.where(interior, length_in - config.r_conf_m,
+                                     np.where(has_in, np.maximum(length_in - config.r_conf_m, 0.0), 0.0))))
     # A nearly straight waypoint has no arc, but a chain of them (a dense route) is a curve: the circle through
     # it and its neighbours (|previous - next| / (2 sin inner angle)) bounds its speed as an arc's radius does.
     chord = np.linalg.norm(points[(i + 1) % n] - points[(i - 1) % n], axis=1)

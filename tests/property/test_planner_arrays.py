@@ -61,7 +61,7 @@ def _plan_one_by_one(waypoints, periodic, config):
                 circle = chord / (2.0 * math.sin(alpha)) if math.sin(alpha) > 1e-9 else math.inf
                 kind, turn_radius = TurnKind.STRAIGHT, None
                 speed = min(v_in, v_out, math.sqrt(circle * config.a_turn_max_m_s2))
-                straight_end, turn_start = length_in - config.r_conf_m, 0.0
+                straight_end, turn_start = length_in, 0.0   # onto the next segment at the waypoint itself
             else:
                 kind, turn_radius = TurnKind.ARC, radius
                 speed = min(math.sqrt(radius * config.a_turn_max_m_s2), v_in, v_out)

@@ -207,3 +207,48 @@ def test_tilt_feedforward_is_rotated_by_yaw():
         state, pitch, roll = tilt_feedforward_step(state, (0.5 * k * 0.02, 0.0, 0.0), math.pi / 2, 0.02, 0.3, 2.0)
     assert pitch == pytest.approx(0.0, abs=1e-6)
     assert roll == pytest.approx(-math.asin(0.5 / 9.80665), rel=1e-3)
+
+
+def test_a_dense_curve_is_flown_as_the_smooth_curve_it_stands_for():
+    # Issue 13: on a dense route (0.3 m legs, every corner TurnKind.STRAIGHT) the state machine turned onto the
+    # next leg R_conf (0.25 m) before each waypoint, so the feed-forward pointed along the leg ahead of the vehicle,
+    # and turned in steps: the tilt feed-forward, clipped to its acceleration limit, gave 0.55 of the 0.70 m/s^2
+    # the curve needs and the speed loop pulled the vehicle 0.1-0.15 m inside the curve. Open loop: a point moves
+    # along a circle of radius 3 m sampled every 0.3 m, at the planned speed.
+    from companion.planning.trajectory import TurnKind
+    profile = load_profile("ardrone2")
+    radius, leg = 3.0, 0.3
+    step_rad = 2.0 * math.asin(leg / (2.0 * radius))
+    angles = np.arange(0.0, 1.5 * math.pi, step_rad)
+    points = [(radius * math.cos(a), radius * math.sin(a), -2.0) for a in angles]
+    plan = plan_trajectory(points, False, PlannerConfig.from_profile(profile))
+    assert all(wp.kind is TurnKind.STRAIGHT for wp in plan.waypoints[1:-1])
+    settings = pl.PlannerStageConfig.from_profile(profile)
+    estimate = lambda t, a, v: StateEstimate(  # noqa: E731
+        stamp_s=t, position_ned_m=(radius * math.cos(a), radius * math.sin(a), -2.0),
+        velocity_ned_m_s=(-v * math.sin(a), v * math.cos(a), 0.0), roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0)
+    dt, t, angle, speed = 1.0 / profile.control.rate_hz, 0.0, 0.0, 0.0
+    state = pl.start(plan, estimate(0.0, 0.0, 0.0), 0.0)
+    rows = []
+    while angle < angles[-3]:
+        state, sp, _ = pl.plan_step(settings, state, estimate(t, angle, speed), dt)
+        tangent = np.array([-math.sin(angle), math.cos(angle)])
+        ff = np.array(sp.velocity_ff_ned_m_s[:2])
+        # body = world at yaw 0: pitch_ff = -asin(a_north / g), roll_ff = asin(a_east / g)
+        accel = 9.80665 * np.array([-math.sin(sp.tilt_ff_pitch_rad), math.sin(sp.tilt_ff_roll_rad)])
+        inward = -np.array([math.cos(angle), math.sin(angle)])
+        rows.append((angle, sp.planned_speed_m_s, float((tangent[0] * ff[1] - tangent[1] * ff[0]) / max(np.linalg.norm(ff), 1e-9)),
+                     float(accel @ inward)))
+        speed = sp.planned_speed_m_s
+        angle += speed * dt / radius
+        t += dt
+    rows = np.array(rows)
+    cruise = rows[(rows[:, 0] > math.pi / 2) & (rows[:, 0] < math.pi)]   # past the acceleration from rest
+    v = float(np.mean(cruise[:, 1]))
+    assert v == pytest.approx(math.sqrt(radius * profile.envelope.a_turn_m_s2), rel=0.05)   # the curve's speed
+    # the feed-forward along the curve, not the leg ahead: within a tenth of a leg's turn (0.1 rad) of the tangent
+    assert np.max(np.abs(np.arcsin(cruise[:, 2]))) < 0.1 * step_rad
+    # the tilt feed-forward is the curve's centripetal acceleration v^2 / R, steady (the steps' filtered pulses were
+    # clipped at 0.7 m/s^2 and averaged 0.55): within 5 %, the polygon's curvature against the circle's
+    assert np.mean(cruise[:, 3]) == pytest.approx(v * v / radius, rel=0.05)
+    assert np.ptp(cruise[:, 3]) < 0.1 * v * v / radius
