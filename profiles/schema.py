@@ -185,6 +185,11 @@ class ControlSettings:
             "tracks the planned speed through this filter (the vehicle's own lag), while the tilt feed-forward "
             "accelerates it; without it the loop's integral winds up over each acceleration and overshoots "
             "v_at_max; it shapes accelerations only (a planned deceleration is followed at once); null = off")
+    overspeed_gain_x: float = spec(
+        1.0, minimum=0.0, maximum=10.0,
+        doc="in trajectory mode the along-track speed reference drops by this times the estimated along-track speed "
+            "over envelope.v_at_max: the speed loop answers an overspeed (a gust from behind) this much harder than "
+            "an underspeed; 0 = off")
     thrust: ThrustStage | None = spec(None, doc="climb-rate to thrust stage; null for vehicles that take climb rate")
 
     def problems(self) -> list[tuple[str, str]]:

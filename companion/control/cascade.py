@@ -14,7 +14,8 @@ Frames: world NED on the left of the cascade (position and speed loops), body FR
    original: the ardrone2 profile overshot 2.0 m/s by 0.20 m/s on ground truth without it). The model
    shapes accelerations only: a planned deceleration is followed at once (the reference never exceeds
    the plan), so the vehicle brakes where the plan does and the planner needs no braking margin for it
-   (``planner.braking_margin: none``).
+   (``planner.braking_margin: none``). Then the estimated along-track speed over v_at_max is taken off the
+   feed-forward ``control.overspeed_gain_x`` times (:func:`overspeed_guarded`): gusts from behind are answered harder.
 2. Speed loop (world): PID per axis -> world tilt demand (rad, positive = accelerate that way),
    saturated to max_tilt as a vector; while it is saturated, an axis whose error drives it further out keeps
    its integral (anti-windup on the vector, not the original's per-axis check alone).
@@ -71,6 +72,7 @@ class ControllerConfig:
     speed_reference_tr_s: float | None = None
     thrust: ThrustConfig | None = None
     a_xy_max_m_s2: float | None = None           # the speed reference model's largest rate (None: unlimited)
+    overspeed_gain: float = 0.0                  # the along-track reference drops by this x the speed over v_at_max
 
     @classmethod
     def from_profile(cls, profile) -> "ControllerConfig":
@@ -90,7 +92,8 @@ class ControllerConfig:
                    nlf_x=(nlf.v_sat_x_m_s, nlf.k_x_per_rad) if nlf else None,
                    nlf_y=(nlf.v_sat_y_m_s, nlf.k_y_per_rad) if nlf else None,
                    output_tilt_filter_tr_s=ctl.output_tilt_filter_tr_s,
-                   speed_reference_tr_s=ctl.speed_reference_tr_s, thrust=thrust, a_xy_max_m_s2=env.a_xy_max_m_s2)
+                   speed_reference_tr_s=ctl.speed_reference_tr_s, thrust=thrust, a_xy_max_m_s2=env.a_xy_max_m_s2,
+                   overspeed_gain=ctl.overspeed_gain_x)
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,6 +178,24 @@ def _speed_reference_step(cfg: ControllerConfig, reference: LowPassState, planne
     return reference
 
 
+def overspeed_guarded(ff_xy: np.ndarray, velocity_xy_m_s, v_at_max_m_s: float, gain: float) -> np.ndarray:
+    """The along-track feed-forward ``ff_xy`` less ``gain`` x the vehicle's along-track speed over ``v_at_max_m_s``
+    (never reversed): the speed loop then sees (1 + gain) x an overspeed as its error, and answers a gust from behind
+    that much harder than a headwind's underspeed.
+
+    Cruising at v_at_max, a gust that drops the headwind by 1.3 m/s within a second (wind-moderate's 0.5 m/s gusts of
+    3 s, a few times in the dense spiral's 160 s) carried the ``ardrone2`` vehicle to 2.10-2.12 m/s on truth, past
+    issue 13's 5 % over v_at_max, in half the seeds; with gain 1: 2.07-2.09 (docs/results.md). A stiffer loop all the
+    time would answer both ways, and its gain margin is what limits it (docs/results.md, the speed-loop gains)."""
+    speed = float(np.hypot(ff_xy[0], ff_xy[1]))
+    if gain <= 0.0 or speed <= 1e-9:
+        return ff_xy
+    excess = float(velocity_xy_m_s[0] * ff_xy[0] + velocity_xy_m_s[1] * ff_xy[1]) / speed - v_at_max_m_s
+    if excess <= 0.0:
+        return ff_xy
+    return ff_xy * (max(0.0, speed - gain * excess) / speed)
+
+
 def _restarted(state: ControllerState, mode: ControlMode) -> ControllerState:
     """The loops restarted for a new control mode. Into trajectory mode (the route starts from a hover settled on
     its first waypoint, executor.to_start) the integrals that hold that hover's steady disturbance carry over: the
@@ -221,6 +242,7 @@ def control(config: ControllerConfig, state: ControllerState, setpoint: Setpoint
                 speed_reference = _speed_reference_step(cfg, speed_reference, planned, along, dt_s)
                 if planned > 1e-9:
                     ff_xy = ff_xy * (speed_reference.output / planned)
+            ff_xy = overspeed_guarded(ff_xy, vel, cfg.v_at_max_m_s, cfg.overspeed_gain)
             v_ref_xy = v_ref_xy + ff_xy
     speed_cap = cfg.v_xy_max_m_s
     if setpoint.speed_limit_m_s is not None:

@@ -435,7 +435,9 @@ class Executor:
         first = self.route.plan.waypoints[0].position_ned_m
         self._set_phase(Phase.TO_START)
         self.control.planner_state = pl.hold(self.route.plan, first, self.yaw_ref)
-        clearance = self.profile.planner.checkpoint_clearance_m
+        # settled on it, not closing in: within the checkpoint clearance (0.35 m) trajectory mode began 0.3-0.4 m off
+        # the waypoint on truth, the flight's largest error (issue 13; docs/navigation.md)
+        clearance = min(self.profile.planner.checkpoint_clearance_m, self.profile.envelope.r_conf_m / 2.0)
         if not await self._until(lambda: self._settled_at(first, clearance) or not self._flying_ok(),
                                  TO_START_TIMEOUT_S, "the first waypoint", interruptible=True):
             request = self._interruption()

@@ -186,3 +186,26 @@ def test_the_speed_loop_keeps_its_integrals_while_its_tilt_demand_is_saturated_i
     small = _setpoint(ControlMode.SPEED, velocity_ff_ned_m_s=(0.1, 0.0, 0.0))
     state, _, debug = control(cfg, ControllerState(), small, _estimate(), dt)
     assert math.hypot(*debug.tilt_demand_world_rad) < cfg.max_tilt_rad and state.vx.integral == pytest.approx(0.1 * dt)
+
+
+def test_an_overspeed_is_taken_off_the_along_track_reference_and_an_underspeed_is_not():
+    from companion.control.cascade import overspeed_guarded
+    ff = np.array([1.2, 1.6])                       # 2.0 m/s along a direction (0.6, 0.8)
+    # below v_at_max, and across the path, nothing changes
+    assert np.array_equal(overspeed_guarded(ff, (1.14, 1.52, 0.0), 2.0, 1.0), ff)    # 1.9 m/s along
+    assert np.array_equal(overspeed_guarded(ff, (1.6, -1.2, 0.0), 2.0, 1.0), ff)     # 2.0 m/s across it
+    # 0.1 m/s over v_at_max along the path: the reference drops by gain x 0.1, in the path's direction
+    guarded = overspeed_guarded(ff, (1.26, 1.68, 0.0), 2.0, 1.0)                      # 2.1 m/s along
+    assert np.hypot(*guarded) == pytest.approx(1.9) and guarded / np.hypot(*guarded) == pytest.approx([0.6, 0.8])
+    assert np.hypot(*overspeed_guarded(ff, (1.26, 1.68, 0.0), 2.0, 2.5)) == pytest.approx(1.75)
+    # never reversed, and off at gain 0
+    assert np.hypot(*overspeed_guarded(ff, (3.0, 4.0, 0.0), 2.0, 1.0)) == 0.0
+    assert np.array_equal(overspeed_guarded(ff, (3.0, 4.0, 0.0), 2.0, 0.0), ff)
+    # in the cascade: the vehicle 0.2 m/s over v_at_max on the path sees its reference at 1.8 m/s (ardrone2: gain 1)
+    cfg = ControllerConfig.from_profile(load_profile("ardrone2"))
+    assert cfg.overspeed_gain == 1.0
+    state = ControllerState()
+    for _ in range(60):   # the speed reference model settled on the plan
+        state, _, debug = control(cfg, state, _setpoint(velocity_ff_ned_m_s=(2.0, 0.0, 0.0)),
+                                  _estimate(velocity_ned_m_s=(2.2, 0.0, 0.0)), 1 / 30)
+    assert debug.velocity_reference_ned_m_s[0] == pytest.approx(1.8)
