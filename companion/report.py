@@ -7,8 +7,8 @@ Metrics over the trajectory-mode part of the flight (paper Table 1):
   overlapping legs (an out-and-back), crossings and laps are each measured against themselves;
 - leg_mean_m: mean horizontal distance between consecutive waypoints (the polygon's side); duration_s: time in trajectory mode.
 They are computed against the estimate (as the paper did) and, when the log holds the SITL's
-``truth.csv``, against ground truth, with the final estimate drift as a percentage of the distance
-flown. ``min_time_ratio`` compares the flown time with the time-optimal flight on the same path under the
+``truth.csv``, against ground truth, with the estimate's error at the route's end (its drift since take-off) as a
+percentage of the distance flown since take-off. ``min_time_ratio`` compares the flown time with the time-optimal flight on the same path under the
 plan's own speed limits and the same acceleration limit (a lower bound: speed_profile), over the part of the
 path flown in trajectory mode and from the along-track speed the vehicle had when it began to the one it had
 when it ended (truth when the log has it).
@@ -70,6 +70,7 @@ class FlightReport:
     integrity: dict | None = None  # the integrity monitor over the whole flight (integrity_summary); None: older log
     wind: dict | None = None       # the wind estimate (wind_summary); None: a log without it
     ground_links: dict | None = None  # per --gcs link: signed or not, what signing accepted and dropped (meta.json)
+    drift_distance_m: float | None = None  # on truth, from take-off to the route's end: drift_pct's denominator
 
 
 def _percentiles(values: np.ndarray) -> dict | None:
@@ -314,7 +315,7 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
               "yaw": _floats(flight["yaw_rad"])[in_traj], "yaw_ref": _floats(flight["yaw_ref_rad"])[in_traj],
               "waypoints": route, "timing": timing_series(flight, in_traj), "integrity": integrity_series(flight),
               "wind": wind_series(flight, in_traj)}
-    truth_metrics = drift = drift_pct = None
+    truth_metrics = drift = drift_pct = drift_distance = None
     distance = float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
     if truth is not None:
         vt = _floats(flight["vehicle_t_s"])[in_traj]
@@ -327,7 +328,11 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
         flown_along = true_along
         distance = float(np.sum(np.linalg.norm(np.diff(tpos, axis=0), axis=1)))
         drift = float(np.linalg.norm(pos[-1] - tpos[-1]))
-        drift_pct = 100.0 * drift / max(distance, 1e-9)
+        # the error since take-off (the estimate starts at the truth's origin) against the distance flown since then:
+        # the route's distance alone put the take-off's and the approach's error over the route (issue 13)
+        flown_truth = np.column_stack([_floats(truth[c]) for c in ("north_m", "east_m", "down_m")])[tt <= vt[-1]]
+        drift_distance = float(np.sum(np.linalg.norm(np.diff(np.vstack([flown_truth, tpos[-1:]]), axis=0), axis=1)))
+        drift_pct = 100.0 * drift / max(drift_distance, 1e-9)
         arrays.update(truth_pos=tpos, truth_d=true_d, truth_along=true_along,
                       truth_yaw=np.interp(vt, tt, np.unwrap(_floats(truth["yaw_rad"]))))
         if "wind_n_m_s" in truth:
@@ -343,6 +348,7 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
     report = FlightReport(mission=meta.get("mission", ""), profile=profile.name, samples=int(in_traj.sum()),
                           leg_mean_m=float(np.mean(legs)) if len(legs) else 0.0, duration_s=duration,
                           estimate=est_metrics, truth=truth_metrics, drift_m=drift, drift_pct=drift_pct,
+                          drift_distance_m=drift_distance,
                           distance_flown_m=distance, planned_duration_s=prof.duration_s, min_time_s=min_time,
                           min_time_ratio=duration / min_time if min_time > 0 else math.nan, completed=completed,
                           run=run, runs=max(len(runs), 1), timing=timing_stats(arrays["timing"]),
@@ -376,8 +382,9 @@ def format_report(report: FlightReport) -> str:
     lines.append("largest along-track horizontal / vertical speed (the envelope's v_at_max, v_at_z_max): "
                  + ", ".join(limits))
     if report.drift_m is not None and report.distance_flown_m >= 1.0:
-        lines.append(f"estimate drift at the end: {report.drift_m:.2f} m = {report.drift_pct:.2f} % of "
-                     f"{report.distance_flown_m:.1f} m flown")
+        since = report.drift_distance_m if report.drift_distance_m is not None else report.distance_flown_m
+        lines.append(f"estimate drift at the route's end: {report.drift_m:.2f} m = {report.drift_pct:.2f} % of the "
+                     f"{since:.1f} m flown since take-off ({report.distance_flown_m:.1f} m of them on the route)")
     elif report.drift_m is not None:   # a hover: a share of nothing flown says nothing
         lines.append(f"estimate drift at the end: {report.drift_m:.2f} m ({report.distance_flown_m:.1f} m flown)")
     if report.min_time_s > 0:

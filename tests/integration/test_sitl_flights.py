@@ -86,6 +86,9 @@ def test_demo_flies_each_polygon_to_completion_and_landing(mission, tmp_path):
     assert summary["min_time_s"] < summary["duration_s"], out
     # The estimate drifts by the odometry's 1 % scale error and noise only: well under 3 % of the distance.
     assert summary["drift_pct"] < 3.0, out
+    # ... the error since take-off over the distance since take-off: the climb and the approach are flown too
+    assert summary["drift_distance_m"] > summary["distance_flown_m"] + 1.0, out   # take-off to 1 m at least
+    assert summary["drift_pct"] == pytest.approx(100.0 * summary["drift_m"] / summary["drift_distance_m"])
     end = last_truth_row(tmp_path / "truth.csv")
     assert end["landed"] == "1" and end["armed"] == "0"
     # issue 13: the estimator's wind within 0.5 m/s of the scenario's mean (wind-moderate: 1.41 m/s north and
