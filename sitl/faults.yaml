@@ -233,8 +233,10 @@ rows:
     odometry: flow
     faults: [{kind: textureless, start_s: 20, duration_s: 20}]
     expect: land
-    within_s: 16.0          # flow.lost_land_after_s 15 s
-    says: "no good optical flow"
+    # poor flow is not fused: on the EKF's prediction alone its velocity uncertainty passes
+    # integrity.max_velocity_std_m_s (1 m/s) within about 5 s; flow.lost_land_after_s (15 s) stands behind it
+    within_s: 16.0
+    says: "velocity uncertainty"
   - name: altitude source missing at take-off
     odometry: vehicle
     scenario: no-altitude

@@ -165,7 +165,7 @@ def _speed_reference_step(cfg: ControllerConfig, reference: LowPassState, planne
     vehicle's speed along the path: it shapes accelerations only, a deceleration is followed at once."""
     if not reference.initialised and planned_m_s > 1e-9:
         # the route's start: from the speed the vehicle has along the path, not a step to the plan
-        # (the plan at the vehicle's place, 0.2-0.4 m into the first leg, is 0.5-0.7 m/s already)
+        # (the plan at the vehicle's place, up to 0.4 m into the first leg, was 0.5-0.7 m/s already)
         reference = LowPassState(min(max(along_m_s, 0.0), planned_m_s), True)
     previous = reference.output
     reference = low_pass_step(reference, planned_m_s, dt_s, cfg.speed_reference_tr_s)
