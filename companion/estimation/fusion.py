@@ -13,8 +13,10 @@ the samples a driver publishes. The odometry source (``estimation.odometry_sourc
 - ``flow``: the companion's camera flow only; the vehicle's velocity and position are ignored. A flow sample
   below ``flow.low_quality_norm`` is not fused (its noise is widened 1 / quality above it).
 
-While the vehicle says it is landed, every horizontal velocity sample is replaced by the ground's: zero (a
-zero-velocity update).
+While the vehicle says it is landed, a body-frame velocity sample (the camera's flow, the AR.Drone's navdata) is
+replaced by the ground's velocity, zero (a zero-velocity update, as PX4's EKF2 makes at rest). A world-frame one
+(ODOMETRY, LOCAL_POSITION_NED) comes from the autopilot's own estimator, which holds its vehicle on the ground
+itself (EKF2's zero-velocity update, EKF3's constant-position mode without aiding), and is fused as it is.
 
 Attitude and altitude are fused whatever the source. The estimator starts at the odometry origin on
 the first attitude sample. ``fused_s[quantity]`` is the stamp of the last sample of that quantity
@@ -86,7 +88,7 @@ class SampleFusion:
             rejection = self.estimator.fuse_velocity_ned(sample.north_m_s, sample.east_m_s, sample.stamp_s,
                                                          max(std / e.body_velocity_std_m_s, 1.0))
         elif self.estimator.landed:
-            # held by the ground (the vehicle says it is landed): its velocity is zero, whatever a sensor reads
+            # held by the ground (the vehicle says it is landed): its velocity is zero, whatever a raw sensor reads
             # (a zero-velocity update; the camera a few centimetres off the floor reads nothing). Without it the
             # velocity's uncertainty grew on the ground unmeasured (the flow there is poor: not fused), and the
             # first good flow sample after lift-off moved the estimate 0.6 m through the position-velocity
