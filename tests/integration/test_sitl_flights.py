@@ -19,6 +19,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.report import PAPER_TABLE1
@@ -253,6 +254,20 @@ def test_textureless_patch_slows_recovers_and_stays_in_the_corridor(corridor_flo
     assert min(float(r["speed_limit_m_s"]) for r in over_patch) <= low_quality_speed   # it slowed down there
     assert min(float(r["flow_quality_norm"]) for r in over_patch) < 0.2
     assert min(float(r["flow_quality_norm"]) for r in beyond) > 0.5                     # and recovered after
+    # The poor flow over the patch, read near still, is not fused: the estimate follows the truth on the EKF's
+    # prediction (within 0.08 m/s measured; 0.2 allowed. Fused with its noise widened, it fell 1.45 m/s below the
+    # truth), so the envelope's limit brakes the vehicle itself (1.84 -> 1.39 m/s on truth within the patch; fused:
+    # 1.73 at the least).
+    with open(tmp_path / "truth.csv", newline="") as f:
+        truth = list(csv.DictReader(f))
+    stamps = [float(r["t_s"]) for r in truth]
+    true_at = lambda key, t: float(np.interp(t, stamps, [float(r[key]) for r in truth]))  # noqa: E731
+    error = [math.hypot(float(r["vn_m_s"]) - true_at("vn_m_s", float(r["vehicle_t_s"])),
+                        float(r["ve_m_s"]) - true_at("ve_m_s", float(r["vehicle_t_s"]))) for r in over_patch]
+    assert max(error) < 0.2, out
+    speeds = [math.hypot(true_at("vn_m_s", float(r["vehicle_t_s"])), true_at("ve_m_s", float(r["vehicle_t_s"])))
+              for r in over_patch]
+    assert min(speeds) < speeds[0] - 0.3, out
 
 
 # Flights of `companion run` against `companion sitl` step in lockstep at most this fast, unless a test is about
