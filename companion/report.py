@@ -322,7 +322,8 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
         tt = _floats(truth["t_s"])
         if np.isnan(vt).any():
             raise ValueError(f"{log_dir}: flight.csv lacks vehicle_t_s, cannot align with truth.csv")
-        tpos = np.column_stack([np.interp(vt, tt, _floats(truth[c])) for c in ("north_m", "east_m", "down_m")])
+        truth_ned = np.column_stack([_floats(truth[c]) for c in ("north_m", "east_m", "down_m")])
+        tpos = np.column_stack([np.interp(vt, tt, truth_ned[:, k]) for k in range(3)])
         tvel = np.column_stack([np.interp(vt, tt, _floats(truth[c])) for c in ("vn_m_s", "ve_m_s", "vd_m_s")])
         truth_metrics, true_d, true_along, flown_s = track_metrics(tpos, tvel, prof.position_ned_m, t)
         flown_along = true_along
@@ -330,8 +331,8 @@ def analyse(log_dir: Path, run: int | None = None, data: dict | None = None) -> 
         drift = float(np.linalg.norm(pos[-1] - tpos[-1]))
         # the error since take-off (the estimate starts at the truth's origin) against the distance flown since then:
         # the route's distance alone put the take-off's and the approach's error over the route (issue 13)
-        flown_truth = np.column_stack([_floats(truth[c]) for c in ("north_m", "east_m", "down_m")])[tt <= vt[-1]]
-        drift_distance = float(np.sum(np.linalg.norm(np.diff(np.vstack([flown_truth, tpos[-1:]]), axis=0), axis=1)))
+        drift_distance = float(np.sum(np.linalg.norm(np.diff(np.vstack([truth_ned[tt <= vt[-1]], tpos[-1:]]), axis=0),
+                                                     axis=1)))
         drift_pct = 100.0 * drift / max(drift_distance, 1e-9)
         arrays.update(truth_pos=tpos, truth_d=true_d, truth_along=true_along,
                       truth_yaw=np.interp(vt, tt, np.unwrap(_floats(truth["yaw_rad"]))))

@@ -67,6 +67,7 @@ class SampleFusion:
         if quantity is None:
             return
         e = self.profile.estimation
+        refused = None   # why the sample is not offered to the EKF at all (else its gate's rejection, if any)
         if quantity == ATTITUDE:
             self.attitude = sample
             if self.estimator is None:
@@ -99,22 +100,21 @@ class SampleFusion:
             # still, and fused with its noise widened 1 / quality it pulled the estimate from 1.9 to 0.25 m/s within
             # 0.6 s while the vehicle flew on at 1.9 (the odometry envelope, braking to 0.3 m/s on the estimate,
             # then did not brake it); the estimate dead-reckons on the attitude until the flow is good again
-            self.offered_s[quantity] = sample.stamp_s
-            self.rejected[quantity] = (f"{sample.source} {_describe(sample)} not fused: quality "
-                                       f"{sample.quality_norm:.2f} below flow.low_quality_norm "
-                                       f"{self.profile.flow.low_quality_norm:g}")
-            return
+            rejection = None
+            refused = (f"not fused: quality {sample.quality_norm:.2f} below flow.low_quality_norm "
+                       f"{self.profile.flow.low_quality_norm:g}")
         else:
             std = sample.std_m_s if sample.std_m_s is not None else e.body_velocity_std_m_s
             scale = max(std / e.body_velocity_std_m_s, 1.0) / max(sample.quality_norm, 0.05)
             rejection = self.estimator.fuse_body_velocity(sample.forward_m_s, sample.right_m_s, sample.stamp_s, scale)
         self.offered_s[quantity] = sample.stamp_s
-        if rejection is None:
+        if refused is None and rejection is None:
             self.fused_s[quantity] = sample.stamp_s
             self.sources[quantity] = sample.source
             self.rejected.pop(quantity, None)
         else:
-            self.rejected[quantity] = f"{sample.source} {_describe(sample)} rejected: {rejection.value}"
+            why = refused if refused is not None else f"rejected: {rejection.value}"
+            self.rejected[quantity] = f"{sample.source} {_describe(sample)} {why}"
 
     def age_s(self, quantity: str, now_s: float) -> float:
         """Seconds since the last accepted sample of ``quantity`` (inf if none yet)."""

@@ -162,13 +162,12 @@ def _chain_tangent(plan: TrajectoryPlan, target_k: int, along_m: float) -> np.nd
     the segment's direction the feed-forward turned in steps at each waypoint; the filtered steps, clipped to the
     tilt feed-forward's acceleration limit, gave 0.55 of the 0.70 m/s^2 a dense spiral's 2 m centre needs, and the
     speed loop, making up the rest, carried the vehicle 0.1-0.15 m inside the curve (issue 13)."""
-    target = plan.at(target_k)
+    target, start = plan.at(target_k), plan.at(target_k - 1)
     r = np.asarray(target.direction_in)
-    start = plan.at(target_k - 1)
+    if start.kind is not TurnKind.STRAIGHT and target.kind is not TurnKind.STRAIGHT:
+        return r
     at_start = unit(np.asarray(start.direction_in) + r) if start.kind is TurnKind.STRAIGHT else r
     at_end = unit(r + np.asarray(target.direction_out)) if target.kind is TurnKind.STRAIGHT else r
-    if at_start is r and at_end is r:
-        return r
     w = min(max(along_m / target.segment_length_m, 0.0), 1.0) if target.segment_length_m > 0.0 else 1.0
     return unit((1.0 - w) * at_start + w * at_end)
 

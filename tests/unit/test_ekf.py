@@ -266,15 +266,13 @@ def test_poor_flow_is_not_fused_and_the_estimate_holds_through_a_textureless_pat
     # textureless patch: 0.03-0.14). Fused with its noise widened 1 / quality it pulled the estimate from 1.9 to
     # 0.25 m/s within 0.6 s while the vehicle flew on at 1.9. Below flow.low_quality_norm it is not fused (PX4's
     # EKF2_OF_QMIN): the estimate dead-reckons on the attitude. Level flight at 1.9 m/s, nose down against the drag.
-    import math as _math
-
     from companion.estimation.fusion import VELOCITY, SampleFusion
     from companion.messages import AltitudeSample, AttitudeSample, BodyVelocitySample
     profile = load_profile("ardrone2")
     e = profile.estimation
     speed = 1.9
     drag = (e.drag_linear_per_s + e.drag_quadratic_per_m * speed) * speed
-    pitch = -_math.asin(drag / (e.tilt_accel_gain * 9.80665))
+    pitch = -math.asin(drag / (e.tilt_accel_gain * 9.80665))
     fusion = SampleFusion(profile, "flow")
     threshold = profile.flow.low_quality_norm
 

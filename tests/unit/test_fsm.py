@@ -237,8 +237,8 @@ def test_a_dense_curve_is_flown_as_the_smooth_curve_it_stands_for():
         # body = world at yaw 0: pitch_ff = -asin(a_north / g), roll_ff = asin(a_east / g)
         accel = 9.80665 * np.array([-math.sin(sp.tilt_ff_pitch_rad), math.sin(sp.tilt_ff_roll_rad)])
         inward = -np.array([math.cos(angle), math.sin(angle)])
-        rows.append((angle, sp.planned_speed_m_s, float((tangent[0] * ff[1] - tangent[1] * ff[0]) / max(np.linalg.norm(ff), 1e-9)),
-                     float(accel @ inward)))
+        sine_off_tangent = float(tangent[0] * ff[1] - tangent[1] * ff[0]) / max(float(np.linalg.norm(ff)), 1e-9)
+        rows.append((angle, sp.planned_speed_m_s, sine_off_tangent, float(accel @ inward)))
         speed = sp.planned_speed_m_s
         angle += speed * dt / radius
         t += dt
